@@ -1,0 +1,39 @@
+# The two commands of the README: `make demo` (the main job) and `make test` (the test suite).
+# Both set up everything they need on a fresh Debian machine with Python 3.11.
+PY ?= python3.11
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+DEBS := libusb-1.0-0 libfreenect0.5
+
+.PHONY: demo test bench setup debs clean
+
+setup: debs $(STAMP)
+
+# Debian packages: libusb for open3d, libfreenect0.5 for the Kinect driver (and its fakenect replay library).
+debs:
+	@missing=""; for p in $(DEBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
+	fi
+
+$(STAMP): pyproject.toml
+	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY)"; exit 1; }
+	$(PY) -m venv $(VENV)
+	$(VPY) -m pip install -q --upgrade pip
+	$(VPY) -m pip install -q -e ".[test]"
+	@touch $(STAMP)
+
+demo: setup
+	$(VENV)/bin/teleop demo
+
+test: setup
+	$(VPY) -m pytest -q
+
+bench: setup
+	@for b in benchmarks/*.py; do echo "# $$b" >&2; $(VPY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

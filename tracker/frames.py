@@ -1,0 +1,185 @@
+"""Frames and frame sources: the synthetic Kinect, a frames directory, live Kinect, by one spec string."""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Protocol
+
+import numpy as np
+
+from .camera import KINECT_V1, Intrinsics
+from .errors import FrameError, InputError
+from .hand_model import HandModel, HandShape
+
+log = logging.getLogger(__name__)
+
+FRAME_PERIOD_NS = 33_333_333  # 30 Hz
+
+
+@dataclass
+class GroundTruth:
+    """Known hand state of a synthetic frame: θ (28) and the 21 keypoints (camera frame, metres)."""
+
+    theta: np.ndarray
+    keypoints_m: np.ndarray
+    visible: bool = True
+
+
+@dataclass
+class Frame:
+    """One depth frame: ``depth`` (H, W) float32 metres, 0 = no measurement; ``color`` (H, W, 3) uint8
+    registered to depth, or None; ``t_ns`` the capture time in integer nanoseconds."""
+
+    index: int
+    depth: np.ndarray
+    intrinsics: Intrinsics
+    color: np.ndarray | None = None
+    t_ns: int = 0
+    groundtruth: GroundTruth | None = None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        d = np.asarray(self.depth)
+        if d.ndim != 2:
+            raise FrameError(f"frame {self.index}: depth must be a 2-D image, got shape {d.shape}")
+        if not np.issubdtype(d.dtype, np.floating):
+            raise FrameError(f"frame {self.index}: depth must be float metres, got dtype {d.dtype}")
+        if d.shape != (self.intrinsics.height, self.intrinsics.width):
+            raise FrameError(f"frame {self.index}: depth is {d.shape[1]}x{d.shape[0]} but the camera says "
+                             f"{self.intrinsics.width}x{self.intrinsics.height}")
+        bad = ~np.isfinite(d) | (d < 0)
+        if bad.any():  # NaN, inf or negative depth means "no measurement", as 0 does
+            d = np.where(bad, 0.0, d)
+            self.meta["invalid_depth_pixels"] = int(bad.sum())
+        self.depth = d.astype(np.float32, copy=False)
+        if self.color is not None:
+            c = np.asarray(self.color)
+            if c.shape != d.shape + (3,) or c.dtype != np.uint8:
+                raise FrameError(f"frame {self.index}: colour must be uint8 {d.shape + (3,)}, got {c.dtype} {c.shape}")
+
+    @property
+    def valid_pixels(self) -> int:
+        return int(np.count_nonzero(self.depth))
+
+
+class FrameSource(Protocol):
+    """Anything that yields frames; ``intrinsics`` is the depth camera's."""
+
+    intrinsics: Intrinsics
+
+    def __iter__(self) -> Iterator[Frame]: ...
+
+
+#: The rendered hand of the synthetic benchmark: another size and proportion than the tracker's default.
+RENDER_SHAPE = HandShape().variant(scale=1.05, length_factors={"index": 1.04, "pinky": 0.95, "thumb": 1.03},
+                                   width_factor=1.08, splay_offset_deg=3.0)
+
+
+@dataclass
+class SyntheticSource:
+    """Synthetic Kinect v1 frames of a moving hand, with ground truth.
+
+    Spec: ``synthetic[:key=value,...]`` with keys frames (n), seed, motion (gestures|real|mixed),
+    side (right|left), noise (1|0), exit_every (frames; 0: the hand never leaves), exit_frames,
+    shape (render|default: the rendered hand's shape).
+    """
+
+    frames: int = 300
+    seed: int = 0
+    motion: str = "mixed"
+    side: str = "right"
+    noise: bool = True
+    exit_every: int = 0
+    exit_frames: int = 10
+    shape: str = "render"
+    intrinsics: Intrinsics = KINECT_V1
+
+    def __post_init__(self) -> None:
+        from .kinect_noise import KinectNoiseModel
+        from .motion import make_motion
+        from .synthetic_render import SyntheticKinect
+
+        if self.frames < 1:
+            raise InputError(f"synthetic source: frames must be >= 1, got {self.frames}")
+        if self.shape not in ("render", "default"):
+            raise InputError(f"synthetic source: shape must be render or default, got {self.shape!r}")
+        shape = RENDER_SHAPE if self.shape == "render" else HandShape()
+        self.model = HandModel(shape, self.side)
+        self.renderer = SyntheticKinect(self.model, self.intrinsics, KinectNoiseModel(enabled=bool(self.noise)))
+        self.motion_data = make_motion(self.frames, self.seed, self.motion, self.side, self.exit_every,
+                                       self.exit_frames, self.model)
+
+    def __len__(self) -> int:
+        return self.frames
+
+    def frame(self, i: int) -> Frame:
+        rng = np.random.default_rng([self.seed, i])
+        th = self.motion_data.theta[i]
+        vis = bool(self.motion_data.visible[i])
+        r = self.renderer.render(th if vis else None, rng)
+        gt = GroundTruth(th.copy(), self.model.keypoints(th), vis)
+        return Frame(i, r.depth, self.intrinsics, r.color, i * FRAME_PERIOD_NS, gt,
+                     {"segment": self.motion_data.segment[i], "raw": r.raw})
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(self.frames):
+            yield self.frame(i)
+
+
+def parse_spec_options(spec: str, allowed: dict[str, type]) -> dict:
+    """``name:key=value,key=value`` → {key: value} typed by ``allowed``; unknown keys are an error."""
+    opts: dict = {}
+    _, _, rest = spec.partition(":")
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq:
+            raise InputError(f"source '{spec}': option '{item}' is not key=value")
+        if key not in allowed:
+            raise InputError(f"source '{spec}': unknown option '{key}' (known: {', '.join(sorted(allowed))})")
+        typ = allowed[key]
+        try:
+            opts[key] = bool(int(value)) if typ is bool else typ(value)
+        except ValueError as e:
+            raise InputError(f"source '{spec}': option '{key}' needs a {typ.__name__}, got '{value}'") from e
+    return opts
+
+
+def open_source(spec: str, **overrides) -> FrameSource:
+    """Open a frame source by spec: ``synthetic[:...]``, ``kinect[:...]`` or a frames directory path."""
+    if spec == "synthetic" or spec.startswith("synthetic:"):
+        allowed = {"frames": int, "seed": int, "motion": str, "side": str, "noise": bool,
+                   "exit_every": int, "exit_frames": int, "shape": str}
+        opts = parse_spec_options(spec, allowed)
+        opts.update(overrides)
+        return SyntheticSource(**opts)
+    if spec == "kinect" or spec.startswith("kinect:"):
+        from .kinect import KinectSource
+
+        opts = parse_spec_options(spec, {"frames": int, "index": int, "timeout": float, "fakenect": str})
+        opts.update(overrides)
+        return KinectSource(**opts)
+    from .frames_dir import FramesDirSource
+
+    return FramesDirSource(Path(spec), **overrides)
+
+
+class Pacer:
+    """Releases frames at a fixed rate (real-time playback); ``rate_hz <= 0`` means as fast as possible."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period = 1.0 / rate_hz if rate_hz > 0 else 0.0
+        self.next = None
+
+    def wait(self) -> None:
+        if self.period <= 0:
+            return
+        now = time.monotonic()
+        if self.next is None:
+            self.next = now
+        delay = self.next - now
+        if delay > 0:
+            time.sleep(delay)
+        self.next = max(self.next + self.period, time.monotonic() - self.period)

@@ -1,0 +1,163 @@
+"""Procedural hand surface: a watertight triangle mesh bound to the hand model's bones.
+
+The surface is the zero level set of a smooth union of the model's round cones (``HandModel.capsules``),
+extracted once at the rest posture by marching cubes (scikit-image) and cleaned with trimesh. Each
+vertex is bound rigidly to its nearest bone (paper eq. 2: v = T_b(θ) v_b, used by the tracker) and
+carries linear-blend-skinning weights over up to four bones (paper eq. 3: v = Σ w_b T_b(θ) T_b(θ0)⁻¹ v0,
+used for display and rendering).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .hand_model import N_BONES, HandModel, HandPose, HandShape
+
+log = logging.getLogger(__name__)
+
+MAX_INFLUENCES = 4
+
+
+def round_cone_sdf(p: np.ndarray, a: np.ndarray, b: np.ndarray, r1: float, r2: float) -> np.ndarray:
+    """Signed distance (metres) from points p (N, 3) to the round cone a→b with radii r1, r2."""
+    ba = b - a
+    l2 = float(ba @ ba)
+    rr = r1 - r2
+    a2 = l2 - rr * rr
+    il2 = 1.0 / l2
+    pa = p - a
+    y = pa @ ba
+    z = y - l2
+    x2 = np.sum((pa * l2 - np.outer(y, ba)) ** 2, axis=1)
+    y2 = y * y * l2
+    z2 = z * z * l2
+    k = np.sign(rr) * rr * rr * x2
+    d_mid = (np.sqrt(np.maximum(x2 * a2 * il2, 0.0)) + y * rr) * il2 - r1
+    d_end = np.sqrt(x2 + z2) * il2 - r2
+    d_start = np.sqrt(x2 + y2) * il2 - r1
+    out = np.where(np.sign(y) * a2 * y2 < k, d_start, d_mid)
+    return np.where(np.sign(z) * a2 * z2 > k, d_end, out)
+
+
+def smooth_min(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
+    """Polynomial smooth minimum: blends two distance fields over a band of width k (metres)."""
+    h = np.maximum(k - np.abs(a - b), 0.0) / k
+    return np.minimum(a, b) - h * h * k * 0.25
+
+
+@dataclass(frozen=True)
+class HandMesh:
+    """Triangle mesh of a hand model, in the model's rest posture, with its bone bindings.
+
+    ``vertices_rest``: (V, 3) in the right-handed root frame at the rest posture; ``faces``: (F, 3);
+    ``bone``: (V,) rigid binding; ``local``: (V, 3) vertex in its bone's frame; ``weight_bones`` /
+    ``weights``: (V, 4) LBS influences (weights sum to 1).
+    """
+
+    model: HandModel
+    vertices_rest: np.ndarray
+    faces: np.ndarray
+    bone: np.ndarray
+    local: np.ndarray
+    weight_bones: np.ndarray
+    weights: np.ndarray
+    rest_pose: HandPose
+
+    @property
+    def faces_oriented(self) -> np.ndarray:
+        """Faces wound counter-clockwise seen from outside, also for a mirrored (left) hand."""
+        return self.faces[:, ::-1] if self.model.side == "left" else self.faces
+
+    def rigid(self, pose: HandPose) -> np.ndarray:
+        """Camera-frame vertices by rigid per-bone binding (paper eq. 2)."""
+        return self.model.points(pose, self.bone, self.local)
+
+    def skinned(self, pose: HandPose, weights: np.ndarray | None = None,
+                weight_bones: np.ndarray | None = None) -> np.ndarray:
+        """Camera-frame vertices by linear blend skinning (paper eq. 3)."""
+        W = self.weights if weights is None else weights
+        B = self.weight_bones if weight_bones is None else weight_bones
+        # Relative bone motion in the root frame: T_b(θ) T_b(θ0)⁻¹
+        rel = pose.root_frames @ np.linalg.inv(self.rest_pose.root_frames)
+        A = np.einsum("vk,vkij->vij", W, rel[B])
+        v = np.einsum("vij,vj->vi", A[:, :3, :3], self.vertices_rest) + A[:, :3, 3]
+        return v @ pose.M.T + pose.t
+
+    def trimesh(self, pose: HandPose | None = None, skinned: bool = True):
+        import trimesh
+
+        if pose is None:
+            v = self.vertices_rest @ self.model.mirror.T
+        else:
+            v = self.skinned(pose) if skinned else self.rigid(pose)
+        return trimesh.Trimesh(v, self.faces_oriented, process=False)
+
+    def export(self, path: str | Path, pose: HandPose | None = None) -> Path:
+        """Write the mesh (rest or posed) to OBJ, GLB, PLY or STL, by the file's extension."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.trimesh(pose).export(str(path))
+        return path
+
+
+def build_hand_mesh(model: HandModel, voxel: float = 0.002, blend: float = 0.004) -> HandMesh:
+    """Mesh the model's round cones at the rest posture (cached per shape, voxel and blend)."""
+    key = (repr(model.shape), voxel, blend)
+    if key not in _CACHE:
+        if len(_CACHE) >= 8:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = _build(model.shape, voxel, blend)
+    data = _CACHE[key]
+    rest_pose = model.forward(np.zeros(28))
+    return HandMesh(model, *data, rest_pose)
+
+
+_CACHE: dict = {}
+
+
+def _build(shape: HandShape, voxel: float, blend: float):
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    model = HandModel(shape)
+    rest = model.forward(np.zeros(28))
+    caps = model.capsules()
+    # Round cones in the root frame at the rest posture.
+    seg = []
+    for c in caps:
+        F = rest.root_frames[c.bone]
+        seg.append((F[:3, :3] @ c.p0 + F[:3, 3], F[:3, :3] @ c.p1 + F[:3, 3], c.r0, c.r1, c.bone))
+    lo = np.min([np.minimum(a, b) - max(r0, r1) for a, b, r0, r1, _ in seg], axis=0) - 3 * voxel
+    hi = np.max([np.maximum(a, b) + max(r0, r1) for a, b, r0, r1, _ in seg], axis=0) + 3 * voxel
+    axes = [np.arange(lo[i], hi[i] + voxel, voxel) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    field = np.full(len(grid), np.inf)
+    for a, b, r0, r1, _ in seg:
+        field = smooth_min(field, round_cone_sdf(grid, a, b, r0, r1), blend) if np.isfinite(field).any() \
+            else round_cone_sdf(grid, a, b, r0, r1)
+    field = field.reshape(len(axes[0]), len(axes[1]), len(axes[2]))
+    verts, faces, _, _ = marching_cubes(field, level=0.0, spacing=(voxel, voxel, voxel))
+    verts = verts + lo
+    tm = trimesh.Trimesh(verts, faces, process=True)
+    tm.fix_normals()
+    if not tm.is_watertight:
+        log.warning("hand mesh is not watertight (%d vertices)", len(tm.vertices))
+    verts = np.asarray(tm.vertices)
+    faces = np.asarray(tm.faces)
+    # Distances from every vertex to every bone's round cones.
+    dist = np.full((len(verts), N_BONES), np.inf)
+    for a, b, r0, r1, bone in seg:
+        dist[:, bone] = np.minimum(dist[:, bone], np.abs(round_cone_sdf(verts, a, b, r0, r1)))
+    bone = np.argmin(dist, axis=1)
+    inv = np.linalg.inv(rest.root_frames[bone])
+    local = np.einsum("vij,vj->vi", inv[:, :3, :3], verts) + inv[:, :3, 3]
+    # LBS weights: a soft falloff over the nearest bones, so that skin blends across joints.
+    order = np.argsort(dist, axis=1)[:, :MAX_INFLUENCES]
+    dk = np.take_along_axis(dist, order, axis=1)
+    w = np.exp(-((dk - dk[:, :1]) / (0.35 * blend + 0.003)) ** 2)
+    w /= w.sum(axis=1, keepdims=True)
+    log.debug("hand mesh: %d vertices, %d faces", len(verts), len(faces))
+    return verts, faces, bone, local, order, w

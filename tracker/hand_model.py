@@ -1,0 +1,361 @@
+"""Kinematic hand model: 16 joints, 22 posture DoF + 6 global pose DoF = 28 parameters.
+
+Parameter vector θ ∈ R^28 (DESIGN.md): θ[0:3] translation of the root (wrist) frame in the
+parent (camera) frame, metres; θ[3:6] rotation vector of the root frame, radians; θ[6:28] the 22
+posture angles in ``POSTURE_NAMES`` order, radians.
+
+Hand frame (right hand, at the wrist): x distal (wrist → middle finger), y radial (towards the
+thumb), z dorsal (out of the back of the hand), so the palm faces -z. Flexion is a positive
+rotation about a joint's local y axis (it curls the finger towards the palm), abduction a
+rotation about its local z axis (positive towards the thumb). A left hand is the mirror image
+y → -y of the right one, applied between the posture chain and the global pose.
+
+Frames ("bones"): 0 the forearm (the root frame itself, moved by the global pose alone), 1 the
+palm (after the two wrist DoF), then three per finger in FINGERS order (proximal, middle, distal
+phalanx; for the thumb metacarpal, proximal, distal). A point on the surface is attached to one
+bone and given in that bone's frame; forward kinematics is the product of local transforms
+(paper eq. 1) and the Jacobian of such a point is analytic (``HandModel.jacobian``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+import numpy as np
+
+from .rotations import exp_so3, left_jacobian_so3, rot_x, rot_y, rot_z
+
+FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
+POSE_NAMES: tuple[str, ...] = ("tx", "ty", "tz", "rx", "ry", "rz")
+_JOINTS_OF = {"thumb": ("cmc", "mcp", "ip")}
+for _f in FINGERS[1:]:
+    _JOINTS_OF[_f] = ("mcp", "pip", "dip")
+
+POSTURE_NAMES: tuple[str, ...] = ("wrist_flex", "wrist_abd") + tuple(
+    name
+    for f in FINGERS
+    for name in (f"{f}_{_JOINTS_OF[f][0]}_flex", f"{f}_{_JOINTS_OF[f][0]}_abd",
+                 f"{f}_{_JOINTS_OF[f][1]}_flex", f"{f}_{_JOINTS_OF[f][2]}_flex")
+)
+PARAM_NAMES: tuple[str, ...] = POSE_NAMES + POSTURE_NAMES
+N_POSE = 6
+N_POSTURE = 22
+N_PARAMS = 28
+assert len(POSTURE_NAMES) == N_POSTURE
+
+#: The 16 joints: the wrist, then three per finger.
+JOINT_NAMES: tuple[str, ...] = ("wrist",) + tuple(f"{f}_{j}" for f in FINGERS for j in _JOINTS_OF[f])
+N_JOINTS = 16
+N_BONES = 17  # forearm + palm + 15 phalanges
+BONE_NAMES: tuple[str, ...] = ("forearm", "palm") + tuple(f"{f}_{i}" for f in FINGERS for i in (1, 2, 3))
+#: Indices of the five fingertips among the 21 MediaPipe keypoints.
+FINGERTIP_KEYPOINTS = (4, 8, 12, 16, 20)
+
+_DEG = np.pi / 180.0
+
+# Anatomical joint limits in degrees (lower, upper), per posture parameter.
+_LIMITS_DEG: dict[str, tuple[float, float]] = {
+    "wrist_flex": (-70.0, 80.0),
+    "wrist_abd": (-35.0, 25.0),
+    "thumb_cmc_flex": (-25.0, 60.0),
+    "thumb_cmc_abd": (-30.0, 45.0),
+    "thumb_mcp_flex": (-10.0, 65.0),
+    "thumb_ip_flex": (-20.0, 85.0),
+}
+for _f in FINGERS[1:]:
+    _LIMITS_DEG[f"{_f}_mcp_flex"] = (-25.0, 95.0)
+    _LIMITS_DEG[f"{_f}_mcp_abd"] = (-25.0, 25.0)
+    _LIMITS_DEG[f"{_f}_pip_flex"] = (-5.0, 110.0)
+    _LIMITS_DEG[f"{_f}_dip_flex"] = (-10.0, 90.0)
+
+
+def _default_base_positions() -> dict[str, tuple[float, float, float]]:
+    # Finger base joints in the palm frame, metres (thumb: the CMC joint).
+    return {
+        "thumb": (0.022, 0.024, -0.010),
+        "index": (0.092, 0.024, 0.0),
+        "middle": (0.095, 0.003, 0.0),
+        "ring": (0.089, -0.017, 0.0),
+        "pinky": (0.080, -0.035, 0.0),
+    }
+
+
+def _default_lengths() -> dict[str, tuple[float, float, float]]:
+    # Segment lengths, metres: thumb metacarpal/proximal/distal, fingers proximal/middle/distal.
+    return {
+        "thumb": (0.044, 0.032, 0.028),
+        "index": (0.042, 0.025, 0.021),
+        "middle": (0.046, 0.029, 0.023),
+        "ring": (0.043, 0.027, 0.022),
+        "pinky": (0.034, 0.020, 0.020),
+    }
+
+
+def _default_radii() -> dict[str, tuple[float, float]]:
+    # Finger radius at the base joint and at the tip, metres.
+    return {
+        "thumb": (0.0115, 0.0085),
+        "index": (0.0095, 0.0075),
+        "middle": (0.0097, 0.0077),
+        "ring": (0.0092, 0.0073),
+        "pinky": (0.0083, 0.0066),
+    }
+
+
+def _default_splay() -> dict[str, float]:
+    # Rest abduction of each finger at zero posture, degrees (fingers fan out slightly).
+    return {"thumb": 40.0, "index": 6.0, "middle": 0.0, "ring": -6.0, "pinky": -12.0}
+
+
+@dataclass(frozen=True)
+class HandShape:
+    """Shape parameters of a hand. All lengths in metres before ``scale`` is applied.
+
+    ``scale`` multiplies every length and width; ``lengths`` are per-segment, ``radii`` per
+    finger (base, tip), ``palm_half_thickness`` the palm's half thickness.
+    """
+
+    scale: float = 1.0
+    base_positions: dict = field(default_factory=_default_base_positions)
+    lengths: dict = field(default_factory=_default_lengths)
+    radii: dict = field(default_factory=_default_radii)
+    splay_deg: dict = field(default_factory=_default_splay)
+    thumb_roll_deg: float = -65.0  # roll of the thumb about its own axis: its pad faces the fingers
+    thumb_pitch_deg: float = 25.0  # thumb metacarpal tilted towards the palm side
+    palm_half_thickness: float = 0.0125
+    forearm_length: float = 0.07
+    forearm_radius: float = 0.024
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"HandShape.scale must be a positive number, got {self.scale!r}")
+        for name in ("base_positions", "lengths", "radii", "splay_deg"):
+            d = getattr(self, name)
+            missing = [f for f in FINGERS if f not in d]
+            if missing:
+                raise ValueError(f"HandShape.{name} lacks fingers {missing}")
+        for f in FINGERS:
+            if any(not (v > 0) for v in self.lengths[f]) or len(self.lengths[f]) != 3:
+                raise ValueError(f"HandShape.lengths[{f!r}] must be three positive lengths")
+            if any(not (v > 0) for v in self.radii[f]) or len(self.radii[f]) != 2:
+                raise ValueError(f"HandShape.radii[{f!r}] must be two positive radii")
+
+    def variant(self, scale: float = 1.0, length_factors: dict | None = None,
+                width_factor: float = 1.0, splay_offset_deg: float = 0.0) -> "HandShape":
+        """A hand of another size or proportion: scale, per-finger length factors, widths."""
+        length_factors = length_factors or {}
+        lengths = {f: tuple(v * length_factors.get(f, 1.0) for v in self.lengths[f]) for f in FINGERS}
+        radii = {f: tuple(v * width_factor for v in self.radii[f]) for f in FINGERS}
+        splay = {f: self.splay_deg[f] + splay_offset_deg * (i - 2) / 2.0 for i, f in enumerate(FINGERS)}
+        return replace(self, scale=self.scale * scale, lengths=lengths, radii=radii, splay_deg=splay,
+                       palm_half_thickness=self.palm_half_thickness * width_factor,
+                       forearm_radius=self.forearm_radius * width_factor)
+
+
+class Capsule(NamedTuple):
+    """A round cone attached to a bone: segment p0→p1 (bone frame, metres), radii r0, r1."""
+
+    bone: int
+    p0: np.ndarray
+    p1: np.ndarray
+    r0: float
+    r1: float
+
+
+class HandPose(NamedTuple):
+    """Result of forward kinematics at one θ.
+
+    ``frames``: (17, 4, 4) bone frames in the parent (camera) frame. ``root_frames``: the same in
+    the right-handed root frame before mirroring and global pose. ``axes``/``origins``: (22, 3)
+    posture DoF axes and their joint origins in the root frame. ``R``, ``t``: global pose;
+    ``M``: R·S, the linear map from the root frame into the camera frame (S is the mirror).
+    """
+
+    theta: np.ndarray
+    frames: np.ndarray
+    root_frames: np.ndarray
+    axes: np.ndarray
+    origins: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    M: np.ndarray
+    rotvec_jacobian: np.ndarray
+
+
+class HandModel:
+    """The 28-parameter kinematic hand. ``side`` is "right" or "left" (mirrored)."""
+
+    def __init__(self, shape: HandShape | None = None, side: str = "right") -> None:
+        if side not in ("right", "left"):
+            raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+        self.shape = shape or HandShape()
+        self.side = side
+        self.mirror = np.diag([1.0, -1.0 if side == "left" else 1.0, 1.0])
+        s = self.shape.scale
+        # Per bone: parent bone, fixed local transform (offset · rest rotation), list of (param, axis).
+        self.parent = np.full(N_BONES, -1, dtype=int)
+        self.local_fixed = np.tile(np.eye(4), (N_BONES, 1, 1))
+        self.dofs: list[list[tuple[int, str]]] = [[] for _ in range(N_BONES)]
+        self.parent[1] = 0
+        self.dofs[1] = [(N_POSE + 1, "z"), (N_POSE + 0, "y")]  # wrist: abduction, then flexion
+        self.tip_offset = np.zeros((5, 3))
+        for i, f in enumerate(FINGERS):
+            b0 = 2 + 3 * i
+            p = N_POSE + 2 + 4 * i
+            L = np.asarray(self.shape.lengths[f]) * s
+            self.parent[b0] = 1
+            self.local_fixed[b0, :3, 3] = np.asarray(self.shape.base_positions[f]) * s
+            rest = rot_z(self.shape.splay_deg[f] * _DEG)
+            if f == "thumb":
+                rest = rest @ rot_y(self.shape.thumb_pitch_deg * _DEG) @ rot_x(self.shape.thumb_roll_deg * _DEG)
+            self.local_fixed[b0, :3, :3] = rest
+            self.dofs[b0] = [(p + 1, "z"), (p + 0, "y")]
+            for k in (1, 2):
+                self.parent[b0 + k] = b0 + k - 1
+                self.local_fixed[b0 + k, 0, 3] = L[k - 1]
+                self.dofs[b0 + k] = [(p + 1 + k, "y")]
+            self.tip_offset[i] = (L[2], 0.0, 0.0)
+        # Which posture DoF move which bone (ancestor mask), for the Jacobian.
+        self.ancestor_mask = np.zeros((N_BONES, N_POSTURE), dtype=bool)
+        for b in range(N_BONES):
+            c = b
+            while c >= 0:
+                for prm, _ in self.dofs[c]:
+                    self.ancestor_mask[b, prm - N_POSE] = True
+                c = self.parent[c]
+        lo = np.array([_LIMITS_DEG[n][0] for n in POSTURE_NAMES]) * _DEG
+        hi = np.array([_LIMITS_DEG[n][1] for n in POSTURE_NAMES]) * _DEG
+        self.lower = np.concatenate([np.full(N_POSE, -np.inf), lo])
+        self.upper = np.concatenate([np.full(N_POSE, np.inf), hi])
+        self.keypoint_bones, self.keypoint_local = self._keypoint_attachments()
+
+    # ------------------------------------------------------------------ kinematics
+    def forward(self, theta: np.ndarray) -> HandPose:
+        """Forward kinematics (paper eq. 1) at θ (28,)."""
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (N_PARAMS,):
+            raise ValueError(f"theta must have shape (28,), got {theta.shape}")
+        root = np.empty((N_BONES, 4, 4))
+        root[0] = np.eye(4)
+        axes = np.zeros((N_POSTURE, 3))
+        origins = np.zeros((N_POSTURE, 3))
+        for b in range(1, N_BONES):
+            T = root[self.parent[b]] @ self.local_fixed[b]
+            Rl = T[:3, :3].copy()
+            o = T[:3, 3]
+            for prm, ax in self.dofs[b]:
+                k = prm - N_POSE
+                if ax == "z":
+                    axes[k] = Rl[:, 2]
+                    Rl = Rl @ rot_z(theta[prm])
+                else:
+                    axes[k] = Rl[:, 1]
+                    Rl = Rl @ rot_y(theta[prm])
+                origins[k] = o
+            T[:3, :3] = Rl
+            root[b] = T
+        R = exp_so3(theta[3:6])
+        t = theta[0:3].copy()
+        M = R @ self.mirror
+        frames = np.empty_like(root)
+        frames[:, :3, :3] = M @ root[:, :3, :3] @ self.mirror  # keep frames proper rotations
+        frames[:, :3, 3] = root[:, :3, 3] @ M.T + t
+        frames[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        return HandPose(theta, frames, root, axes, origins, R, t, M, left_jacobian_so3(theta[3:6]))
+
+    def points(self, pose: HandPose, bones: np.ndarray, local: np.ndarray) -> np.ndarray:
+        """Camera-frame positions (N, 3) of points given in their bones' frames (N, 3)."""
+        root = self._root_points(pose, bones, local)
+        return root @ pose.M.T + pose.t
+
+    def _root_points(self, pose: HandPose, bones: np.ndarray, local: np.ndarray) -> np.ndarray:
+        # Bone-frame coordinates are right-handed-model coordinates; mirroring happens afterwards.
+        F = pose.root_frames[bones]
+        return np.einsum("nij,nj->ni", F[:, :3, :3], local) + F[:, :3, 3]
+
+    def jacobian(self, pose: HandPose, bones: np.ndarray, local: np.ndarray) -> np.ndarray:
+        """Analytic Jacobian (N, 3, 28) of camera-frame points w.r.t. θ.
+
+        Columns 0-2: identity (translation). Columns 3-5: -[R q]x J_l(r), q the mirrored root
+        point (rotation vector). Columns 6-27: M (ω_k × (p - o_k)) where bone ⊂ descendants of k.
+        """
+        bones = np.asarray(bones)
+        p_root = self._root_points(pose, bones, local)
+        n = len(bones)
+        J = np.zeros((n, 3, N_PARAMS))
+        J[:, 0, 0] = J[:, 1, 1] = J[:, 2, 2] = 1.0
+        Rq = (p_root @ self.mirror) @ pose.R.T  # R S p, without translation
+        # -[Rq]x @ Jl  : row-wise cross product with each column of Jl
+        Jl = pose.rotvec_jacobian
+        J[:, :, 3:6] = -np.cross(Rq[:, None, :], Jl.T[None, :, :]).transpose(0, 2, 1)
+        d = p_root[:, None, :] - pose.origins[None, :, :]  # (N, 22, 3)
+        c = np.cross(pose.axes[None, :, :], d)  # (N, 22, 3) in root frame
+        c *= self.ancestor_mask[bones][:, :, None]
+        J[:, :, N_POSE:] = np.einsum("ij,nkj->nik", pose.M, c)
+        return J
+
+    # ------------------------------------------------------------------ keypoints and limits
+    def _keypoint_attachments(self) -> tuple[np.ndarray, np.ndarray]:
+        bones = np.zeros(21, dtype=int)
+        local = np.zeros((21, 3))
+        bones[0] = 1  # wrist: origin of the palm frame
+        for i in range(5):
+            b0 = 2 + 3 * i
+            for k in range(3):
+                bones[1 + 4 * i + k] = b0 + k
+            bones[4 + 4 * i] = b0 + 2
+            local[4 + 4 * i] = self.tip_offset[i]
+        return bones, local
+
+    def keypoints(self, theta_or_pose: np.ndarray | HandPose) -> np.ndarray:
+        """The 21 keypoints (MediaPipe order) in the camera frame, metres."""
+        pose = theta_or_pose if isinstance(theta_or_pose, HandPose) else self.forward(theta_or_pose)
+        return self.points(pose, self.keypoint_bones, self.keypoint_local)
+
+    def clamp(self, theta: np.ndarray) -> np.ndarray:
+        """θ with the posture angles clipped into the anatomical joint limits."""
+        return np.clip(theta, self.lower, self.upper)
+
+    def within_limits(self, theta: np.ndarray, tol: float = 1e-9) -> bool:
+        return bool(np.all(theta >= self.lower - tol) and np.all(theta <= self.upper + tol))
+
+    def capsules(self) -> list[Capsule]:
+        """The hand's volume as round cones attached to bones (a sphere-mesh-like approximation)."""
+        s = self.shape.scale
+        caps: list[Capsule] = []
+        fr = self.shape.forearm_radius * s
+        caps.append(Capsule(0, np.array([-self.shape.forearm_length * s, 0, 0.0]), np.zeros(3), fr * 1.05, fr))
+        # Palm: round cones from the wrist region to each finger's base, a thick fan.
+        ht = self.shape.palm_half_thickness * s
+        for i, f in enumerate(FINGERS):
+            base = np.asarray(self.shape.base_positions[f]) * s
+            r_base = self.shape.radii[f][0] * s
+            if f == "thumb":
+                caps.append(Capsule(1, np.array([0.004 * s, 0.006 * s, -0.004 * s]), base, ht, r_base * 1.05))
+                continue
+            start = np.array([0.012 * s, base[1] * 0.55, 0.0])
+            caps.append(Capsule(1, start, base - np.array([0.004 * s, 0, 0]), ht, max(ht * 0.9, r_base)))
+        for i, f in enumerate(FINGERS):
+            b0 = 2 + 3 * i
+            L = np.asarray(self.shape.lengths[f]) * s
+            r0, r1 = np.asarray(self.shape.radii[f]) * s
+            total = L.sum()
+            acc = 0.0
+            for k in range(3):
+                ra = r0 + (r1 - r0) * acc / total
+                rb = r0 + (r1 - r0) * (acc + L[k]) / total
+                end = L[k] - (rb if k == 2 else 0.0)  # the fingertip's sphere ends at the tip keypoint
+                caps.append(Capsule(b0 + k, np.zeros(3), np.array([max(end, 0.3 * L[k]), 0, 0.0]), ra, rb))
+                acc += L[k]
+        return caps
+
+    def rest_theta(self, translation=(0.0, 0.0, 0.0), rotvec=(0.0, 0.0, 0.0)) -> np.ndarray:
+        th = np.zeros(N_PARAMS)
+        th[0:3] = translation
+        th[3:6] = rotvec
+        return th
+
+
+def posture_index(name: str) -> int:
+    """Index into θ (28) of a posture parameter by name, e.g. ``index_pip_flex``."""
+    return N_POSE + POSTURE_NAMES.index(name)

@@ -1,0 +1,181 @@
+"""Synthetic Kinect v1 renderer: a posed hand with its forearm in front of a body, a head and a wall.
+
+Renders a 640x480 depth image (metres, 0 = no data, with the Kinect v1 sensor model applied) and a
+colour image registered to it (skin tone on hand, arm and face; shirt and wall colours elsewhere),
+from a hand parameter vector θ. The rendered hand's shape is the ``HandModel`` given here, which
+benchmarks set different from the tracker's.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .camera import KINECT_V1, Intrinsics
+from .hand_mesh import HandMesh, build_hand_mesh
+from .hand_model import HandModel
+from .kinect_noise import KinectNoiseModel, gaussian_texture
+from .raster import rasterize
+from .rotations import rot_y
+
+LABEL_NONE, LABEL_HAND, LABEL_ARM, LABEL_BODY, LABEL_HEAD, LABEL_WALL = -1, 1, 2, 3, 4, 5
+LABEL_NAMES = {LABEL_HAND: "hand", LABEL_ARM: "arm", LABEL_BODY: "body", LABEL_HEAD: "head", LABEL_WALL: "wall"}
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """The static scene in the camera frame (metres) and its colours (RGB 0-255)."""
+
+    wall_z: float = 1.9
+    body_center: tuple = (0.02, 0.42, 1.30)
+    body_radii: tuple = (0.24, 0.34, 0.13)
+    head_center: tuple = (0.0, -0.12, 1.35)
+    head_radius: float = 0.10
+    forearm_length: float = 0.27  # wrist to elbow
+    forearm_radii: tuple = (0.024, 0.036)  # at the wrist, at the elbow
+    forearm_tilt_deg: float = 25.0  # forearm bent away from the palm side about the hand's y axis
+    skin_rgb: tuple = (206, 150, 118)
+    shirt_rgb: tuple = (38, 66, 128)
+    wall_rgb: tuple = (178, 186, 174)
+    color_noise: float = 5.0
+    colors: dict = field(default_factory=dict)
+
+
+class RenderResult(NamedTuple):
+    depth: np.ndarray  # (H, W) float32 metres after the sensor model, 0 = no data
+    color: np.ndarray  # (H, W, 3) uint8, registered to depth
+    label: np.ndarray  # (H, W) int16 scene label of each pixel (before dropouts)
+    true_depth: np.ndarray  # (H, W) float32 metres, noise-free, inf = nothing
+    raw: np.ndarray  # (H, W) uint16 Kinect 11-bit disparity (2047 = no data)
+
+
+def _ellipsoid(center, radii, subdivisions=3):
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return np.asarray(s.vertices) * np.asarray(radii) + np.asarray(center), np.asarray(s.faces)
+
+
+def truncated_cone(length: float, r0: float, r1: float, segments: int = 24, rings: int = 6):
+    """Closed truncated cone along -x from the origin (radius r0) to x = -length (radius r1)."""
+    ang = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    xs = np.linspace(0.0, -length, rings)
+    rs = np.linspace(r0, r1, rings)
+    verts = [np.stack([np.full(segments, x), r * np.cos(ang), r * np.sin(ang)], 1) for x, r in zip(xs, rs)]
+    V = np.concatenate(verts + [np.array([[0.0, 0, 0], [-length, 0, 0]])])
+    F = []
+    for k in range(rings - 1):
+        for j in range(segments):
+            a, b = k * segments + j, k * segments + (j + 1) % segments
+            c, d = a + segments, b + segments
+            F += [(a, c, b), (b, c, d)]
+    c0, c1 = len(V) - 2, len(V) - 1
+    last = (rings - 1) * segments
+    for j in range(segments):
+        F.append((c0, (j + 1) % segments, j))
+        F.append((c1, last + j, last + (j + 1) % segments))
+    return V, np.asarray(F)
+
+
+class SyntheticKinect:
+    """Renders frames of a hand (``model``'s shape) with the Kinect v1 sensor model."""
+
+    def __init__(self, model: HandModel | None = None, intr: Intrinsics = KINECT_V1,
+                 noise: KinectNoiseModel | None = None, scene: SceneConfig | None = None) -> None:
+        self.model = model or HandModel()
+        self.intr = intr
+        self.noise = noise or KinectNoiseModel()
+        self.scene = scene or SceneConfig()
+        self.mesh: HandMesh = build_hand_mesh(self.model)
+        sc = self.scene
+        wz = sc.wall_z
+        wall_v = np.array([[-3.0, -3.0, wz], [3.0, -3.0, wz], [3.0, 3.0, wz], [-3.0, 3.0, wz]])
+        wall_f = np.array([[0, 1, 2], [0, 2, 3]])
+        body_v, body_f = _ellipsoid(sc.body_center, sc.body_radii)
+        head_v, head_f = _ellipsoid(sc.head_center, (sc.head_radius,) * 3)
+        parts = [(wall_v, wall_f, LABEL_WALL), (body_v, body_f, LABEL_BODY), (head_v, head_f, LABEL_HEAD)]
+        self._static_v, self._static_f, self._static_l = self._concat(parts)
+        self._arm_v, self._arm_f = truncated_cone(sc.forearm_length, *sc.forearm_radii)
+        self._arm_v[:, 0] -= 0.03  # start inside the hand mesh's forearm stub
+        # The elbow lies further from the camera than the wrist (a reach towards the camera).
+        self._arm_v = self._arm_v @ rot_y(np.radians(sc.forearm_tilt_deg)).T
+        self._colors = {LABEL_HAND: sc.skin_rgb, LABEL_ARM: sc.skin_rgb, LABEL_HEAD: sc.skin_rgb,
+                        LABEL_BODY: sc.shirt_rgb, LABEL_WALL: sc.wall_rgb, **sc.colors}
+
+    @staticmethod
+    def _concat(parts):
+        vs, fs, ls, off = [], [], [], 0
+        for v, f, lab in parts:
+            vs.append(v)
+            fs.append(f + off)
+            ls.append(np.full(len(f), lab, dtype=np.int16))
+            off += len(v)
+        return np.concatenate(vs), np.concatenate(fs), np.concatenate(ls)
+
+    def scene_mesh(self, theta: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All triangles of the scene in the camera frame, with per-triangle labels."""
+        parts = [(self._static_v, self._static_f, None)]
+        if theta is not None:
+            pose = self.model.forward(theta)
+            hand_v = self.mesh.skinned(pose)
+            arm_v = self._arm_v @ pose.M.T + pose.t
+            arm_f = self._arm_f[:, ::-1] if self.model.side == "left" else self._arm_f
+            parts += [(hand_v, self.mesh.faces_oriented, LABEL_HAND), (arm_v, arm_f, LABEL_ARM)]
+        vs, fs, ls, off = [], [], [], 0
+        for v, f, lab in parts:
+            vs.append(v)
+            fs.append(f + off)
+            ls.append(self._static_l if lab is None else np.full(len(f), lab, dtype=np.int16))
+            off += len(v)
+        return np.concatenate(vs), np.concatenate(fs), np.concatenate(ls)
+
+    def render(self, theta: np.ndarray | None, rng: np.random.Generator) -> RenderResult:
+        """Render one frame; ``theta=None`` renders the scene without the hand."""
+        V, F, L = self.scene_mesh(theta)
+        z, label, cosv = rasterize(V, F, L, self.intr)
+        shadow = self._projector_shadow(V, F, L, z) if self.noise.enabled else None
+        valid = self.noise.valid_mask(z, cosv, shadow)
+        raw = self.noise.measure_raw(z, valid, rng)
+        depth = self.noise.raw_to_depth(raw).astype(np.float32)
+        color = self._shade(label, cosv, rng)
+        return RenderResult(depth, color, label, z.astype(np.float32), raw)
+
+    def _projector_shadow(self, V, F, L, z) -> np.ndarray:
+        # Render from the projector (baseline to the right); a camera pixel whose point the
+        # projector sees behind a nearer surface gets no pattern and so no depth.
+        zp, _, _ = rasterize(V - np.array([self.noise.baseline, 0.0, 0.0]), F, L, self.intr)
+        return self.noise.projector_shadow(z, zp, self.intr)
+
+    def _shade(self, label: np.ndarray, cosv: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        palette = np.zeros((8, 3), dtype=np.float64)
+        for lab, rgb in self._colors.items():
+            palette[lab] = rgb
+        out = np.empty(label.shape + (3,), dtype=np.uint8)
+        tex = gaussian_texture()
+        oy, ox = (int(rng.integers(0, n)) for n in tex.shape)
+        _shade_kernel(label, cosv, palette, float(self.scene.color_noise), tex, oy, ox, out)
+        return out
+
+
+@njit(cache=True)
+def _shade_kernel(label, cosv, palette, noise, tex, oy, ox, out):
+    # Lambert-like shading from a light at the camera, plus per-pixel sensor noise.
+    H, W = label.shape
+    TH, TW = tex.shape
+    for v in range(H):
+        for u in range(W):
+            lab = label[v, u]
+            if lab < 0:
+                out[v, u, 0] = 0
+                out[v, u, 1] = 0
+                out[v, u, 2] = 0
+                continue
+            c = min(max(cosv[v, u], 0.0), 1.0)
+            light = 0.6 + 0.4 * c
+            for k in range(3):
+                x = palette[lab, k] * light
+                if noise > 0:
+                    x += noise * tex[(v + oy + 331 * k) % TH, (u + ox + 97 * k) % TW]
+                out[v, u, k] = int(min(max(x, 0.0), 255.0))
