@@ -16,7 +16,7 @@ import numpy as np
 
 from .hand_model import FINGERS, N_PARAMS, N_POSE, POSTURE_NAMES, HandModel, posture_index
 from .paths import shared_path
-from .rotations import exp_so3, log_so3
+from .rotations import exp_so3, log_so3, rot_x
 
 log = logging.getLogger(__name__)
 
@@ -67,9 +67,10 @@ def base_orientation(side: str = "right") -> np.ndarray:
     """Root rotation with the palm towards the camera and the fingers pointing up (camera frame)."""
     # columns: hand x (distal) = -y_cam (up), hand y (radial) = +x_cam, hand z (dorsal) = +z_cam (away)
     R = np.stack([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], axis=1)
-    if side == "left":
-        R = R @ np.diag([1.0, -1.0, -1.0])  # a proper rotation that keeps the palm to the camera
-    return R
+    # A left hand is the model's mirror image (y → -y in the hand frame): the same rotation
+    # shows its palm to the camera with the thumb on the image's left.
+    # Fingers tilted 30 degrees towards the camera: the elbow lies further away (a reach forward).
+    return rot_x(np.radians(30.0)) @ R
 
 
 def global_path(n: int, rng: np.random.Generator, center=(0.0, 0.0, 0.72), side: str = "right",
@@ -80,12 +81,12 @@ def global_path(n: int, rng: np.random.Generator, center=(0.0, 0.0, 0.72), side:
     fr = rng.uniform(0.08, 0.25, 6)
     out = np.zeros((n, 6))
     amp_t = np.array([0.06, 0.04, 0.08]) * amplitude
-    amp_r = np.radians([18.0, 25.0, 15.0]) * amplitude
+    amp_r = np.radians([12.0, 25.0, 15.0]) * amplitude  # pitch, roll, yaw about the camera's axes
     R0 = base_orientation(side)
     for i in range(n):
         out[i, 0:3] = np.asarray(center) + amp_t * np.sin(2 * np.pi * fr[:3] * t[i] + ph[:3])
         wob = amp_r * np.sin(2 * np.pi * fr[3:] * t[i] + ph[3:])
-        out[i, 3:6] = log_so3(R0 @ exp_so3(wob))
+        out[i, 3:6] = log_so3(exp_so3(wob) @ R0)
     return out
 
 

@@ -28,11 +28,13 @@ class SegmentationConfig:
     cr_range: tuple = (135, 180)  # YCrCb skin box (Chai & Ngan)
     cb_range: tuple = (80, 135)
     depth_band: float = 0.14  # keep pixels within this depth (metres) behind the hand's near side
-    depth_edge: float = 0.008  # metres at 1 m (scaled by z): neighbours further apart are cut
+    depth_edge: float = 0.025  # metres at 1 m (scaled by z): neighbours further apart are cut
+    depth_edge_fine: float = 0.008  # the second try, for sensors that smooth depth edges
     min_pixels: int = 250
-    min_area: float = 0.0025  # m^2: the least visible surface of a hand (a fist seen edge-on)
+    min_area: float = 0.0035  # m^2: the least visible surface of a hand (a fist seen edge-on)
     max_area: float = 0.06  # m^2: more than a hand with its forearm
     hand_radius: float = 0.16  # metres around the palm centre
+    palm_search_radius: float = 0.13  # metres from the hand's nearest point to its palm centre, at most
     max_hand_pixels: int = 60000
 
 
@@ -74,6 +76,38 @@ class HandSegmenter:
             self._rays = (intr, rx, ry)
         return self._rays[1], self._rays[2]
 
+    def _components(self, d: np.ndarray, mask: np.ndarray, edge_thr: float, fx: float):
+        """Connected components of ``mask`` cut at depth jumps above ``edge_thr`` (metres at 1 m).
+
+        Returns the labels, {label: 10th-percentile depth} of the components with at least a
+        hand's area (``min_area``), and {label: larger than ``max_area``}.
+        """
+        cfg = self.config
+        H, W = d.shape
+        dz = np.where(mask, d, np.nan)
+        thr = edge_thr * np.maximum(d, 0.3)
+        with np.errstate(invalid="ignore"):
+            jump_r = np.abs(dz[:, 1:] - dz[:, :-1]) > thr[:, 1:]
+            jump_d = np.abs(dz[1:, :] - dz[:-1, :]) > thr[1:, :]
+        edge = np.zeros((H, W), dtype=bool)
+        edge[:, 1:] |= jump_r
+        edge[:, :-1] |= jump_r
+        edge[1:, :] |= jump_d
+        edge[:-1, :] |= jump_d
+        labels, n = ndimage.label(mask & ~edge)
+        sizes = np.bincount(labels.ravel(), minlength=n + 1)
+        sizes[0] = 0
+        pool, is_large = {}, {}
+        lab = labels.ravel()
+        dv = d.ravel()
+        for b in np.nonzero(sizes >= cfg.min_pixels)[0]:
+            z10, z50 = np.percentile(dv[lab == b], (10, 50))
+            area = sizes[b] * (z50 / fx) ** 2
+            if area >= cfg.min_area:
+                pool[int(b)] = float(z10)
+                is_large[int(b)] = bool(area > cfg.max_area)
+        return labels, pool, is_large
+
     def __call__(self, frame: Frame) -> Segmentation:
         cfg = self.config
         d = frame.depth
@@ -93,60 +127,45 @@ class HandSegmenter:
         if mask.sum() < cfg.min_pixels:
             return _no_hand((H, W), "too few candidate pixels")
         # Break at depth discontinuities so that a hand in front of the body is its own component.
-        dz = np.where(mask, d, np.nan)
-        thr = cfg.depth_edge * np.maximum(d, 0.3)
-        with np.errstate(invalid="ignore"):
-            jump_r = np.abs(dz[:, 1:] - dz[:, :-1]) > thr[:, 1:]
-            jump_d = np.abs(dz[1:, :] - dz[:-1, :]) > thr[1:, :]
-        edge = np.zeros((H, W), dtype=bool)
-        edge[:, 1:] |= jump_r
-        edge[:, :-1] |= jump_r
-        edge[1:, :] |= jump_d
-        edge[:-1, :] |= jump_d
-        body = mask & ~edge
-        labels, n = ndimage.label(body)
-        if n == 0:
-            return _no_hand((H, W), "no connected component")
-        sizes = np.bincount(labels.ravel(), minlength=n + 1)
-        sizes[0] = 0
-        big = np.nonzero(sizes >= cfg.min_pixels)[0]
-        if len(big) == 0:
-            return _no_hand((H, W), f"no component of at least {cfg.min_pixels} pixels")
-        # The hand: the nearest component (10th-percentile depth) whose visible surface has the
-        # area of a hand; specks and split-off fingers are too small, a body too large. When only
-        # too-large components remain (hand touching the body), the nearest of them is cut below.
-        lab = labels.ravel()
-        dv = d.ravel()
-        near, large = {}, {}
-        for b in big:
-            z10, z50 = np.percentile(dv[lab == b], (10, 50))
-            area = sizes[b] * (z50 / frame.intrinsics.fx) ** 2
-            if area > cfg.max_area:
-                large[int(b)] = float(z10)
-            elif area >= cfg.min_area:
-                near[int(b)] = float(z10)
-        pool = {**near, **large}
-        if not pool:
+        # First with a coarse threshold (sharp sensors: noise must not split the hand); when the
+        # nearest component is then larger than a hand (a sensor that smooths its edges, so that
+        # hand and body join), again with a fine one.
+        fallback = None
+        comp = None
+        for k, edge_thr in enumerate((cfg.depth_edge, cfg.depth_edge_fine)):
+            labels, pool, is_large = self._components(d, mask, edge_thr, frame.intrinsics.fx)
+            if not pool:
+                continue
+            best = min(pool, key=pool.get)
+            if not is_large[best]:
+                comp = labels == best
+                break
+            if fallback is None:
+                fallback = labels == best
+        if comp is None:
+            comp = fallback
+        if comp is None:
             return _no_hand((H, W), f"no component with the area of a hand ({cfg.min_area * 1e4:.0f} cm^2)")
-        best = min(pool, key=pool.get)
-        comp = labels == best
         z_near = float(np.percentile(d[comp], 2))
         in_band = mask & (d <= z_near + cfg.depth_band)
         comp &= in_band
         if comp.sum() < cfg.min_pixels:
             return _no_hand((H, W), "hand candidate too small")
-        # Palm centre: deep inside the silhouette (metric distance to its border) and near the
-        # camera, which tells the palm from a thick forearm further back.
+        # Palm centre: the point deepest inside the silhouette (metric distance to its border)
+        # among those within ``palm_search_radius`` of the hand's nearest point; a hand reaching
+        # towards the camera has its nearest point on the hand, while a thick forearm or a body
+        # behind it lies further away.
         ys, xs = np.nonzero(comp)
+        zz = d[ys, xs]
+        k_near = int(np.argmin(np.abs(zz - z_near)))
+        P = np.stack([rx[ys, xs] * zz, ry[ys, xs] * zz, zz], axis=1)
+        near_pt = P[k_near]
         y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-        sub = comp[y0:y1, x0:x1]
-        dsub = d[y0:y1, x0:x1]
-        dist = ndimage.distance_transform_edt(np.pad(sub, 1))[1:-1, 1:-1]
-        score = dist * dsub / frame.intrinsics.fx - 0.5 * np.where(sub, dsub - z_near, np.inf)
-        k = int(np.argmax(score))
-        cy, cx = np.unravel_index(k, sub.shape)
-        cy += y0
-        cx += x0
+        dist = ndimage.distance_transform_edt(np.pad(comp[y0:y1, x0:x1], 1))[1:-1, 1:-1]
+        radius = dist[ys - y0, xs - x0] * zz / frame.intrinsics.fx
+        radius[np.sum((P - near_pt) ** 2, axis=1) > cfg.palm_search_radius ** 2] = -1.0
+        k = int(np.argmax(radius))
+        cy, cx = int(ys[k]), int(xs[k])
         zc = float(d[cy, cx])
         center = np.array([rx[cy, cx] * zc, ry[cy, cx] * zc, zc])
         # The hand: every candidate pixel in the depth band within hand_radius of the palm centre
@@ -157,6 +176,12 @@ class HandSegmenter:
         keep = np.sum((P - center) ** 2, axis=1) <= cfg.hand_radius ** 2
         final = np.zeros((H, W), dtype=bool)
         final[ys[keep], xs[keep]] = True
+        # Only pieces connected to the chosen component (a split-off finger is; a patch of the
+        # body that happens to lie within reach is not).
+        pieces, n_pieces = ndimage.label(final, structure=np.ones((3, 3)))
+        touching = np.unique(pieces[comp & final])
+        final &= np.isin(pieces, touching[touching > 0])
+        keep = final[ys, xs]
         if keep.sum() < cfg.min_pixels:
             return _no_hand((H, W), "hand candidate too small")
         if keep.sum() > cfg.max_hand_pixels:

@@ -35,7 +35,7 @@ class SceneConfig:
     head_radius: float = 0.10
     forearm_length: float = 0.27  # wrist to elbow
     forearm_radii: tuple = (0.024, 0.036)  # at the wrist, at the elbow
-    forearm_tilt_deg: float = 25.0  # forearm bent away from the palm side about the hand's y axis
+    forearm_tilt_deg: float = 0.0  # forearm bent at the wrist stub, about the hand's y axis (degrees)
     skin_rgb: tuple = (206, 150, 118)
     shirt_rgb: tuple = (38, 66, 128)
     wall_rgb: tuple = (178, 186, 174)

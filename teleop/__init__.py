@@ -1,0 +1,1 @@
+"""The application: the teleop command line (messages, Zenoh bus, MCAP logs and the pipeline to come)."""

@@ -1,0 +1,263 @@
+"""The ``teleop`` command line. Every command has ``--help``."""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("teleop")
+
+
+def _progress():
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                    transient=False, disable=not sys.stderr.isatty())
+
+
+def _source_help() -> str:
+    return ("frame source: a frames directory, 'synthetic[:frames=N,seed=S,motion=gestures|real|mixed,"
+            "side=right|left,noise=1|0,exit_every=N,exit_frames=N,shape=render|default]' or "
+            "'kinect[:frames=N,fakenect=DUMP_DIR,timeout=S]'")
+
+
+# ----------------------------------------------------------------------------- render
+def cmd_render(args) -> int:
+    from tracker.frames import SyntheticSource
+    from tracker.frames_dir import write_frames_dir
+    from tracker.preview import frame_preview, save_png
+    from tracker.segmentation import HandSegmenter
+
+    src = SyntheticSource(frames=args.frames, seed=args.seed, motion=args.motion, side=args.side,
+                          noise=not args.no_noise, exit_every=args.exit_every)
+    out = Path(args.out)
+    seg = HandSegmenter()
+    previews = set(np.linspace(0, args.frames - 1, min(args.previews, args.frames)).astype(int).tolist())
+    t0 = time.perf_counter()
+    with _progress() as prog:
+        task = prog.add_task("rendering", total=args.frames)
+
+        def frames():
+            for fr in src:
+                if fr.index in previews:
+                    s = seg(fr)
+                    kp = fr.groundtruth.keypoints_m if fr.groundtruth.visible else None
+                    save_png(out / "preview" / f"{fr.index:06d}.png", frame_preview(fr, s, kp))
+                yield fr
+
+        n = write_frames_dir(frames(), out, depth_scale=0.001, progress=lambda: prog.advance(task))
+    dt = time.perf_counter() - t0
+    log.info("wrote %d frames to %s in %.1f s (%.1f frames/s); previews in %s", n, out, dt, n / dt, out / "preview")
+    print(json.dumps({"frames": n, "out": str(out), "seconds": round(dt, 2)}))
+    return 0
+
+
+# ----------------------------------------------------------------------------- frames info
+def cmd_frames_info(args) -> int:
+    from tracker.frames import open_source
+    from tracker.preview import frame_preview, save_png
+    from tracker.segmentation import HandSegmenter
+
+    kw = {"camera": args.camera} if args.camera else {}
+    src = open_source(args.dir, **kw)
+    seg = HandSegmenter()
+    n = len(src) if hasattr(src, "__len__") else None
+    stats = {"frames": 0, "hand_frames": 0, "hand_pixels": [], "depth_min": np.inf, "depth_max": 0.0,
+             "valid_fraction": [], "with_color": 0, "with_groundtruth": 0, "no_hand": {}}
+    res = None
+    with _progress() as prog:
+        task = prog.add_task("reading", total=n)
+        for fr in src:
+            v = fr.depth[fr.depth > 0]
+            stats["frames"] += 1
+            if v.size:
+                stats["depth_min"] = min(stats["depth_min"], float(v.min()))
+                stats["depth_max"] = max(stats["depth_max"], float(v.max()))
+            stats["valid_fraction"].append(v.size / fr.depth.size)
+            stats["with_color"] += fr.color is not None
+            stats["with_groundtruth"] += fr.groundtruth is not None
+            s = seg(fr)
+            if s.status == "hand":
+                stats["hand_frames"] += 1
+                stats["hand_pixels"].append(s.pixel_count)
+            else:
+                stats["no_hand"][s.reason] = stats["no_hand"].get(s.reason, 0) + 1
+            if args.preview and stats["frames"] == 1:
+                save_png(args.preview, frame_preview(fr, s))
+            res = fr.intrinsics
+            prog.advance(task)
+    hp = stats["hand_pixels"]
+    out = {
+        "path": args.dir, "frames": stats["frames"], "resolution": [res.width, res.height] if res else None,
+        "depth_range_m": [round(stats["depth_min"], 4), round(stats["depth_max"], 4)] if stats["depth_max"] else None,
+        "valid_depth_fraction": round(float(np.mean(stats["valid_fraction"])), 4) if stats["frames"] else 0.0,
+        "frames_with_color": stats["with_color"], "frames_with_groundtruth": stats["with_groundtruth"],
+        "hand_frames": stats["hand_frames"],
+        "hand_pixels": {"mean": round(float(np.mean(hp)), 1), "min": int(min(hp)), "max": int(max(hp))} if hp else None,
+        "no_hand_reasons": stats["no_hand"],
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:24s} {v}")
+    return 0
+
+
+def cmd_frames_fakenect(args) -> int:
+    from tracker.frames import open_source
+    from tracker.kinect import write_fakenect_dump
+
+    kw = {"camera": args.camera} if args.camera else {}
+    src = open_source(args.source, **kw)
+    n = write_fakenect_dump(src, args.out, tail_frames=args.tail)
+    log.info("wrote a fakenect dump of %d frames to %s", n, args.out)
+    print(json.dumps({"frames": n, "out": args.out}))
+    return 0
+
+
+# ----------------------------------------------------------------------------- mesh
+def cmd_mesh(args) -> int:
+    from tracker.hand_mesh import build_hand_mesh
+    from tracker.hand_model import N_POSE, HandModel
+    from tracker.motion import GESTURES
+
+    model = HandModel(side=args.side)
+    mesh = build_hand_mesh(model)
+    pose = None
+    if args.gesture:
+        if args.gesture not in GESTURES:
+            raise SystemExit(f"unknown gesture '{args.gesture}' (known: {', '.join(GESTURES)})")
+        th = np.zeros(28)
+        th[N_POSE:] = GESTURES[args.gesture]
+        pose = model.forward(model.clamp(th))
+    path = mesh.export(args.out, pose)
+    tm = mesh.trimesh(pose)
+    print(json.dumps({"out": str(path), "vertices": len(tm.vertices), "faces": len(tm.faces),
+                      "watertight": bool(mesh.trimesh().is_watertight)}))
+    return 0
+
+
+# ----------------------------------------------------------------------------- demo
+def cmd_demo(args) -> int:
+    """The main job (for now): a synthetic Kinect session, segmented, with previews and a summary."""
+    from tracker.frames import Pacer, SyntheticSource
+    from tracker.preview import frame_preview, save_png
+    from tracker.segmentation import HandSegmenter
+
+    n = max(1, int(round(args.seconds * 30)))
+    src = SyntheticSource(frames=n, seed=args.seed, motion="mixed", exit_every=150)
+    seg = HandSegmenter()
+    out = Path(args.out)
+    pacer = Pacer(0 if args.fast else 30.0)
+    times, hand, gt_in_mask = [], 0, []
+    t0 = time.perf_counter()
+    with _progress() as prog:
+        task = prog.add_task("synthetic Kinect session", total=n)
+        for fr in src:
+            pacer.wait()
+            t = time.perf_counter()
+            s = seg(fr)
+            times.append((time.perf_counter() - t) * 1000)
+            if s.status == "hand":
+                hand += 1
+                uv = np.rint(fr.intrinsics.project(fr.groundtruth.keypoints_m)).astype(int)
+                ok = (uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0) & (uv[:, 1] < 480)
+                gt_in_mask.append(float(np.mean(s.mask[uv[ok, 1], uv[ok, 0]])) if ok.any() else 0.0)
+            if fr.index % 30 == 0:
+                kp = fr.groundtruth.keypoints_m if fr.groundtruth.visible else None
+                save_png(out / f"frame_{fr.index:04d}.png", frame_preview(fr, s, kp))
+            prog.advance(task)
+    wall = time.perf_counter() - t0
+    summary = {"frames": n, "fps": round(n / wall, 1), "hand_frames": hand,
+               "visible_frames": int(src.motion_data.visible.sum()),
+               "segmentation_ms": {"median": round(float(np.median(times)), 2), "p95": round(float(np.percentile(times, 95)), 2)},
+               "keypoints_on_hand_mask": round(float(np.mean(gt_in_mask)), 3) if gt_in_mask else 0.0,
+               "previews": str(out)}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for k, v in summary.items():
+            print(f"{k:24s} {v}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="teleop", description="Kinect → synergy hand tracker → robot hand teleoperation.")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("render", help="render a synthetic Kinect session to a frames directory",
+                       description="Render synthetic Kinect v1 frames (depth + registered colour + ground truth) "
+                                   "to a frames directory, with PNG previews in DIR/preview.")
+    r.add_argument("--frames", type=int, default=300, help="number of frames (30 Hz)")
+    r.add_argument("--out", required=True, help="output frames directory")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--motion", choices=("gestures", "real", "mixed"), default="mixed")
+    r.add_argument("--side", choices=("right", "left"), default="right")
+    r.add_argument("--no-noise", action="store_true", help="switch the Kinect sensor model off")
+    r.add_argument("--exit-every", type=int, default=0, help="the hand leaves the view every N frames")
+    r.add_argument("--previews", type=int, default=5, help="how many preview PNGs to write")
+    r.set_defaults(func=cmd_render)
+
+    f = sub.add_parser("frames", help="inspect and convert frame recordings",
+                       description="Inspect frames directories and convert frame sources.")
+    fsub = f.add_subparsers(dest="frames_command", required=True, metavar="SUBCOMMAND")
+    fi = fsub.add_parser("info", help="counts, resolution, depth range, hand pixels",
+                         description="Print frame count, resolution, depth range and hand pixel count of a source.")
+    fi.add_argument("dir", help=_source_help())
+    fi.add_argument("--camera", help="camera YAML for folders without camera.yaml (e.g. configs/cameras/sr305.yaml)")
+    fi.add_argument("--json", action="store_true", help="print one JSON object")
+    fi.add_argument("--preview", help="write a PNG preview of the first frame and its segmentation")
+    fi.set_defaults(func=cmd_frames_info)
+    fk = fsub.add_parser("fakenect", help="write a fakenect dump directory (Kinect replay) from a source",
+                         description="Convert any frame source into a dump directory that Debian's fakenect "
+                                     "library replays through libfreenect.")
+    fk.add_argument("source", help=_source_help())
+    fk.add_argument("--out", required=True)
+    fk.add_argument("--camera", help="camera YAML for folders without camera.yaml")
+    fk.add_argument("--tail", type=int, default=3, help="repeat the last frame this often (readers read ahead)")
+    fk.set_defaults(func=cmd_frames_fakenect)
+
+    m = sub.add_parser("mesh", help="export the hand surface mesh (OBJ, GLB, PLY, STL)",
+                       description="Export the procedural hand mesh at rest or in a named gesture.")
+    m.add_argument("--out", required=True, help="file name; the extension chooses the format")
+    m.add_argument("--gesture", help="pose the mesh in a named gesture (e.g. fist, pinch, point)")
+    m.add_argument("--side", choices=("right", "left"), default="right")
+    m.set_defaults(func=cmd_mesh)
+
+    d = sub.add_parser("demo", help="the main job: a synthetic Kinect session through the pipeline",
+                       description="Run the whole pipeline on an embedded default: synthetic Kinect frames at 30 Hz.")
+    d.add_argument("--seconds", type=float, default=10.0, help="session length in seconds")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--fast", action="store_true", help="as fast as possible instead of 30 Hz")
+    d.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    d.add_argument("--out", default="out/demo", help="folder for PNG previews")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from tracker.errors import InputError
+
+    args = build_parser().parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose + 1, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        return int(args.func(args) or 0)
+    except (InputError, FileNotFoundError) as e:
+        log.error("%s", e)
+        return 2
+    except KeyboardInterrupt:
+        log.warning("interrupted")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

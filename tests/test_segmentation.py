@@ -1,0 +1,101 @@
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from tracker.camera import Intrinsics, KINECT_V1
+from tracker.frames import Frame, SyntheticSource
+from tracker.frames_dir import FramesDirSource
+from tracker.paths import REPO_ROOT
+from tracker.pointcloud import depth_to_points, depth_to_points_open3d, register_color_to_depth
+from tracker.segmentation import HandSegmenter, skin_mask
+from tracker.synthetic_render import LABEL_HAND, SyntheticKinect
+from tracker.hand_model import HandModel
+from tracker.motion import make_motion
+
+from .conftest import shared_or_skip
+
+
+def test_synthetic_segmentation_finds_the_hand():
+    src = SyntheticSource(frames=60, seed=3, motion="gestures")
+    seg = HandSegmenter()
+    for i in range(0, 60, 6):
+        fr = src.frame(i)
+        r = src.renderer.render(fr.groundtruth.theta, np.random.default_rng([3, i]))
+        s = seg(fr)
+        assert s.status == "hand"
+        hand = (r.label == LABEL_HAND) & (fr.depth > 0)
+        # most of the segmented pixels are hand (the rest: wrist and forearm start), most of the hand is found
+        precision = (s.mask & hand).sum() / s.mask.sum()
+        recall = (s.mask & hand).sum() / hand.sum()
+        assert precision > 0.7 and recall > 0.85, (i, precision, recall)
+        assert np.linalg.norm(s.palm_center - fr.groundtruth.keypoints_m[[0, 5, 9, 13, 17]].mean(0)) < 0.09
+
+
+def test_head_is_cut_by_the_working_volume():
+    src = SyntheticSource(frames=1, seed=0, motion="gestures")
+    fr = src.frame(0)
+    skin = skin_mask(fr.color)
+    s = HandSegmenter()(fr)
+    assert (skin & (fr.depth > 1.2)).sum() > 1000  # the face is skin-coloured too...
+    assert not (s.mask & (fr.depth > 1.2)).any()  # ...but outside the working volume
+
+
+def test_no_hand_frame_is_a_status():
+    src = SyntheticSource(frames=12, seed=0, motion="gestures", exit_every=5, exit_frames=5)
+    s = HandSegmenter()(src.frame(6))
+    assert s.status == "no_hand" and s.reason
+
+
+def test_depth_to_points_matches_open3d():
+    src = SyntheticSource(frames=1, seed=0, motion="gestures")
+    fr = src.frame(0)
+    ours = depth_to_points(fr.depth, fr.intrinsics)
+    theirs = depth_to_points_open3d(fr.depth, fr.intrinsics)
+    assert ours.shape == theirs.shape
+    np.testing.assert_allclose(ours, theirs, atol=1e-6)
+
+
+def test_colour_registration_recovers_registered_colour():
+    # render colour from a camera 2.5 cm to the left, register it to depth, compare on the hand
+    sk = SyntheticKinect(HandModel())
+    th = make_motion(1, seed=0, kind="gestures").theta[0]
+    r = sk.render(th, np.random.default_rng(0))
+    T = np.eye(4)
+    T[0, 3] = -0.025
+    V, F, L = sk.scene_mesh(th)
+    from tracker.raster import rasterize
+    color_intr = Intrinsics(640, 480, 525.0, 525.0, 320.0, 240.0)
+    zc, lab_c, cos_c = rasterize(V + T[:3, 3], F, L, color_intr)
+    color_cam = sk._shade(lab_c, cos_c, np.random.default_rng(1))
+    reg = register_color_to_depth(r.depth, KINECT_V1, color_cam, color_intr, T)
+    hand = (r.label == LABEL_HAND) & (r.depth > 0)
+    hand_core = ndimage.binary_erosion(hand, iterations=3)
+    skin = skin_mask(reg)
+    assert skin[hand_core].mean() > 0.95
+
+
+def _sr305_dirs():
+    root = shared_or_skip("data", "depth", "sr305", "datasets", "custom")
+    return sorted(p for p in root.iterdir() if p.is_dir())
+
+
+def test_sr305_frames_load_and_segment_to_one_hand():
+    cam = REPO_ROOT / "configs" / "cameras" / "sr305.yaml"
+    seg = HandSegmenter()
+    n = 0
+    for d in _sr305_dirs():
+        src = FramesDirSource(d, camera=cam)
+        for fr in src:
+            n += 1
+            assert fr.depth.shape == (480, 640) and fr.depth.max() < 1.6
+            s = seg(fr)
+            assert s.status == "hand", fr.meta["path"]
+            labels, k = ndimage.label(s.mask, structure=np.ones((3, 3)))
+            sizes = np.bincount(labels.ravel())[1:]
+            assert sizes.max() >= 0.9 * s.mask.sum(), fr.meta["path"]  # one component
+            # hand-sized: the visible surface of one hand (with a little wrist)
+            area = s.pixel_count * (np.median(s.points[:, 2]) / fr.intrinsics.fx) ** 2
+            assert 0.004 < area < 0.03, (fr.meta["path"], area)
+            ext = np.ptp(s.points, axis=0)
+            assert ext.max() < 0.33, fr.meta["path"]
+    assert n == 19

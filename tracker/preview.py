@@ -1,0 +1,64 @@
+"""PNG previews for a person to look at: depth in colour, the segmentation, keypoints."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from .camera import Intrinsics
+
+_BONES = [(0, 1), (1, 2), (2, 3), (3, 4), (0, 5), (5, 6), (6, 7), (7, 8), (0, 9), (9, 10), (10, 11), (11, 12),
+          (0, 13), (13, 14), (14, 15), (15, 16), (0, 17), (17, 18), (18, 19), (19, 20), (5, 9), (9, 13), (13, 17)]
+
+
+def depth_to_rgb(depth_m: np.ndarray, near: float | None = None, far: float | None = None) -> np.ndarray:
+    """Depth (metres, 0 = none) as an RGB image (turbo colour map; black = no data)."""
+    from matplotlib import colormaps
+
+    valid = depth_m > 0
+    if near is None or far is None:
+        v = depth_m[valid]
+        near, far = (float(np.percentile(v, 1)), float(np.percentile(v, 99))) if v.size else (0.4, 2.0)
+        far = max(far, near + 1e-3)
+    t = np.clip((depth_m - near) / (far - near), 0, 1)
+    rgb = (colormaps["turbo"](t)[..., :3] * 255).astype(np.uint8)
+    rgb[~valid] = 0
+    return rgb
+
+
+def overlay_mask(rgb: np.ndarray, mask: np.ndarray, color=(0, 255, 0), alpha: float = 0.5) -> np.ndarray:
+    out = rgb.astype(np.float32)
+    out[mask] = (1 - alpha) * out[mask] + alpha * np.asarray(color, dtype=np.float32)
+    return out.astype(np.uint8)
+
+
+def draw_keypoints(rgb: np.ndarray, keypoints_m: np.ndarray, intr: Intrinsics, color=(255, 255, 255),
+                   radius: int = 3) -> np.ndarray:
+    """Draw the 21 keypoints (camera frame, metres) and the hand's skeleton on an image."""
+    im = Image.fromarray(rgb)
+    dr = ImageDraw.Draw(im)
+    uv = intr.project(np.asarray(keypoints_m))
+    for a, b in _BONES:
+        dr.line([tuple(uv[a]), tuple(uv[b])], fill=color, width=1)
+    for u, v in uv:
+        dr.ellipse([u - radius, v - radius, u + radius, v + radius], outline=color, width=1)
+    return np.asarray(im)
+
+
+def save_png(path: str | Path, rgb: np.ndarray) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(rgb).save(path)
+    return path
+
+
+def frame_preview(frame, segmentation=None, keypoints_m=None) -> np.ndarray:
+    """Side by side: depth (with the hand mask) | colour (or depth again) with keypoints."""
+    left = depth_to_rgb(frame.depth)
+    if segmentation is not None and segmentation.status == "hand":
+        left = overlay_mask(left, segmentation.mask, (255, 255, 255), 0.45)
+    right = frame.color if frame.color is not None else depth_to_rgb(frame.depth)
+    if keypoints_m is not None:
+        right = draw_keypoints(right, keypoints_m, frame.intrinsics)
+    return np.concatenate([left, right], axis=1)
