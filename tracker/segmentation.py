@@ -116,14 +116,24 @@ class HandSegmenter:
         if not mask.any():
             return _no_hand((H, W), "no depth inside the working volume" if frame.valid_pixels else "no valid depth")
         rx, ry = self._ray_grid(frame.intrinsics)
+        # Work inside the bounding box of the working volume only (everything after is per pixel
+        # or per component, so the result is the same).
+        rows = np.nonzero(mask.any(axis=1))[0]
+        cols = np.nonzero(mask.any(axis=0))[0]
+        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        d = d[r0:r1, c0:c1]
+        mask = mask[r0:r1, c0:c1]
+        rx = rx[r0:r1, c0:c1]
+        ry = ry[r0:r1, c0:c1]
+        color = frame.color[r0:r1, c0:c1] if frame.color is not None else None
         if cfg.x_range is not None:
             x = rx * d
             mask &= (x >= cfg.x_range[0]) & (x <= cfg.x_range[1])
         if cfg.y_range is not None:
             y = ry * d
             mask &= (y >= cfg.y_range[0]) & (y <= cfg.y_range[1])
-        if cfg.use_color and frame.color is not None:
-            mask &= skin_mask(frame.color, cfg.cr_range, cfg.cb_range)
+        if cfg.use_color and color is not None:
+            mask &= skin_mask(color, cfg.cr_range, cfg.cb_range)
         if mask.sum() < cfg.min_pixels:
             return _no_hand((H, W), "too few candidate pixels")
         # Break at depth discontinuities so that a hand in front of the body is its own component.
@@ -174,7 +184,7 @@ class HandSegmenter:
         dd = d[ys, xs]
         P = np.stack([rx[ys, xs] * dd, ry[ys, xs] * dd, dd], axis=1).astype(np.float64)
         keep = np.sum((P - center) ** 2, axis=1) <= cfg.hand_radius ** 2
-        final = np.zeros((H, W), dtype=bool)
+        final = np.zeros(d.shape, dtype=bool)
         final[ys[keep], xs[keep]] = True
         # Only pieces connected to the chosen component (a split-off finger is; a patch of the
         # body that happens to lie within reach is not).
@@ -186,4 +196,6 @@ class HandSegmenter:
             return _no_hand((H, W), "hand candidate too small")
         if keep.sum() > cfg.max_hand_pixels:
             return _no_hand((H, W), "candidate too large to be a hand")
-        return Segmentation("hand", final, P[keep], center, "")
+        full = np.zeros((H, W), dtype=bool)
+        full[r0:r1, c0:c1] = final
+        return Segmentation("hand", full, P[keep], center, "")

@@ -1,0 +1,57 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from teleop.cli import build_parser, main
+
+
+def _subcommands(parser, prefix=()):
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield prefix + (name,)
+                yield from _subcommands(sub, prefix + (name,))
+
+
+def test_every_command_has_help(capsys):
+    cmds = list(_subcommands(build_parser()))
+    assert ("render",) in cmds and ("frames", "info") in cmds and ("demo",) in cmds
+    for cmd in [()] + cmds:
+        with pytest.raises(SystemExit) as e:
+            main(list(cmd) + ["--help"])
+        assert e.value.code == 0
+        assert "usage: teleop" in capsys.readouterr().out
+
+
+def test_render_then_info(tmp_path, capsys):
+    assert main(["render", "--frames", "3", "--out", str(tmp_path / "r"), "--motion", "gestures", "--previews", "1"]) == 0
+    capsys.readouterr()
+    assert (tmp_path / "r" / "preview" / "000000.png").is_file()
+    assert main(["frames", "info", str(tmp_path / "r"), "--json", "--preview", str(tmp_path / "p.png")]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["frames"] == 3 and info["resolution"] == [640, 480] and info["hand_frames"] == 3
+    assert info["frames_with_groundtruth"] == 3 and info["hand_pixels"]["min"] > 1000
+    assert (tmp_path / "p.png").is_file()
+
+
+def test_bad_input_is_a_clear_error_not_a_traceback(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "teleop.cli", "frames", "info", str(tmp_path / "missing")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "frames directory not found" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_mesh_export(tmp_path, capsys):
+    assert main(["mesh", "--out", str(tmp_path / "fist.obj"), "--gesture", "fist"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["watertight"] and out["faces"] > 10000
+
+
+def test_demo_json(tmp_path, capsys):
+    assert main(["demo", "--seconds", "1", "--fast", "--json", "--out", str(tmp_path)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["frames"] == 30 and s["hand_frames"] == 30 and s["keypoints_on_hand_mask"] > 0.7

@@ -1,0 +1,53 @@
+"""The Kinect path through the real libfreenect_sync, replaying a dump with Debian's fakenect."""
+import numpy as np
+import pytest
+
+from tracker.errors import InputError
+from tracker.frames import SyntheticSource, open_source
+from tracker.kinect import _find, write_fakenect_dump
+
+pytestmark = pytest.mark.skipif(_find("libfreenect_sync.so.0.5") is None or _find("libfreenect.so.0.5", "fakenect") is None,
+                                reason="Debian's libfreenect0.5 is not installed (make test installs it)")
+
+
+@pytest.fixture(scope="module")
+def dumped(tmp_path_factory):
+    frames = list(SyntheticSource(frames=6, seed=11, motion="gestures"))
+    out = tmp_path_factory.mktemp("fakenect")
+    write_fakenect_dump(frames, out, tail_frames=3)
+    return frames, out
+
+
+def test_dump_format(dumped):
+    frames, out = dumped
+    index = (out / "INDEX.txt").read_text().split()
+    assert index[0].startswith("d-1.000000-0-") and index[1].startswith("r-1.001000-0-")
+    blob = (out / index[0]).read_bytes()
+    header = b"P5 640 480 65535\n"
+    assert blob.startswith(header) and len(blob) == len(header) + 640 * 480 * 2
+    raw = np.frombuffer(blob[len(header):], dtype="<u2").reshape(480, 640)
+    np.testing.assert_array_equal(raw, frames[0].meta["raw"])
+    assert raw.max() <= 2047
+
+
+def test_fakenect_yields_the_dumped_frames(dumped):
+    frames, out = dumped
+    src = open_source(f"kinect:fakenect={out},timeout=1.5")
+    got = list(src)
+    assert len(got) >= len(frames)
+    for a, b in zip(frames, got):
+        np.testing.assert_array_equal(a.meta["raw"], b.meta["raw"])  # bit-exact through the driver
+        np.testing.assert_allclose(a.depth, b.depth)
+    paired = [(a, b) for a, b in zip(frames, got) if b.color is not None]
+    assert len(paired) >= len(frames) - 1  # the video stream may start one frame late
+    for a, b in paired:
+        np.testing.assert_array_equal(a.color, b.color)
+    assert [f.index for f in got] == list(range(len(got)))
+
+
+def test_frames_limit_and_bad_dump(dumped, tmp_path):
+    _, out = dumped
+    got = list(open_source(f"kinect:fakenect={out},frames=2,timeout=1.5"))
+    assert len(got) == 2
+    with pytest.raises(InputError, match="INDEX.txt"):
+        open_source(f"kinect:fakenect={tmp_path}")
