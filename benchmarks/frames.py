@@ -22,6 +22,17 @@ def _stats(ms: list[float]) -> dict:
             "mean": round(float(a.mean()), 3)}
 
 
+def _time_segmentation(seg: HandSegmenter, frames: list, repeats: int = 1) -> tuple[list[float], float]:
+    ms, found = [], 0
+    for _ in range(repeats):
+        for fr in frames:
+            t = time.perf_counter()
+            s = seg(fr)
+            ms.append((time.perf_counter() - t) * 1000)
+            found += s.status == "hand"
+    return ms, found / len(ms)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=150)
@@ -38,29 +49,18 @@ def main() -> None:
                       "machine": platform.processor() or platform.machine()}))
     seg = HandSegmenter()
     seg(frames[0])
-    seg_ms, found = [], 0
-    for fr in frames:
-        t = time.perf_counter()
-        s = seg(fr)
-        seg_ms.append((time.perf_counter() - t) * 1000)
-        found += s.status == "hand"
+    seg_ms, found = _time_segmentation(seg, frames)
     print(json.dumps({"bench": "frames.segmentation", "source": "synthetic", "frames": len(frames),
-                      "ms_per_frame": _stats(seg_ms), "hand_found_fraction": round(found / len(frames), 3)}))
+                      "ms_per_frame": _stats(seg_ms), "hand_found_fraction": round(found, 3)}))
     sr = shared_path("data", "depth", "sr305", "datasets", "custom")
     if sr.is_dir():
         from tracker.frames_dir import FramesDirSource
 
         cam = REPO_ROOT / "configs" / "cameras" / "sr305.yaml"
         real = [fr for d in sorted(sr.iterdir()) if d.is_dir() for fr in FramesDirSource(d, camera=cam)]
-        ms, found = [], 0
-        for _ in range(5):
-            for fr in real:
-                t = time.perf_counter()
-                s = seg(fr)
-                ms.append((time.perf_counter() - t) * 1000)
-                found += s.status == "hand"
+        ms, found = _time_segmentation(seg, real, repeats=5)
         print(json.dumps({"bench": "frames.segmentation", "source": "sr305", "frames": len(real),
-                          "ms_per_frame": _stats(ms), "hand_found_fraction": round(found / len(ms), 3)}))
+                          "ms_per_frame": _stats(ms), "hand_found_fraction": round(found, 3)}))
 
 
 if __name__ == "__main__":

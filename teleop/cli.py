@@ -20,6 +20,15 @@ def _progress():
                     transient=False, disable=not sys.stderr.isatty())
 
 
+def _print_result(obj: dict, as_json: bool) -> None:
+    """A command's result: one JSON object, or one aligned line per field for a person."""
+    if as_json:
+        print(json.dumps(obj))
+    else:
+        for k, v in obj.items():
+            print(f"{k:24s} {v}")
+
+
 def _source_help() -> str:
     return ("frame source: a frames directory, 'synthetic[:frames=N,seed=S,motion=gestures|real|mixed,"
             "side=right|left,noise=1|0,exit_every=N,exit_frames=N,shape=render|default]' or "
@@ -101,11 +110,7 @@ def cmd_frames_info(args) -> int:
         "hand_pixels": {"mean": round(float(np.mean(hp)), 1), "min": int(min(hp)), "max": int(max(hp))} if hp else None,
         "no_hand_reasons": stats["no_hand"],
     }
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k:24s} {v}")
+    _print_result(out, args.json)
     return 0
 
 
@@ -179,11 +184,7 @@ def cmd_demo(args) -> int:
                "segmentation_ms": {"median": round(float(np.median(times)), 2), "p95": round(float(np.percentile(times, 95)), 2)},
                "keypoints_on_hand_mask": round(float(np.mean(gt_in_mask)), 3) if gt_in_mask else 0.0,
                "previews": str(out)}
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        for k, v in summary.items():
-            print(f"{k:24s} {v}")
+    _print_result(summary, args.json)
     return 0
 
 
