@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from .rotations import exp_so3, left_jacobian_so3, rot_x, rot_y, rot_z
 
@@ -182,6 +183,64 @@ class HandPose(NamedTuple):
     rotvec_jacobian: np.ndarray
 
 
+@njit(cache=True)
+def _fk_chain(theta, parent, local_fixed, dof_param, dof_axis, root, axes, origins):
+    # Product of local transforms down the tree (bones are ordered parents first).
+    root[0] = np.eye(4)
+    for b in range(1, root.shape[0]):
+        T = root[parent[b]] @ local_fixed[b]
+        for j in range(2):
+            prm = dof_param[b, j]
+            if prm < 0:
+                break
+            k = prm - 6
+            c, s = np.cos(theta[prm]), np.sin(theta[prm])
+            if dof_axis[b, j] == 2:  # rotation about local z
+                axes[k, 0], axes[k, 1], axes[k, 2] = T[0, 2], T[1, 2], T[2, 2]
+                for r in range(3):
+                    x, y = T[r, 0], T[r, 1]
+                    T[r, 0] = c * x + s * y
+                    T[r, 1] = -s * x + c * y
+            else:  # rotation about local y
+                axes[k, 0], axes[k, 1], axes[k, 2] = T[0, 1], T[1, 1], T[2, 1]
+                for r in range(3):
+                    x, z = T[r, 0], T[r, 2]
+                    T[r, 0] = c * x - s * z
+                    T[r, 2] = s * x + c * z
+            origins[k, 0], origins[k, 1], origins[k, 2] = T[0, 3], T[1, 3], T[2, 3]
+        root[b] = T
+
+
+@njit(cache=True, fastmath=True)
+def _jacobian_along_kernel(root, bones, local, d, M, R, S, Jl, axes, oxw, mask, J):
+    # Row i: d_i · ∂p_i/∂θ. Translation: d. Rotation vector: -(d × R S q) J_l.
+    # Posture k (ancestors only): (q × n')·ω_k + n'·(o_k × ω_k), n' = Mᵀ d, q the root-frame point.
+    RS = R @ S
+    for i in range(bones.shape[0]):
+        b = bones[i]
+        q0 = root[b, 0, 0] * local[i, 0] + root[b, 0, 1] * local[i, 1] + root[b, 0, 2] * local[i, 2] + root[b, 0, 3]
+        q1 = root[b, 1, 0] * local[i, 0] + root[b, 1, 1] * local[i, 1] + root[b, 1, 2] * local[i, 2] + root[b, 1, 3]
+        q2 = root[b, 2, 0] * local[i, 0] + root[b, 2, 1] * local[i, 1] + root[b, 2, 2] * local[i, 2] + root[b, 2, 3]
+        d0, d1, d2 = d[i, 0], d[i, 1], d[i, 2]
+        J[i, 0], J[i, 1], J[i, 2] = d0, d1, d2
+        r0 = RS[0, 0] * q0 + RS[0, 1] * q1 + RS[0, 2] * q2
+        r1 = RS[1, 0] * q0 + RS[1, 1] * q1 + RS[1, 2] * q2
+        r2 = RS[2, 0] * q0 + RS[2, 1] * q1 + RS[2, 2] * q2
+        c0, c1, c2 = d1 * r2 - d2 * r1, d2 * r0 - d0 * r2, d0 * r1 - d1 * r0
+        for j in range(3):
+            J[i, 3 + j] = -(c0 * Jl[0, j] + c1 * Jl[1, j] + c2 * Jl[2, j])
+        n0 = M[0, 0] * d0 + M[1, 0] * d1 + M[2, 0] * d2
+        n1 = M[0, 1] * d0 + M[1, 1] * d1 + M[2, 1] * d2
+        n2 = M[0, 2] * d0 + M[1, 2] * d1 + M[2, 2] * d2
+        x0, x1, x2 = q1 * n2 - q2 * n1, q2 * n0 - q0 * n2, q0 * n1 - q1 * n0
+        for k in range(axes.shape[0]):
+            if mask[b, k]:
+                J[i, 6 + k] = x0 * axes[k, 0] + x1 * axes[k, 1] + x2 * axes[k, 2] + \
+                    n0 * oxw[k, 0] + n1 * oxw[k, 1] + n2 * oxw[k, 2]
+            else:
+                J[i, 6 + k] = 0.0
+
+
 class HandModel:
     """The 28-parameter kinematic hand. ``side`` is "right" or "left" (mirrored)."""
 
@@ -215,6 +274,13 @@ class HandModel:
                 self.local_fixed[b0 + k, 0, 3] = L[k - 1]
                 self.dofs[b0 + k] = [(p + 1 + k, "y")]
             self.tip_offset[i] = (L[2], 0.0, 0.0)
+        # The DoF as arrays for the compiled chain: up to two per bone, axis 1 = y, 2 = z.
+        self._dof_param = np.full((N_BONES, 2), -1, dtype=np.int64)
+        self._dof_axis = np.zeros((N_BONES, 2), dtype=np.int64)
+        for b in range(N_BONES):
+            for j, (prm, ax) in enumerate(self.dofs[b]):
+                self._dof_param[b, j] = prm
+                self._dof_axis[b, j] = 2 if ax == "z" else 1
         # Which posture DoF move which bone (ancestor mask), for the Jacobian.
         self.ancestor_mask = np.zeros((N_BONES, N_POSTURE), dtype=bool)
         for b in range(N_BONES):
@@ -236,24 +302,9 @@ class HandModel:
         if theta.shape != (N_PARAMS,):
             raise ValueError(f"theta must have shape (28,), got {theta.shape}")
         root = np.empty((N_BONES, 4, 4))
-        root[0] = np.eye(4)
         axes = np.zeros((N_POSTURE, 3))
         origins = np.zeros((N_POSTURE, 3))
-        for b in range(1, N_BONES):
-            T = root[self.parent[b]] @ self.local_fixed[b]
-            Rl = T[:3, :3].copy()
-            o = T[:3, 3]
-            for prm, ax in self.dofs[b]:
-                k = prm - N_POSE
-                if ax == "z":
-                    axes[k] = Rl[:, 2]
-                    Rl = Rl @ rot_z(theta[prm])
-                else:
-                    axes[k] = Rl[:, 1]
-                    Rl = Rl @ rot_y(theta[prm])
-                origins[k] = o
-            T[:3, :3] = Rl
-            root[b] = T
+        _fk_chain(theta, self.parent, self.local_fixed, self._dof_param, self._dof_axis, root, axes, origins)
         R = exp_so3(theta[3:6])
         t = theta[0:3].copy()
         M = R @ self.mirror
@@ -293,6 +344,28 @@ class HandModel:
         c *= self.ancestor_mask[bones][:, :, None]
         J[:, :, N_POSE:] = np.einsum("ij,nkj->nik", pose.M, c)
         return J
+
+    def jacobian_along(self, pose: HandPose, bones: np.ndarray, local: np.ndarray,
+                       directions: np.ndarray) -> np.ndarray:
+        """Jacobian (N, 28) of d_i · p_i(θ): each point's motion along its own camera-frame
+        direction d_i (e.g. a surface normal, for point-to-plane residuals).
+
+        The same as ``einsum('ni,nik->nk', d, jacobian(...))`` without the (N, 3, 28) array: a
+        posture column is ω_k · ((p - o_k) × n') with n' = Mᵀ d in the root frame.
+        """
+        bones = np.ascontiguousarray(bones, dtype=np.int64)
+        d = np.ascontiguousarray(directions, dtype=np.float64)
+        J = np.empty((len(bones), N_PARAMS))
+        _jacobian_along_kernel(pose.root_frames, bones, np.ascontiguousarray(local, dtype=np.float64), d,
+                               pose.M, pose.R, self.mirror, pose.rotvec_jacobian, pose.axes,
+                               np.cross(pose.origins, pose.axes), self.ancestor_mask, J)
+        return J
+
+    def to_local(self, pose: HandPose, bones: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Camera-frame points (N, 3) in the frames of the given bones (the inverse of ``points``)."""
+        q = (np.asarray(points, dtype=float) - pose.t) @ pose.M  # M⁻¹ = Mᵀ (M is orthogonal)
+        F = pose.root_frames[bones]
+        return np.einsum("nji,nj->ni", F[:, :3, :3], q - F[:, :3, 3])
 
     # ------------------------------------------------------------------ keypoints and limits
     def _keypoint_attachments(self) -> tuple[np.ndarray, np.ndarray]:

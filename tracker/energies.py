@@ -1,0 +1,185 @@
+"""Energy terms of the tracking problem. Each term gives residuals e (target − current, so that
+Δθ = (JᵀWJ + D)⁻¹ JᵀWe decreases it) and their Jacobian J w.r.t. θ (28), and adds its JᵀWJ and
+JᵀWe into one normal-equation system (htrack's structure; mink/pink's small task classes).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .correspondences import CapsuleSet, Correspondences
+from .hand_model import N_PARAMS, N_POSE, HandModel, HandPose
+
+
+@dataclass
+class NormalEquations:
+    """Σ JᵀWJ (28 x 28) and Σ JᵀWe (28,) over all terms, and the energy Σ eᵀWe."""
+
+    A: np.ndarray = field(default_factory=lambda: np.zeros((N_PARAMS, N_PARAMS)))
+    b: np.ndarray = field(default_factory=lambda: np.zeros(N_PARAMS))
+    energy: float = 0.0
+
+    def add(self, J: np.ndarray, e: np.ndarray, w: np.ndarray | float = 1.0) -> None:
+        Jw = J * w[:, None] if np.ndim(w) else J * w
+        self.A += Jw.T @ J
+        self.b += Jw.T @ e
+        self.energy += float(np.sum(w * e * e))
+
+
+class DataTerm:
+    """Target points to the model surface: point-to-plane residuals along the matched surface
+    normal, plus a lighter point-to-point part (stabilises sliding along flat parts), with robust
+    (Huber) weights so that stray points (forearm, background) pull little."""
+
+    def __init__(self, points: np.ndarray, capsules: CapsuleSet, weight: float = 1.0,
+                 point_weight: float = 0.1, huber: float = 0.01) -> None:
+        self.points = np.asarray(points, dtype=float)
+        self.capsules = capsules
+        self.weight = weight / max(len(self.points), 1)  # per point, so weights do not scale with N
+        self.point_weight = point_weight
+        self.huber = huber
+        self.corr: Correspondences | None = None
+
+    def update(self, pose: HandPose) -> Correspondences:
+        self.corr = self.capsules.closest(pose, self.points)
+        return self.corr
+
+    def robust_weights(self, corr: Correspondences) -> np.ndarray:
+        r = np.abs(corr.distance)
+        w = np.where(r <= self.huber, 1.0, self.huber / np.maximum(r, 1e-12))
+        return np.where(corr.valid, w, 0.0)
+
+    def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:
+        corr = self.update(pose)
+        w = self.robust_weights(corr)
+        r = np.where(corr.valid, corr.distance, 0.0)
+        # the Huber loss itself: quadratic inside, linear outside (matches the IRLS weights)
+        a = np.abs(r)
+        rho = np.where(a <= self.huber, a * a, 2 * self.huber * a - self.huber ** 2)
+        return float(self.weight * np.sum(np.where(corr.valid, rho, 0.0)))
+
+    def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
+        corr = self.corr if self.corr is not None else self.update(pose)
+        w = self.robust_weights(corr) * self.weight
+        keep = w > 0
+        if not keep.any():
+            return
+        P = self.points[keep]
+        n = corr.normals[keep]
+        c = corr.model_points[keep]
+        b, loc, wk = corr.bones[keep], corr.local[keep], w[keep]
+        e_plane = np.einsum("ij,ij->i", n, P - c)
+        if self.point_weight > 0:
+            # point-to-plane rows along n, point-to-point rows along x, y, z: one Jacobian call
+            k = len(P)
+            dirs = np.concatenate([n, np.repeat(np.eye(3), k, axis=0)])
+            J = model.jacobian_along(pose, np.tile(b, 4), np.tile(loc, (4, 1)), dirs)
+            e = np.concatenate([e_plane, (P - c).T.ravel()])
+            ww = np.concatenate([wk, np.tile(wk * self.point_weight, 3)])
+            ne.add(J, e, ww)
+        else:
+            ne.add(model.jacobian_along(pose, b, loc, n), e_plane, wk)
+
+
+class PostureTerm:
+    """A quadratic pull of the posture (or of all of θ) towards a reference, weight per parameter:
+    the temporal term (reference: the last frame) or a pose prior (reference: a mean posture)."""
+
+    def __init__(self, reference: np.ndarray, weights: np.ndarray) -> None:
+        self.reference = np.asarray(reference, dtype=float)
+        self.weights = np.asarray(weights, dtype=float)
+
+    def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:
+        e = self.reference - theta
+        return float(np.sum(self.weights * e * e))
+
+    def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
+        e = self.reference - theta
+        ne.A[np.diag_indices(N_PARAMS)] += self.weights
+        ne.b += self.weights * e
+        ne.energy += float(np.sum(self.weights * e * e))
+
+
+def posture_weights(weight: float, pose_weight: float = 0.0) -> np.ndarray:
+    w = np.full(N_PARAMS, weight)
+    w[:N_POSE] = pose_weight
+    return w
+
+
+class Silhouette:
+    """The hand's silhouette in the image (a mask inside a window at pixel offset ``u0, v0``) and,
+    for every pixel of the window, the nearest silhouette pixel (from a distance transform)."""
+
+    def __init__(self, mask: np.ndarray, u0: int = 0, v0: int = 0) -> None:
+        from scipy import ndimage
+
+        self.mask = np.asarray(mask, dtype=bool)
+        self.u0, self.v0 = int(u0), int(v0)
+        if self.mask.any():
+            _, idx = ndimage.distance_transform_edt(~self.mask, return_indices=True)
+            self.nearest_v = idx[0]
+            self.nearest_u = idx[1]
+        else:
+            self.nearest_v = self.nearest_u = None
+
+
+class SilhouetteTerm:
+    """Model-to-data in 2-D (htrack's silhouette term): points along the axes of the model's round
+    cones must project inside the hand's silhouette; one that falls outside is pulled towards the
+    nearest silhouette pixel. The residual is the pixel offset scaled to metres at the point's
+    depth, so that it weighs like the data term. Occluded parts still project inside the
+    silhouette, so self-occlusion is not punished."""
+
+    def __init__(self, silhouette: Silhouette, capsules: CapsuleSet, intr, weight: float = 0.5,
+                 samples: tuple = (0.0, 0.5, 1.0)) -> None:
+        self.sil = silhouette
+        self.capsules = capsules
+        self.intr = intr
+        t = np.asarray(samples)
+        C = len(capsules.bone)
+        self.bones = np.repeat(capsules.bone, len(t))
+        self.local = (capsules.p0[:, None, :] * (1 - t)[None, :, None] + capsules.p1[:, None, :] * t[None, :, None]).reshape(-1, 3)
+        # the forearm stub is cut off in the data (the segmentation keeps only its start)
+        keep = self.bones != 0
+        self.bones, self.local = self.bones[keep], self.local[keep]
+        self.weight = weight / max(len(self.bones), 1)
+        self._lin = None
+        _ = C
+
+    def _residuals(self, model: HandModel, pose: HandPose):
+        p = model.points(pose, self.bones, self.local)
+        z = np.maximum(p[:, 2], 1e-3)
+        u = self.intr.fx * p[:, 0] / z + self.intr.cx
+        v = self.intr.fy * p[:, 1] / z + self.intr.cy
+        sil = self.sil
+        if sil.nearest_u is None:
+            return p, z, np.zeros(len(p)), np.zeros(len(p)), np.zeros(len(p), dtype=bool)
+        h, w = sil.mask.shape
+        ui = np.clip(np.rint(u).astype(int) - sil.u0, 0, w - 1)
+        vi = np.clip(np.rint(v).astype(int) - sil.v0, 0, h - 1)
+        inside_win = (np.rint(u) - sil.u0 == ui) & (np.rint(v) - sil.v0 == vi)
+        out = ~(sil.mask[vi, ui] & inside_win)
+        tu = sil.nearest_u[vi, ui] + sil.u0
+        tv = sil.nearest_v[vi, ui] + sil.v0
+        eu = np.where(out, (tu - u) * z / self.intr.fx, 0.0)
+        ev = np.where(out, (tv - v) * z / self.intr.fy, 0.0)
+        return p, z, eu, ev, out
+
+    def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:
+        self._lin = self._residuals(model, pose)
+        _, _, eu, ev, _ = self._lin
+        return float(self.weight * np.sum(eu * eu + ev * ev))
+
+    def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
+        p, z, eu, ev, out = self._lin if self._lin is not None else self._residuals(model, pose)
+        if not out.any():
+            return
+        b, loc, pp, zz = self.bones[out], self.local[out], p[out], z[out]
+        one, zero = np.ones(len(b)), np.zeros(len(b))
+        # d(u)·z/f = (1, 0, -x/z)·dp and d(v)·z/f = (0, 1, -y/z)·dp
+        du = np.stack([one, zero, -pp[:, 0] / zz], axis=1)
+        dv = np.stack([zero, one, -pp[:, 1] / zz], axis=1)
+        J = model.jacobian_along(pose, np.concatenate([b, b]), np.concatenate([loc, loc]), np.concatenate([du, dv]))
+        e = np.concatenate([eu[out], ev[out]])
+        ne.add(J, e, np.full(len(e), self.weight))

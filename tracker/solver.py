@@ -1,0 +1,112 @@
+"""Damped least squares (paper eq. 4-7) with step halving, separate from the problem's terms.
+
+Δθ = (JᵀWJ + λ²I)⁻¹ JᵀWe, with λ small on the posture and zero on the 6 global parameters; a step
+that does not lower the energy is halved (up to ``max_halvings`` times); joint limits by
+projection after each step. With a ``basis`` M (28 x n) the unknowns are coefficients α of
+θ = θ₀ + M α (the synergy space of paper eq. 8-11): J_α = J M, damping given in α-space.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from .energies import NormalEquations
+from .hand_model import N_PARAMS, N_POSE, HandModel
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    iterations: int = 10
+    damping_posture: float = 2e-5  # λ² on the posture parameters (energy units per rad²)
+    damping_pose: float = 0.0  # λ² on the global pose: none, as in the paper
+    max_halvings: int = 4
+    rel_tolerance: float = 1e-4  # stop when an accepted step lowers the energy by less than this fraction
+
+
+class SolveResult(NamedTuple):
+    theta: np.ndarray
+    energy: float
+    iterations: int
+    halvings: int
+    energies: list
+
+
+class DampedLeastSquares:
+    def __init__(self, model: HandModel, config: SolverConfig | None = None) -> None:
+        self.model = model
+        self.config = config or SolverConfig()
+
+    def damping(self) -> np.ndarray:
+        d = np.full(N_PARAMS, self.config.damping_posture)
+        d[:N_POSE] = self.config.damping_pose
+        return d
+
+    def energy(self, theta: np.ndarray, terms: Sequence) -> float:
+        """Σ of the terms' energies at θ (each term also linearises itself there)."""
+        pose = self.model.forward(theta)
+        return sum(t.energy(self.model, pose, theta) for t in terms)
+
+    def solve(self, theta0: np.ndarray, terms: Sequence,
+              basis: np.ndarray | None = None, basis_damping: np.ndarray | None = None,
+              iterations: int | None = None, free: np.ndarray | None = None) -> SolveResult:
+        """Minimise the sum of ``terms`` (each with ``energy`` and ``accumulate``) from θ₀.
+        ``free`` (bool 28) fixes the other parameters."""
+        cfg = self.config
+        model = self.model
+        theta = model.clamp(np.asarray(theta0, dtype=float))
+        E = self.energy(theta, terms)
+        energies = [E]
+        damp = self.damping()
+        halvings = 0
+        it = 0
+        n_iter = cfg.iterations if iterations is None else iterations
+        for it in range(1, n_iter + 1):
+            pose = model.forward(theta)
+            ne = NormalEquations()
+            for term in terms:
+                term.accumulate(model, pose, theta, ne)
+            if basis is not None:
+                A = basis.T @ ne.A @ basis
+                b = basis.T @ ne.b
+                A[np.diag_indices_from(A)] += basis_damping if basis_damping is not None else 0.0
+                step = basis @ np.linalg.solve(A + 1e-12 * np.eye(len(A)), b)
+            else:
+                A = ne.A + np.diag(damp)
+                b = ne.b.copy()
+                if free is not None:
+                    A = A[np.ix_(free, free)]
+                    b = b[free]
+                d = _solve(A, b)
+                step = np.zeros(N_PARAMS)
+                if free is not None:
+                    step[free] = d
+                else:
+                    step = d
+            alpha = 1.0
+            accepted = False
+            for _ in range(cfg.max_halvings + 1):
+                cand = model.clamp(theta + alpha * step)
+                Ec = self.energy(cand, terms)  # also moves the correspondences to cand
+                if Ec < E:
+                    accepted = True
+                    break
+                alpha *= 0.5
+                halvings += 1
+            if not accepted:
+                self.energy(theta, terms)  # linearisation (correspondences) back at the kept θ
+                break
+            gain = E - Ec
+            theta, E = cand, Ec
+            energies.append(E)
+            if gain < cfg.rel_tolerance * max(E, 1e-15):
+                break
+        return SolveResult(theta, E, it, halvings, energies)
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(A, b, rcond=None)[0]

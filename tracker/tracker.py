@@ -1,0 +1,295 @@
+"""The model-based hand tracker: frames → HandState, warm-started frame to frame.
+
+Per frame: target points (the full segmentation when lost; a fast crop around the last estimate
+while tracking) → closest points on the model (round cones, front faces) → damped least squares
+on the data term plus temporal and pose-prior terms → a tracking monitor (residual, fraction of
+unexplained points) that reports ``tracking`` / ``lost`` / ``init`` and re-initialises when lost.
+Initialisation (paper §IV): hypotheses of the hand's orientation from the principal axes of the
+points, each aligned by rigid ICP with Horn's closed-form quaternion fit between target and
+effector (model) points, then refined by the full IK; the lowest energy wins. The hand's overall
+size is calibrated online during the first frames (one Gauss-Newton step on the scale per frame).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .correspondences import CapsuleSet
+from .energies import DataTerm, PostureTerm, Silhouette, SilhouetteTerm, posture_weights
+from .frames import Frame
+from .hand_model import N_POSE, HandModel, HandShape
+from .hand_state import HandState
+from .horn import horn_rigid_fit
+from .motion import GESTURES
+from .rotations import exp_so3, log_so3
+from .segmentation import HandSegmenter, SegmentationConfig
+from .solver import DampedLeastSquares, SolverConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    max_points: int = 220  # target points per frame (subsampled evenly)
+    iterations: int = 6  # DLS iterations per tracked frame
+    init_iterations: int = 25
+    icp_iterations: int = 6  # rigid Horn-ICP iterations per initial hypothesis
+    temporal_weight: float = 2e-5  # pull of the posture towards the last frame (energy per rad²)
+    prior_weight: float = 2e-7  # pull towards a relaxed posture
+    roi_margin: float = 0.05  # metres around the last estimate where target points are looked for
+    depth_margin: float = 0.08  # metres in front of / behind the last estimate
+    cull_distance: float = 0.04  # metres: points this far from the last estimate are not the hand
+    lost_residual_mm: float = 9.0  # RMS point-to-model distance above which the hand is lost
+    outlier_mm: float = 15.0
+    lost_outlier_fraction: float = 0.3  # fraction of points further than outlier_mm
+    min_points: int = 60
+    silhouette_weight: float = 0.5  # the 2-D model-to-data term, relative to the data term
+    calibrate_scale: bool = True
+    scale_frames: int = 45  # frames of online size calibration after each initialisation
+    scale_range: tuple = (0.8, 1.25)
+    side: str = "right"
+
+
+class HandTracker:
+    """Stateful per-sequence tracker (holds the warm start, the size calibration, the status)."""
+
+    def __init__(self, shape: HandShape | None = None, config: TrackerConfig | None = None,
+                 segmentation: SegmentationConfig | None = None, solver: SolverConfig | None = None) -> None:
+        self.config = config or TrackerConfig()
+        self.base_shape = shape or HandShape()
+        self.segmenter = HandSegmenter(segmentation)
+        self.solver_config = solver or SolverConfig()
+        self.scale = 1.0
+        self._set_model(1.0)
+        self.rest_posture = np.clip(GESTURES["relaxed"], self.model.lower[N_POSE:], self.model.upper[N_POSE:])
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def _set_model(self, scale: float) -> None:
+        self.scale = scale
+        self.model = HandModel(replace(self.base_shape, scale=self.base_shape.scale * scale), self.config.side)
+        self.capsules = CapsuleSet(self.model)
+        self.solver = DampedLeastSquares(self.model, self.solver_config)
+
+    def reset(self) -> None:
+        """Forget the sequence: the next frame initialises."""
+        self.theta: np.ndarray | None = None
+        self.tracking = False
+        self.frames_since_init = 0
+
+    # ------------------------------------------------------------------ per frame
+    def step(self, frame: Frame) -> HandState:
+        ms: dict[str, float] = {}
+        t0 = time.perf_counter()
+        if self.tracking and self.theta is not None:
+            pts, sil = self._points_near_estimate(frame)
+            ms["segment"] = (time.perf_counter() - t0) * 1000
+            if len(pts) >= self.config.min_points:
+                state = self._track(frame, pts, sil, ms)
+                if state.status == "tracking":
+                    return state
+                # lost on this frame: try a fresh initialisation at once
+            self.tracking = False
+        t1 = time.perf_counter()
+        seg = self.segmenter(frame)
+        ms["segment"] = ms.get("segment", 0.0) + (time.perf_counter() - t1) * 1000
+        if seg.status != "hand" or len(seg.points) < self.config.min_points:
+            return self._lost(frame, seg.reason or "too few hand points", ms)
+        return self._initialise(frame, seg, ms)
+
+    def _lost(self, frame: Frame, reason: str, ms: dict) -> HandState:
+        self.tracking = False
+        kp = self.model.keypoints(self.theta) if self.theta is not None else None
+        ms["total"] = sum(ms.values())
+        return HandState(frame.index, frame.t_ns, "lost", kp, self.theta, None, None, 0, ms, reason, 0, self.scale)
+
+    def _subsample(self, pts: np.ndarray, n: int) -> np.ndarray:
+        if len(pts) <= n:
+            return pts
+        idx = np.linspace(0, len(pts) - 1, n).astype(int)  # even, deterministic
+        return pts[idx]
+
+    def _terms(self, data: DataTerm, sil: Silhouette | None, intr, theta_prev: np.ndarray | None) -> list:
+        terms = [data] + self._priors(theta_prev)
+        if sil is not None and self.config.silhouette_weight > 0:
+            terms.append(SilhouetteTerm(sil, self.capsules, intr, self.config.silhouette_weight))
+        return terms
+
+    def _priors(self, theta_prev: np.ndarray | None) -> list[PostureTerm]:
+        cfg = self.config
+        terms = [PostureTerm(np.concatenate([np.zeros(N_POSE), self.rest_posture]), posture_weights(cfg.prior_weight))]
+        if theta_prev is not None:
+            terms.append(PostureTerm(theta_prev, posture_weights(cfg.temporal_weight)))
+        return terms
+
+    def _track(self, frame: Frame, pts: np.ndarray, sil: Silhouette | None, ms: dict) -> HandState:
+        t = time.perf_counter()
+        data = DataTerm(pts, self.capsules)
+        terms = self._terms(data, sil, frame.intrinsics, self.theta)
+        res = self.solver.solve(self.theta, terms, iterations=self.config.iterations)
+        ms["solve"] = (time.perf_counter() - t) * 1000
+        return self._finish(frame, res.theta, data, res.iterations, ms, "tracking")
+
+    def _finish(self, frame: Frame, theta: np.ndarray, data: DataTerm, iterations: int, ms: dict,
+                status: str) -> HandState:
+        cfg = self.config
+        t = time.perf_counter()
+        corr = data.corr if data.corr is not None else data.update(self.model.forward(theta))
+        d = np.abs(np.where(corr.valid, corr.distance, cfg.outlier_mm / 1000 * 2))
+        inl = d < cfg.outlier_mm / 1000
+        residual = float(np.sqrt(np.mean(d[inl] ** 2))) * 1000 if inl.any() else float("inf")
+        outliers = 1.0 - float(inl.mean())
+        if cfg.calibrate_scale and self.frames_since_init < cfg.scale_frames:
+            self._calibrate_scale(theta, data)
+        self.frames_since_init += 1
+        ms["monitor"] = (time.perf_counter() - t) * 1000
+        lost = residual > cfg.lost_residual_mm or outliers > cfg.lost_outlier_fraction
+        if lost and status == "tracking":
+            self.tracking = False
+            ms["total"] = sum(ms.values())
+            reason = f"residual {residual:.1f} mm, {100 * outliers:.0f}% unexplained points"
+            return HandState(frame.index, frame.t_ns, "lost", self.model.keypoints(theta), theta, None, residual,
+                             iterations, ms, reason, len(data.points), self.scale)
+        self.theta = theta
+        self.tracking = not lost
+        ms["total"] = sum(ms.values())
+        return HandState(frame.index, frame.t_ns, status if not lost else "lost", self.model.keypoints(theta), theta,
+                         None, residual, iterations, ms, "" if not lost else "initialisation did not fit",
+                         len(data.points), self.scale)
+
+    # ------------------------------------------------------------------ target points while tracking
+    def _points_near_estimate(self, frame: Frame) -> tuple[np.ndarray, Silhouette | None]:
+        """Depth points in a box around the last estimate (its projection ± a margin), then culled
+        by their distance to the model there; the forearm beyond the model's stub is dropped."""
+        cfg = self.config
+        pose = self.model.forward(self.theta)
+        A, B = self.capsules.posed(pose)
+        ref = np.concatenate([A, B])
+        intr = frame.intrinsics
+        z = ref[:, 2]
+        if np.any(z <= 0.05):
+            return np.zeros((0, 3)), None
+        uv = intr.project(ref)
+        zmin, zmax = z.min() - cfg.depth_margin, z.max() + cfg.depth_margin
+        pad = intr.fx * cfg.roi_margin / max(zmin, 0.2)
+        u0 = int(max(np.floor(uv[:, 0].min() - pad), 0))
+        u1 = int(min(np.ceil(uv[:, 0].max() + pad) + 1, intr.width))
+        v0 = int(max(np.floor(uv[:, 1].min() - pad), 0))
+        v1 = int(min(np.ceil(uv[:, 1].max() + pad) + 1, intr.height))
+        if u1 <= u0 or v1 <= v0:
+            return np.zeros((0, 3)), None
+        d = frame.depth[v0:v1, u0:u1]
+        mask = (d >= max(zmin, self.segmenter.config.z_min)) & (d <= min(zmax, self.segmenter.config.z_max))
+        if frame.color is not None and self.segmenter.config.use_color:
+            from .segmentation import skin_mask
+
+            mask &= skin_mask(frame.color[v0:v1, u0:u1], self.segmenter.config.cr_range, self.segmenter.config.cb_range)
+        vs, us = np.nonzero(mask)
+        if len(vs) < cfg.min_points:
+            return np.zeros((0, 3)), None
+        sil = Silhouette(mask, u0, v0)
+        # thin out before the distance test (it costs per point)
+        step = max(1, len(vs) // (3 * cfg.max_points))
+        vs, us = vs[::step], us[::step]
+        zz = d[vs, us].astype(np.float64)
+        P = np.stack([(us + u0 - intr.cx) / intr.fx * zz, (vs + v0 - intr.cy) / intr.fy * zz, zz], axis=1)
+        # the forearm beyond the model's stub (root-frame x below the stub's end) is not modelled
+        q = (P - pose.t) @ pose.M
+        stub = self.model.shape.forearm_length * self.model.shape.scale
+        P = P[q[:, 0] > -stub]
+        if len(P) < cfg.min_points:
+            return P, sil
+        dist = self.capsules.distances(pose, P)
+        P = P[dist < cfg.cull_distance]
+        return self._subsample(P, cfg.max_points), sil
+
+    # ------------------------------------------------------------------ size calibration
+    def _calibrate_scale(self, theta: np.ndarray, data: DataTerm) -> None:
+        corr = data.corr
+        w = data.robust_weights(corr)
+        if w.sum() <= 0:
+            return
+        t = theta[0:3]
+        # d(model point)/d(log scale) = c - t (the model scales about its root); point-to-plane
+        Js = np.einsum("ij,ij->i", corr.normals, corr.model_points - t)
+        e = np.einsum("ij,ij->i", corr.normals, data.points - corr.model_points)
+        den = float(np.sum(w * Js * Js))
+        if den <= 1e-12:
+            return
+        dlog = float(np.sum(w * Js * e)) / den
+        dlog = float(np.clip(0.5 * dlog, -0.02, 0.02))  # half steps: noise averages out over frames
+        new = float(np.clip(self.scale * np.exp(dlog), *self.config.scale_range))
+        if abs(new / self.scale - 1.0) > 1e-4:
+            self._set_model(new)
+
+    # ------------------------------------------------------------------ initialisation
+    def _initialise(self, frame: Frame, seg, ms: dict) -> HandState:
+        cfg = self.config
+        t = time.perf_counter()
+        pts = self._subsample(seg.points, 2 * cfg.max_points)
+        ys, xs = np.nonzero(seg.mask)
+        pad = 20
+        v0, u0 = max(ys.min() - pad, 0), max(xs.min() - pad, 0)
+        sil = Silhouette(seg.mask[v0:ys.max() + pad, u0:xs.max() + pad], u0, v0)
+        best = None
+        for theta0 in self._hypotheses(pts, seg.palm_center):
+            data = DataTerm(pts, self.capsules)
+            theta_r = self._rigid_icp(theta0, data)
+            terms = self._terms(data, sil, frame.intrinsics, None)
+            res = self.solver.solve(theta_r, terms, iterations=cfg.init_iterations)
+            if best is None or res.energy < best[0].energy:
+                best = (res, data)
+        res, data = best
+        self.frames_since_init = 0
+        ms["init"] = (time.perf_counter() - t) * 1000
+        state = self._finish(frame, res.theta, data, res.iterations, ms, "init")
+        return state
+
+    def _hypotheses(self, pts: np.ndarray, palm_center: np.ndarray) -> list[np.ndarray]:
+        """Initial θ: the principal axes of the points as the hand's axes, in the four sign
+        combinations (fingers either way along the long axis, palm towards or away from the camera)."""
+        mu = pts.mean(axis=0)
+        U = np.linalg.svd(pts - mu, full_matrices=False)[2]
+        e1, e3 = U[0], U[2]
+        rest = np.concatenate([np.zeros(N_POSE), self.rest_posture])
+        kp = self.model.keypoints(rest)
+        model_palm = kp[[0, 5, 9, 13, 17]].mean(axis=0) @ self.model.mirror  # root frame
+        half_thickness = self.model.shape.palm_half_thickness * self.model.shape.scale
+        out = []
+        for sx in (1.0, -1.0):
+            for sz in (1.0, -1.0):
+                x = sx * e1
+                z = sz * e3
+                z = z - x * (z @ x)
+                z /= np.linalg.norm(z)
+                y = np.cross(z, x)
+                R = np.stack([x, y, z], axis=1)
+                th = rest.copy()
+                th[3:6] = log_so3(R)
+                # the palm centre seen by the camera is on the palm's surface: the model's lies
+                # half a palm thickness behind it along the ray
+                c = palm_center + half_thickness * palm_center / np.linalg.norm(palm_center)
+                th[0:3] = c - R @ (self.model.mirror @ model_palm)
+                out.append(th)
+        return out
+
+    def _rigid_icp(self, theta: np.ndarray, data: DataTerm) -> np.ndarray:
+        """Align the model rigidly to the points: closest (effector) points, Horn's fit, repeat."""
+        theta = theta.copy()
+        for _ in range(self.config.icp_iterations):
+            pose = self.model.forward(theta)
+            corr = data.update(pose)
+            w = data.robust_weights(corr)
+            if np.count_nonzero(w) < 6:
+                break
+            fit = horn_rigid_fit(corr.model_points, data.points, w)
+            R = fit.R @ exp_so3(theta[3:6])
+            theta[3:6] = log_so3(R)
+            theta[0:3] = fit.R @ theta[0:3] + fit.t
+        return theta
+
+    def run(self, frames) -> "list[HandState]":
+        return [self.step(f) for f in frames]
