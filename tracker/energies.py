@@ -183,3 +183,69 @@ class SilhouetteTerm:
         J = model.jacobian_along(pose, np.concatenate([b, b]), np.concatenate([loc, loc]), np.concatenate([du, dv]))
         e = np.concatenate([eu[out], ev[out]])
         ne.add(J, e, np.full(len(e), self.weight))
+
+
+def _segment_closest(a0, a1, b0, b1):
+    """Closest points between segments a0-a1 and b0-b1 (row-wise, (K, 3)); returns s, t in [0, 1]."""
+    d1, d2, r = a1 - a0, b1 - b0, a0 - b0
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    f = np.einsum("ij,ij->i", d2, r)
+    c = np.einsum("ij,ij->i", d1, r)
+    b = np.einsum("ij,ij->i", d1, d2)
+    den = a * e - b * b
+    s = np.where(den > 1e-12, np.clip((b * f - c * e) / np.where(den > 1e-12, den, 1.0), 0.0, 1.0), 0.0)
+    t = (b * s + f) / e
+    t_c = np.clip(t, 0.0, 1.0)
+    s = np.where(t != t_c, np.clip((b * t_c - c) / a, 0.0, 1.0), s)
+    return s, t_c
+
+
+class CollisionTerm:
+    """Fingers do not pass through each other (htrack's collision term): for pairs of phalanges of
+    different fingers, the penetration depth of their round cones (sum of radii minus the distance
+    between their axes) beyond a tolerance is a residual to drive to zero."""
+
+    def __init__(self, capsules: CapsuleSet, weight: float = 1.0, tolerance: float = 0.001) -> None:
+        self.capsules = capsules
+        self.weight = weight
+        self.tolerance = tolerance
+        fingers = (capsules.bone - 2) // 3  # -1 for palm/forearm bones
+        phal = np.nonzero(capsules.bone >= 2)[0]
+        pairs = [(i, j) for ii, i in enumerate(phal) for j in phal[ii + 1:] if fingers[i] != fingers[j]]
+        self.ia = np.array([p[0] for p in pairs])
+        self.ib = np.array([p[1] for p in pairs])
+        self._lin = None
+
+    def _penetration(self, model: HandModel, pose: HandPose):
+        cs = self.capsules
+        A, B = cs.posed(pose)
+        ia, ib = self.ia, self.ib
+        s, t = _segment_closest(A[ia], B[ia], A[ib], B[ib])
+        pa = A[ia] + s[:, None] * (B[ia] - A[ia])
+        pb = A[ib] + t[:, None] * (B[ib] - A[ib])
+        ra = cs.r0[ia] + s * (cs.r1[ia] - cs.r0[ia])
+        rb = cs.r0[ib] + t * (cs.r1[ib] - cs.r0[ib])
+        diff = pa - pb
+        dist = np.linalg.norm(diff, axis=1)
+        pen = ra + rb - dist - self.tolerance
+        hit = (pen > 0) & (dist > 1e-9)
+        return pa, pb, diff, dist, pen, hit
+
+    def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:
+        self._lin = self._penetration(model, pose)
+        pen, hit = self._lin[4], self._lin[5]
+        return float(self.weight * np.sum(pen[hit] ** 2))
+
+    def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
+        pa, pb, diff, dist, pen, hit = self._lin if self._lin is not None else self._penetration(model, pose)
+        if not hit.any():
+            return
+        cs = self.capsules
+        ba, bb = cs.bone[self.ia[hit]], cs.bone[self.ib[hit]]
+        u = diff[hit] / dist[hit, None]
+        la = model.to_local(pose, ba, pa[hit])
+        lb = model.to_local(pose, bb, pb[hit])
+        # penetration f = ra + rb - u·(pa - pb): ∂f/∂θ = -(u·∂pa - u·∂pb)
+        Jf = -(model.jacobian_along(pose, ba, la, u) - model.jacobian_along(pose, bb, lb, u))
+        ne.add(Jf, -pen[hit], np.full(int(hit.sum()), self.weight))

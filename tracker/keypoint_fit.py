@@ -35,12 +35,14 @@ def _palm_frame(kp: np.ndarray) -> np.ndarray:
 
 def fit_keypoints(targets: np.ndarray, shape: HandShape | None = None, side: str = "right",
                   iterations: int = 30, damping: float = 1e-3, fit_wrist: bool = False,
-                  fit_scale: bool = True) -> KeypointFit:
+                  fit_scale: bool = True, temporal: float = 3e-4) -> KeypointFit:
     """Fit θ to each frame of ``targets`` (n, 21, 3), metres, warm-starting from the previous frame.
 
     Translation is fitted too; the wrist's two DoF are held at zero unless ``fit_wrist`` (keypoints
     alone do not see the forearm). With ``fit_scale`` the model is first scaled so that its palm
-    length (wrist → middle MCP) matches the data's median.
+    length (wrist → middle MCP) matches the data's median. ``temporal`` (m² per rad²) penalises
+    posture change from the previous frame, so that the fit follows the motion instead of jumping
+    between the equally good solutions a skeleton of other proportions allows.
     """
     targets = np.asarray(targets, dtype=float)
     if targets.ndim != 3 or targets.shape[1:] != (21, 3):
@@ -65,7 +67,9 @@ def fit_keypoints(targets: np.ndarray, shape: HandShape | None = None, side: str
     rms = np.zeros(len(targets))
     theta = np.zeros(N_PARAMS)
     mirror = model.mirror
+    prev = theta.copy()
     for i, kp in enumerate(targets):
+        prev = theta.copy()
         if i == 0:
             Rp = _palm_frame(kp @ mirror) if side == "left" else _palm_frame(kp)
             theta[0:3] = kp[0]
@@ -75,7 +79,7 @@ def fit_keypoints(targets: np.ndarray, shape: HandShape | None = None, side: str
         for _ in range(iterations):
             pose = model.forward(theta)
             r = (kp - model.keypoints(pose)).ravel()
-            e = float(r @ r)
+            e = float(r @ r) + (float(temporal * np.sum((theta[N_POSE:] - prev[N_POSE:]) ** 2)) if i else 0.0)
             if err_prev is not None and e > err_prev:
                 theta = theta_prev
                 lam *= 10.0
@@ -88,8 +92,13 @@ def fit_keypoints(targets: np.ndarray, shape: HandShape | None = None, side: str
                 lam = max(lam * 0.5, 1e-6)
             J = model.jacobian(pose, model.keypoint_bones, model.keypoint_local).reshape(63, N_PARAMS)[:, idx]
             A = J.T @ J
+            g = J.T @ r
+            if i:  # temporal rows: sqrt(temporal) (θ_prev - θ) on the posture
+                post = idx >= N_POSE
+                A[np.diag_indices_from(A)] += np.where(post, temporal, 0.0)
+                g += np.where(post, temporal * (prev[idx] - theta[idx]), 0.0)
             A[np.diag_indices_from(A)] += lam + 1e-6
-            step = np.linalg.solve(A, J.T @ r)
+            step = np.linalg.solve(A, g)
             theta_prev = theta.copy()
             err_prev = e
             theta = theta.copy()

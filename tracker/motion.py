@@ -130,7 +130,7 @@ def real_postures(path: str | Path | None = None) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"real hand motion file not found: {path}")
     blob = path.read_bytes()
-    key = hashlib.sha1(blob + b"fit-v1").hexdigest()[:16]
+    key = hashlib.sha1(blob + b"fit-v3").hexdigest()[:16]
     cache = _cache_dir() / f"postures-{key}.npy"
     if cache.is_file():
         try:
@@ -141,6 +141,11 @@ def real_postures(path: str | Path | None = None) -> np.ndarray:
         kp = np.load(path)
     except (OSError, ValueError) as e:
         raise ValueError(f"{path}: not a readable NPY array of keypoints ({e})") from e
+    from scipy.ndimage import gaussian_filter1d
+
+    # MediaPipe keypoints carry per-frame detection jitter (jumps of several cm): a light temporal
+    # smoothing (Gaussian, sigma 1 frame) removes it and keeps the motion.
+    kp = gaussian_filter1d(np.asarray(kp, dtype=float), 1.0, axis=0, mode="nearest")
     fit = fit_keypoints(kp)
     post = fit.theta[:, N_POSE:]
     try:

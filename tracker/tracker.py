@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .correspondences import CapsuleSet
-from .energies import DataTerm, PostureTerm, Silhouette, SilhouetteTerm, posture_weights
+from .energies import CollisionTerm, DataTerm, PostureTerm, Silhouette, SilhouetteTerm, posture_weights
 from .frames import Frame
 from .hand_model import N_POSE, HandModel, HandShape
 from .hand_state import HandState
@@ -47,6 +47,7 @@ class TrackerConfig:
     lost_outlier_fraction: float = 0.3  # fraction of points further than outlier_mm
     min_points: int = 60
     silhouette_weight: float = 0.5  # the 2-D model-to-data term, relative to the data term
+    collision_weight: float = 0.05  # fingers must not interpenetrate (energy per m² of penetration)
     calibrate_scale: bool = True
     scale_frames: int = 45  # frames of online size calibration after each initialisation
     scale_range: tuple = (0.8, 1.25)
@@ -116,6 +117,8 @@ class HandTracker:
         terms = [data] + self._priors(theta_prev)
         if sil is not None and self.config.silhouette_weight > 0:
             terms.append(SilhouetteTerm(sil, self.capsules, intr, self.config.silhouette_weight))
+        if self.config.collision_weight > 0:
+            terms.append(CollisionTerm(self.capsules, self.config.collision_weight))
         return terms
 
     def _priors(self, theta_prev: np.ndarray | None) -> list[PostureTerm]:

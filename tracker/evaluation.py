@@ -1,0 +1,102 @@
+"""Tracking accuracy and speed against ground truth (the `teleop eval` JSON contract)."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import numpy as np
+
+from .frames import Frame
+from .hand_model import FINGERTIP_KEYPOINTS, N_POSE
+from .hand_state import HandState
+from .tracker import HandTracker
+
+
+@dataclass
+class EvalRecord:
+    frame: int
+    status: str
+    visible: bool | None
+    keypoint_error_mm: np.ndarray | None  # (21,)
+    joint_error_deg: np.ndarray | None  # (22,)
+    ms: float
+    stages: dict = field(default_factory=dict)
+    residual_mm: float | None = None
+
+
+def _stats(a) -> dict:
+    a = np.asarray(a, dtype=float)
+    if a.size == 0:
+        return {"mean": None, "p95": None}
+    return {"mean": round(float(a.mean()), 3), "p95": round(float(np.percentile(a, 95)), 3)}
+
+
+def evaluate(frames: Iterable[Frame], tracker: HandTracker, on_frame: Callable | None = None,
+             keep_states: bool = False) -> tuple[dict, list[EvalRecord], list[HandState]]:
+    """Run the tracker over frames; return the summary (contract), per-frame records and states.
+
+    Errors are taken over frames whose hand is visible and that have an estimate; the tracking
+    fraction over frames whose hand is visible (all frames when there is no visibility).
+    Speed: the wall time of ``tracker.step`` per frame (segmentation + correspondences + solve).
+    """
+    records: list[EvalRecord] = []
+    states: list[HandState] = []
+    for fr in frames:
+        t = time.perf_counter()
+        st = tracker.step(fr)
+        ms = (time.perf_counter() - t) * 1000
+        gt = fr.groundtruth
+        kerr = jerr = None
+        vis = None if gt is None else bool(gt.visible)
+        if gt is not None and gt.visible and st.keypoints_m is not None and gt.keypoints_m is not None:
+            kerr = np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1) * 1000
+            if gt.theta is not None:
+                jerr = np.degrees(np.abs(st.theta[N_POSE:] - gt.theta[N_POSE:]))
+        records.append(EvalRecord(fr.index, st.status, vis, kerr, jerr, ms, dict(st.ms), st.residual_mm))
+        if keep_states:
+            states.append(st)
+        if on_frame is not None:
+            on_frame(fr, st)
+    return summarize(records), records, states
+
+
+def summarize(records: list[EvalRecord]) -> dict:
+    with_err = [r for r in records if r.keypoint_error_mm is not None]
+    kp = np.concatenate([r.keypoint_error_mm for r in with_err]) if with_err else np.zeros(0)
+    tips = np.concatenate([r.keypoint_error_mm[list(FINGERTIP_KEYPOINTS)] for r in with_err]) if with_err else np.zeros(0)
+    joints = [r.joint_error_deg for r in with_err if r.joint_error_deg is not None]
+    visible = [r for r in records if r.visible is not False]
+    ms = np.array([r.ms for r in records]) if records else np.zeros(0)
+    out = {
+        "frames": len(records),
+        "keypoint_error_mm": _stats(kp),
+        "fingertip_error_mm": _stats(tips),
+        "joint_angle_error_deg": {"mean": round(float(np.mean(np.concatenate(joints))), 3) if joints else None},
+        "tracking_fraction": round(sum(r.status == "tracking" for r in visible) / max(len(visible), 1), 4),
+        "ms_per_frame": {"median": round(float(np.median(ms)), 3) if ms.size else None,
+                         "p95": round(float(np.percentile(ms, 95)), 3) if ms.size else None},
+        "fps": round(1000.0 / float(np.mean(ms)), 1) if ms.size else None,
+    }
+    residuals = [r.residual_mm for r in records if r.residual_mm is not None and np.isfinite(r.residual_mm)]
+    if residuals:
+        out["residual_mm"] = {"median": round(float(np.median(residuals)), 3)}
+    return out
+
+
+def recovery_frames(records: list[EvalRecord]) -> list[int]:
+    """For each return of the hand into view, the frames until the status is tracking again."""
+    out = []
+    for i in range(1, len(records)):
+        if records[i].visible and records[i - 1].visible is False:
+            k = 0
+            while i + k < len(records) and records[i + k].status != "tracking":
+                k += 1
+            out.append(k)
+    return out
+
+
+def stage_times(records: list[EvalRecord]) -> dict:
+    """Median milliseconds per stage over frames that have the stage."""
+    keys = sorted({k for r in records for k in r.stages})
+    return {k: round(float(np.median([r.stages[k] for r in records if k in r.stages])), 3) for k in keys}
