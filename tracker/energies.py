@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from .correspondences import CapsuleSet, Correspondences
 from .hand_model import N_PARAMS, N_POSE, HandModel, HandPose
@@ -111,15 +112,23 @@ class Silhouette:
     """The hand's silhouette in the image (a mask inside a window at pixel offset ``u0, v0``) and,
     for every pixel of the window, the nearest silhouette pixel (from a distance transform)."""
 
-    def __init__(self, mask: np.ndarray, u0: int = 0, v0: int = 0) -> None:
+    def __init__(self, mask: np.ndarray, u0: int = 0, v0: int = 0, step: int = 2) -> None:
         from scipy import ndimage
 
         self.mask = np.asarray(mask, dtype=bool)
         self.u0, self.v0 = int(u0), int(v0)
         if self.mask.any():
-            _, idx = ndimage.distance_transform_edt(~self.mask, return_indices=True)
-            self.nearest_v = idx[0]
-            self.nearest_u = idx[1]
+            # The distance transform on a ``step``-times coarser grid (its cost dominates the term;
+            # a pixel or two of the nearest silhouette point does not matter), read back at full size.
+            coarse = self.mask[::step, ::step]
+            if not coarse.any():
+                coarse, step = self.mask, 1
+            _, idx = ndimage.distance_transform_edt(~coarse, return_indices=True)
+            h, w = self.mask.shape
+            rows = np.minimum(np.arange(h) // step, coarse.shape[0] - 1)
+            cols = np.minimum(np.arange(w) // step, coarse.shape[1] - 1)
+            self.nearest_v = (idx[0] * step)[np.ix_(rows, cols)]
+            self.nearest_u = (idx[1] * step)[np.ix_(rows, cols)]
         else:
             self.nearest_v = self.nearest_u = None
 
@@ -185,20 +194,41 @@ class SilhouetteTerm:
         ne.add(J, e, np.full(len(e), self.weight))
 
 
-def _segment_closest(a0, a1, b0, b1):
-    """Closest points between segments a0-a1 and b0-b1 (row-wise, (K, 3)); returns s, t in [0, 1]."""
-    d1, d2, r = a1 - a0, b1 - b0, a0 - b0
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    f = np.einsum("ij,ij->i", d2, r)
-    c = np.einsum("ij,ij->i", d1, r)
-    b = np.einsum("ij,ij->i", d1, d2)
-    den = a * e - b * b
-    s = np.where(den > 1e-12, np.clip((b * f - c * e) / np.where(den > 1e-12, den, 1.0), 0.0, 1.0), 0.0)
-    t = (b * s + f) / e
-    t_c = np.clip(t, 0.0, 1.0)
-    s = np.where(t != t_c, np.clip((b * t_c - c) / a, 0.0, 1.0), s)
-    return s, t_c
+@njit(cache=True, fastmath=True)
+def _penetrations(A, B, r0, r1, ia, ib, tol, pa, pb, u, pen):
+    """For each pair (ia[k], ib[k]) of round cones: closest points of their axes (pa, pb), the unit
+    direction u from pb to pa, and the penetration depth beyond ``tol`` (<= 0: apart)."""
+    for k in range(ia.shape[0]):
+        i, j = ia[k], ib[k]
+        d1 = B[i] - A[i]
+        d2 = B[j] - A[j]
+        r = A[i] - A[j]
+        a = d1 @ d1
+        e = d2 @ d2
+        f = d2 @ r
+        c = d1 @ r
+        bb = d1 @ d2
+        den = a * e - bb * bb
+        s = min(max((bb * f - c * e) / den, 0.0), 1.0) if den > 1e-12 else 0.0
+        t = (bb * s + f) / e
+        if t < 0.0:
+            t = 0.0
+            s = min(max(-c / a, 0.0), 1.0)
+        elif t > 1.0:
+            t = 1.0
+            s = min(max((bb - c) / a, 0.0), 1.0)
+        pa[k] = A[i] + s * d1
+        pb[k] = A[j] + t * d2
+        diff = pa[k] - pb[k]
+        dist = np.sqrt(diff @ diff)
+        ra = r0[i] + s * (r1[i] - r0[i])
+        rb = r0[j] + t * (r1[j] - r0[j])
+        if dist > 1e-9:
+            u[k] = diff / dist
+            pen[k] = ra + rb - dist - tol
+        else:
+            u[k] = 0.0
+            pen[k] = -1.0
 
 
 class CollisionTerm:
@@ -213,39 +243,32 @@ class CollisionTerm:
         fingers = (capsules.bone - 2) // 3  # -1 for palm/forearm bones
         phal = np.nonzero(capsules.bone >= 2)[0]
         pairs = [(i, j) for ii, i in enumerate(phal) for j in phal[ii + 1:] if fingers[i] != fingers[j]]
-        self.ia = np.array([p[0] for p in pairs])
-        self.ib = np.array([p[1] for p in pairs])
+        self.ia = np.array([p[0] for p in pairs], dtype=np.int64)
+        self.ib = np.array([p[1] for p in pairs], dtype=np.int64)
         self._lin = None
 
     def _penetration(self, model: HandModel, pose: HandPose):
         cs = self.capsules
         A, B = cs.posed(pose)
-        ia, ib = self.ia, self.ib
-        s, t = _segment_closest(A[ia], B[ia], A[ib], B[ib])
-        pa = A[ia] + s[:, None] * (B[ia] - A[ia])
-        pb = A[ib] + t[:, None] * (B[ib] - A[ib])
-        ra = cs.r0[ia] + s * (cs.r1[ia] - cs.r0[ia])
-        rb = cs.r0[ib] + t * (cs.r1[ib] - cs.r0[ib])
-        diff = pa - pb
-        dist = np.linalg.norm(diff, axis=1)
-        pen = ra + rb - dist - self.tolerance
-        hit = (pen > 0) & (dist > 1e-9)
-        return pa, pb, diff, dist, pen, hit
+        K = len(self.ia)
+        pa, pb, u, pen = np.empty((K, 3)), np.empty((K, 3)), np.empty((K, 3)), np.empty(K)
+        _penetrations(A, B, cs.r0, cs.r1, self.ia, self.ib, self.tolerance, pa, pb, u, pen)
+        return pa, pb, u, pen, pen > 0
 
     def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:
         self._lin = self._penetration(model, pose)
-        pen, hit = self._lin[4], self._lin[5]
+        pen, hit = self._lin[3], self._lin[4]
         return float(self.weight * np.sum(pen[hit] ** 2))
 
     def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
-        pa, pb, diff, dist, pen, hit = self._lin if self._lin is not None else self._penetration(model, pose)
+        pa, pb, u, pen, hit = self._lin if self._lin is not None else self._penetration(model, pose)
         if not hit.any():
             return
         cs = self.capsules
         ba, bb = cs.bone[self.ia[hit]], cs.bone[self.ib[hit]]
-        u = diff[hit] / dist[hit, None]
+        uh = u[hit]
         la = model.to_local(pose, ba, pa[hit])
         lb = model.to_local(pose, bb, pb[hit])
         # penetration f = ra + rb - u·(pa - pb): ∂f/∂θ = -(u·∂pa - u·∂pb)
-        Jf = -(model.jacobian_along(pose, ba, la, u) - model.jacobian_along(pose, bb, lb, u))
+        Jf = -(model.jacobian_along(pose, ba, la, uh) - model.jacobian_along(pose, bb, lb, uh))
         ne.add(Jf, -pen[hit], np.full(int(hit.sum()), self.weight))

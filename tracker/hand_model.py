@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .rotations import exp_so3, left_jacobian_so3, rot_x, rot_y, rot_z
+from .rotations import rot_x, rot_y, rot_z
 
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
 POSE_NAMES: tuple[str, ...] = ("tx", "ty", "tz", "rx", "ry", "rz")
@@ -181,6 +181,45 @@ class HandPose(NamedTuple):
     t: np.ndarray
     M: np.ndarray
     rotvec_jacobian: np.ndarray
+    origin_x_axis: np.ndarray  # (22, 3) o_k × ω_k, for the Jacobians
+
+
+@njit(cache=True)
+def _so3(r, R, Jl):
+    # Rodrigues' exponential and the left Jacobian of SO(3) at the rotation vector r.
+    a2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    a = np.sqrt(a2)
+    K = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    K2 = K @ K
+    if a < 1e-5:
+        A, B, C = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0, 1.0 / 6.0 - a2 / 120.0
+    else:
+        A, B, C = np.sin(a) / a, (1.0 - np.cos(a)) / a2, (a - np.sin(a)) / (a2 * a)
+    for i in range(3):
+        for j in range(3):
+            e = 1.0 if i == j else 0.0
+            R[i, j] = e + A * K[i, j] + B * K2[i, j]
+            Jl[i, j] = e + B * K[i, j] + C * K2[i, j]
+
+
+@njit(cache=True)
+def _fk_all(theta, parent, local_fixed, dof_param, dof_axis, S, root, axes, origins, oxw, R, Jl, M, frames):
+    _fk_chain(theta, parent, local_fixed, dof_param, dof_axis, root, axes, origins)
+    for k in range(axes.shape[0]):
+        o, w = origins[k], axes[k]
+        oxw[k, 0] = o[1] * w[2] - o[2] * w[1]
+        oxw[k, 1] = o[2] * w[0] - o[0] * w[2]
+        oxw[k, 2] = o[0] * w[1] - o[1] * w[0]
+    _so3(theta[3:6], R, Jl)
+    M[:, :] = R @ S
+    for b in range(root.shape[0]):
+        frames[b, :3, :3] = M @ root[b, :3, :3] @ S  # keep frames proper rotations
+        for i in range(3):
+            frames[b, i, 3] = M[i, 0] * root[b, 0, 3] + M[i, 1] * root[b, 1, 3] + M[i, 2] * root[b, 2, 3] + theta[i]
+        frames[b, 3, 0] = 0.0
+        frames[b, 3, 1] = 0.0
+        frames[b, 3, 2] = 0.0
+        frames[b, 3, 3] = 1.0
 
 
 @njit(cache=True)
@@ -304,15 +343,14 @@ class HandModel:
         root = np.empty((N_BONES, 4, 4))
         axes = np.zeros((N_POSTURE, 3))
         origins = np.zeros((N_POSTURE, 3))
-        _fk_chain(theta, self.parent, self.local_fixed, self._dof_param, self._dof_axis, root, axes, origins)
-        R = exp_so3(theta[3:6])
-        t = theta[0:3].copy()
-        M = R @ self.mirror
-        frames = np.empty_like(root)
-        frames[:, :3, :3] = M @ root[:, :3, :3] @ self.mirror  # keep frames proper rotations
-        frames[:, :3, 3] = root[:, :3, 3] @ M.T + t
-        frames[:, 3] = (0.0, 0.0, 0.0, 1.0)
-        return HandPose(theta, frames, root, axes, origins, R, t, M, left_jacobian_so3(theta[3:6]))
+        oxw = np.empty((N_POSTURE, 3))
+        R = np.empty((3, 3))
+        Jl = np.empty((3, 3))
+        M = np.empty((3, 3))
+        frames = np.empty((N_BONES, 4, 4))
+        _fk_all(theta, self.parent, self.local_fixed, self._dof_param, self._dof_axis, self.mirror,
+                root, axes, origins, oxw, R, Jl, M, frames)
+        return HandPose(theta, frames, root, axes, origins, R, theta[0:3].copy(), M, Jl, oxw)
 
     def points(self, pose: HandPose, bones: np.ndarray, local: np.ndarray) -> np.ndarray:
         """Camera-frame positions (N, 3) of points given in their bones' frames (N, 3)."""
@@ -358,7 +396,7 @@ class HandModel:
         J = np.empty((len(bones), N_PARAMS))
         _jacobian_along_kernel(pose.root_frames, bones, np.ascontiguousarray(local, dtype=np.float64), d,
                                pose.M, pose.R, self.mirror, pose.rotvec_jacobian, pose.axes,
-                               np.cross(pose.origins, pose.axes), self.ancestor_mask, J)
+                               pose.origin_x_axis, self.ancestor_mask, J)
         return J
 
     def to_local(self, pose: HandPose, bones: np.ndarray, points: np.ndarray) -> np.ndarray:
