@@ -109,28 +109,43 @@ def posture_weights(weight: float, pose_weight: float = 0.0) -> np.ndarray:
 
 
 class Silhouette:
-    """The hand's silhouette in the image (a mask inside a window at pixel offset ``u0, v0``) and,
-    for every pixel of the window, the nearest silhouette pixel (from a distance transform)."""
+    """The hand's silhouette: a mask inside an image window at pixel offset ``u0, v0``, and the
+    nearest silhouette pixel of any pixel outside it (a k-d tree over the silhouette's boundary
+    pixels: the nearest pixel of an outside point always lies on the boundary)."""
 
-    def __init__(self, mask: np.ndarray, u0: int = 0, v0: int = 0, step: int = 2) -> None:
-        from scipy import ndimage
+    def __init__(self, mask: np.ndarray, u0: int = 0, v0: int = 0) -> None:
+        from scipy.spatial import cKDTree
 
         self.mask = np.asarray(mask, dtype=bool)
         self.u0, self.v0 = int(u0), int(v0)
-        if self.mask.any():
-            # The distance transform on a ``step``-times coarser grid (its cost dominates the term;
-            # a pixel or two of the nearest silhouette point does not matter), read back at full size.
-            coarse = self.mask[::step, ::step]
-            if not coarse.any():
-                coarse, step = self.mask, 1
-            _, idx = ndimage.distance_transform_edt(~coarse, return_indices=True)
-            h, w = self.mask.shape
-            rows = np.minimum(np.arange(h) // step, coarse.shape[0] - 1)
-            cols = np.minimum(np.arange(w) // step, coarse.shape[1] - 1)
-            self.nearest_v = (idx[0] * step)[np.ix_(rows, cols)]
-            self.nearest_u = (idx[1] * step)[np.ix_(rows, cols)]
-        else:
-            self.nearest_v = self.nearest_u = None
+        m = self.mask
+        interior = m.copy()
+        interior[1:, :] &= m[:-1, :]
+        interior[:-1, :] &= m[1:, :]
+        interior[:, 1:] &= m[:, :-1]
+        interior[:, :-1] &= m[:, 1:]
+        vs, us = np.nonzero(m & ~interior)
+        self.pix = np.stack([us + self.u0, vs + self.v0], axis=1).astype(np.float64)
+        self.tree = cKDTree(self.pix) if len(self.pix) else None
+
+    @property
+    def empty(self) -> bool:
+        return len(self.pix) == 0
+
+    def inside(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Whether pixel positions (full-image coordinates) fall on the silhouette."""
+        h, w = self.mask.shape
+        ui = np.rint(u).astype(np.int64) - self.u0
+        vi = np.rint(v).astype(np.int64) - self.v0
+        ok = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        out = np.zeros(len(u), dtype=bool)
+        out[ok] = self.mask[vi[ok], ui[ok]]
+        return out
+
+    def nearest(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(K, 2) nearest silhouette pixel (u, v) of each query position."""
+        _, idx = self.tree.query(np.stack([u, v], axis=1))
+        return self.pix[idx]
 
 
 class SilhouetteTerm:
@@ -162,17 +177,15 @@ class SilhouetteTerm:
         u = self.intr.fx * p[:, 0] / z + self.intr.cx
         v = self.intr.fy * p[:, 1] / z + self.intr.cy
         sil = self.sil
-        if sil.nearest_u is None:
-            return p, z, np.zeros(len(p)), np.zeros(len(p)), np.zeros(len(p), dtype=bool)
-        h, w = sil.mask.shape
-        ui = np.clip(np.rint(u).astype(int) - sil.u0, 0, w - 1)
-        vi = np.clip(np.rint(v).astype(int) - sil.v0, 0, h - 1)
-        inside_win = (np.rint(u) - sil.u0 == ui) & (np.rint(v) - sil.v0 == vi)
-        out = ~(sil.mask[vi, ui] & inside_win)
-        tu = sil.nearest_u[vi, ui] + sil.u0
-        tv = sil.nearest_v[vi, ui] + sil.v0
-        eu = np.where(out, (tu - u) * z / self.intr.fx, 0.0)
-        ev = np.where(out, (tv - v) * z / self.intr.fy, 0.0)
+        eu = np.zeros(len(p))
+        ev = np.zeros(len(p))
+        if sil.empty:
+            return p, z, eu, ev, np.zeros(len(p), dtype=bool)
+        out = ~sil.inside(u, v)
+        if out.any():
+            t = sil.nearest(u[out], v[out])
+            eu[out] = (t[:, 0] - u[out]) * z[out] / self.intr.fx
+            ev[out] = (t[:, 1] - v[out]) * z[out] / self.intr.fy
         return p, z, eu, ev, out
 
     def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:

@@ -34,10 +34,13 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class TrackerConfig:
     max_points: int = 220  # target points per frame (subsampled evenly)
-    iterations: int = 6  # DLS iterations per tracked frame
+    iterations: int = 4  # DLS iterations per tracked frame
     init_iterations: int = 25
     icp_iterations: int = 6  # rigid Horn-ICP iterations per initial hypothesis
-    temporal_weight: float = 2e-5  # pull of the posture towards the last frame (energy per rad²)
+    # Pull of the posture towards the last frame (energy per rad²). Off by default: at 30 Hz real
+    # hands move fast enough that it lags (benchmark: mean keypoint error 3.5 mm without, 6 mm at
+    # 2e-5); smoothing for the robot is the retargeter's low-pass filter.
+    temporal_weight: float = 0.0
     prior_weight: float = 2e-7  # pull towards a relaxed posture
     roi_margin: float = 0.05  # metres around the last estimate where target points are looked for
     depth_margin: float = 0.08  # metres in front of / behind the last estimate
@@ -124,7 +127,7 @@ class HandTracker:
     def _priors(self, theta_prev: np.ndarray | None) -> list[PostureTerm]:
         cfg = self.config
         terms = [PostureTerm(np.concatenate([np.zeros(N_POSE), self.rest_posture]), posture_weights(cfg.prior_weight))]
-        if theta_prev is not None:
+        if theta_prev is not None and cfg.temporal_weight > 0:
             terms.append(PostureTerm(theta_prev, posture_weights(cfg.temporal_weight)))
         return terms
 
@@ -185,14 +188,17 @@ class HandTracker:
         if u1 <= u0 or v1 <= v0:
             return np.zeros((0, 3)), None
         d = frame.depth[v0:v1, u0:u1]
-        mask = (d >= max(zmin, self.segmenter.config.z_min)) & (d <= min(zmax, self.segmenter.config.z_max))
-        if frame.color is not None and self.segmenter.config.use_color:
+        seg_cfg = self.segmenter.config
+        vs, us = np.nonzero((d >= max(zmin, seg_cfg.z_min)) & (d <= min(zmax, seg_cfg.z_max)))
+        if frame.color is not None and seg_cfg.use_color and len(vs):
             from .segmentation import skin_mask
 
-            mask &= skin_mask(frame.color[v0:v1, u0:u1], self.segmenter.config.cr_range, self.segmenter.config.cb_range)
-        vs, us = np.nonzero(mask)
+            skin = skin_mask(frame.color[vs + v0, us + u0][None], seg_cfg.cr_range, seg_cfg.cb_range)[0]
+            vs, us = vs[skin], us[skin]
         if len(vs) < cfg.min_points:
             return np.zeros((0, 3)), None
+        mask = np.zeros(d.shape, dtype=bool)
+        mask[vs, us] = True
         sil = Silhouette(mask, u0, v0)
         # thin out before the distance test (it costs per point)
         step = max(1, len(vs) // (3 * cfg.max_points))
