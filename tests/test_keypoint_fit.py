@@ -18,7 +18,7 @@ def test_fit_recovers_keypoints_of_known_postures(rng):
         th[i, 6:] = GESTURES[n]
     th = np.clip(th, m.lower, m.upper)
     kp = np.stack([m.keypoints(t) for t in th])
-    fit = fit_keypoints(kp, fit_scale=False, iterations=60)
+    fit = fit_keypoints(kp, fit_scale=False, iterations=60, temporal=0.0)  # unrelated postures
     assert np.all(fit.rms_mm < 1.0), fit.rms_mm
     assert all(m.within_limits(t) for t in fit.theta)
 
