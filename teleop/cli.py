@@ -148,6 +148,87 @@ def cmd_mesh(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- track / eval
+#: `teleop eval synthetic` with no options: the synthetic Kinect benchmark (seeded: the same frames
+#: every run; gestures, then the real human motion; the hand leaves the view twice and comes back).
+BENCHMARK_SPEC = "synthetic:frames=330,seed=0,motion=mixed,exit_every=120,exit_frames=10"
+
+
+def _tracker_from_args(args):
+    from tracker.tracker import HandTracker, TrackerConfig
+
+    kw = {}
+    if args.iterations is not None:
+        kw["iterations"] = args.iterations
+    if getattr(args, "side", None):
+        kw["side"] = args.side
+    return HandTracker(config=TrackerConfig(**kw))
+
+
+def _open(args, spec: str):
+    from tracker.frames import open_source
+
+    kw = {"camera": args.camera} if getattr(args, "camera", None) else {}
+    return open_source(spec, **kw)
+
+
+def cmd_track(args) -> int:
+    src = _open(args, args.source)
+    tracker = _tracker_from_args(args)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    n = len(src) if hasattr(src, "__len__") else None
+    counts: dict[str, int] = {}
+    with open(out, "w") as fh, _progress() as prog:
+        task = prog.add_task("tracking", total=n)
+        for k, fr in enumerate(src):
+            if args.frames is not None and k >= args.frames:
+                break
+            st = tracker.step(fr)
+            counts[st.status] = counts.get(st.status, 0) + 1
+            fh.write(json.dumps(st.to_json()) + "\n")
+            prog.advance(task)
+    log.info("wrote %s: %s", out, counts)
+    print(json.dumps({"out": str(out), "frames": sum(counts.values()), "status": counts}))
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from tracker.evaluation import evaluate, recovery_frames, stage_times
+
+    spec = BENCHMARK_SPEC if args.source == "synthetic" else args.source
+    src = _open(args, spec)
+    tracker = _tracker_from_args(args)
+    n = len(src) if hasattr(src, "__len__") else None
+    keep = {}
+    with _progress() as prog:
+        task = prog.add_task("evaluating", total=n)
+
+        def on_frame(fr, st):
+            prog.advance(task)
+            if args.plot:
+                keep[fr.index] = (fr, st)
+                if len(keep) > 400:  # bound memory: keep every other frame of long runs
+                    for k in list(keep)[:-400:2]:
+                        keep.pop(k, None)
+
+        summary, records, _ = evaluate(src, tracker, on_frame)
+    if not any(r.keypoint_error_mm is not None for r in records):
+        log.warning("%s has no ground truth: errors are null", args.source)
+    summary["source"] = spec
+    summary["stages_ms"] = stage_times(records)
+    rec = recovery_frames(records)
+    if rec:
+        summary["recovery_frames"] = rec
+    if args.plot:
+        from .plots import plot_eval
+
+        plot_eval(records, keep, args.plot, title=spec)
+        log.info("plot written to %s", args.plot)
+    _print_result(summary, args.json)
+    return 0
+
+
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
     """The main job (for now): a synthetic Kinect session, segmented, with previews and a summary."""
@@ -232,6 +313,31 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--gesture", help="pose the mesh in a named gesture (e.g. fist, pinch, point)")
     m.add_argument("--side", choices=("right", "left"), default="right")
     m.set_defaults(func=cmd_mesh)
+
+    t = sub.add_parser("track", help="track the hand in a frame source, write hand states (JSON lines)",
+                       description="Run the tracker over a source and write one hand-state JSON object per frame "
+                                   "(the DESIGN.md hand-state contract).")
+    t.add_argument("source", help=_source_help())
+    t.add_argument("--out", required=True, help="output .jsonl file")
+    t.add_argument("--camera", help="camera YAML for folders without camera.yaml")
+    t.add_argument("--frames", type=int, help="stop after N frames")
+    t.add_argument("--iterations", type=int, help="DLS iterations per frame (default 4)")
+    t.add_argument("--full", action="store_true", help="track in the full 28-DoF space (the default)")
+    t.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
+    t.set_defaults(func=cmd_track)
+
+    e = sub.add_parser("eval", help="tracking accuracy and speed against ground truth",
+                       description="Run the tracker over a source with ground truth and report keypoint, fingertip "
+                                   "and joint-angle errors, tracking fraction and speed. 'synthetic' alone is the "
+                                   f"seeded synthetic Kinect benchmark ({BENCHMARK_SPEC}).")
+    e.add_argument("source", help=_source_help() + "; 'synthetic' alone: the benchmark")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.add_argument("--plot", help="PNG: error over time and a keypoint overlay on one frame")
+    e.add_argument("--camera", help="camera YAML for folders without camera.yaml")
+    e.add_argument("--iterations", type=int, help="DLS iterations per frame (default 4)")
+    e.add_argument("--full", action="store_true", help="track in the full 28-DoF space (the default)")
+    e.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
+    e.set_defaults(func=cmd_eval)
 
     d = sub.add_parser("demo", help="the main job: a synthetic Kinect session through the pipeline",
                        description="Run the whole pipeline on an embedded default: synthetic Kinect frames at 30 Hz.")

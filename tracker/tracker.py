@@ -229,7 +229,7 @@ class HandTracker:
         if den <= 1e-12:
             return
         dlog = float(np.sum(w * Js * e)) / den
-        dlog = float(np.clip(0.5 * dlog, -0.02, 0.02))  # half steps: noise averages out over frames
+        dlog = float(np.clip(0.8 * dlog, -0.03, 0.03))  # damped steps: noise averages out over frames
         new = float(np.clip(self.scale * np.exp(dlog), *self.config.scale_range))
         if abs(new / self.scale - 1.0) > 1e-4:
             self._set_model(new)
