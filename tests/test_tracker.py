@@ -1,0 +1,209 @@
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from teleop.cli import main
+from tracker.camera import KINECT_V1
+from tracker.correspondences import CapsuleSet, mesh_closest_points
+from tracker.energies import DataTerm, NormalEquations
+from tracker.evaluation import evaluate, recovery_frames
+from tracker.frames import Frame, SyntheticSource
+from tracker.hand_mesh import build_hand_mesh
+from tracker.hand_model import N_PARAMS, HandModel
+from tracker.motion import GESTURES, base_orientation
+from tracker.rotations import log_so3
+from tracker.solver import DampedLeastSquares, SolverConfig
+from tracker.tracker import HandTracker
+
+from .test_hand_model import random_theta
+
+
+def _posed(model, gesture="relaxed", z=0.6):
+    th = np.zeros(N_PARAMS)
+    th[0:3] = (0.0, 0.0, z)
+    th[3:6] = log_so3(base_orientation())
+    th[6:] = GESTURES[gesture]
+    return model.clamp(th)
+
+
+def test_jacobian_along_and_to_local(rng):
+    for side in ("right", "left"):
+        m = HandModel(side=side)
+        for _ in range(5):
+            pose = m.forward(random_theta(m, rng))
+            b = rng.integers(0, 17, 50)
+            loc = rng.normal(0, 0.02, (50, 3))
+            d = rng.normal(0, 1, (50, 3))
+            np.testing.assert_allclose(m.jacobian_along(pose, b, loc, d),
+                                       np.einsum("ni,nik->nk", d, m.jacobian(pose, b, loc)), atol=1e-12)
+            np.testing.assert_allclose(m.to_local(pose, b, m.points(pose, b, loc)), loc, atol=1e-12)
+
+
+def test_exact_closest_points_on_simple_meshes():
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.1)
+    pts = np.array([[0.3, 0, 0], [0, -0.25, 0], [0.02, 0.01, 0.0]])
+    cp, d = mesh_closest_points(sphere.vertices, sphere.faces, pts)
+    np.testing.assert_allclose(d, [0.2, 0.15, 0.1 - np.linalg.norm([0.02, 0.01])], atol=2e-4)
+    box = trimesh.creation.box(extents=(1, 1, 1))
+    cp, d = mesh_closest_points(box.vertices, box.faces, np.array([[2.0, 0.2, 0.1], [0.1, 0.1, 0.9]]))
+    np.testing.assert_allclose(cp, [[0.5, 0.2, 0.1], [0.1, 0.1, 0.5]], atol=1e-6)
+    np.testing.assert_allclose(d, [1.5, 0.4], atol=1e-6)
+
+
+def test_round_cone_closest_points_are_exact_for_a_capsule():
+    m = HandModel()
+    cs = CapsuleSet(m)
+    pose = m.forward(_posed(m, "open"))
+    A, B = cs.posed(pose)
+    rng = np.random.default_rng(3)
+    P = (A[8] + B[8]) / 2 + rng.normal(0, 0.03, (200, 3))
+    c = cs.closest(pose, P, front_only=False)
+    # the distance field of the union of round cones is the minimum over cones (checked by brute force)
+    from tracker.hand_mesh import round_cone_sdf
+    sd = np.min([round_cone_sdf(P, A[i], B[i], cs.r0[i], cs.r1[i]) for i in range(len(A))], axis=0)
+    np.testing.assert_allclose(c.distance, sd, atol=1e-12)
+    # outside points: the matched point is on the surface, at that distance, along the normal
+    out = c.distance > 0
+    np.testing.assert_allclose(np.linalg.norm(P[out] - c.model_points[out], axis=1), c.distance[out], atol=1e-12)
+    np.testing.assert_allclose(P[out], c.model_points[out] + c.distance[out, None] * c.normals[out], atol=1e-12)
+
+
+def test_round_cones_depart_little_from_the_exact_mesh():
+    m = HandModel()
+    cs = CapsuleSet(m)
+    pose = m.forward(_posed(m, "relaxed"))
+    mesh = build_hand_mesh(m)
+    V = mesh.rigid(pose)
+    rng = np.random.default_rng(0)
+    P = V[rng.choice(len(V), 400, replace=False)] + rng.normal(0, 0.008, (400, 3))
+    _, d_exact = mesh_closest_points(V, mesh.faces, P)
+    d_caps = np.abs(cs.closest(pose, P, front_only=False).distance)
+    diff = np.abs(d_exact - d_caps) * 1000
+    assert np.median(diff) < 0.5 and np.percentile(diff, 95) < 2.5, (np.median(diff), np.percentile(diff, 95))
+
+
+def test_back_faces_are_not_matched():
+    m = HandModel()
+    cs = CapsuleSet(m)
+    pose = m.forward(_posed(m, "open"))
+    A, B = cs.posed(pose)
+    behind = (A[9] + B[9]) / 2 + np.array([0, 0, 0.03])  # behind the middle finger, seen from the camera
+    c = cs.closest(pose, behind[None])
+    n = c.normals[0]
+    assert c.valid[0]
+    # the matched point faces the camera or lies on the rim, never on the far side
+    sp = c.model_points[0]
+    c_all = cs.closest(pose, behind[None], front_only=False)
+    assert c_all.normals[0] @ c_all.model_points[0] > 0  # the plain closest point is a back face
+    assert sp[2] < c_all.model_points[0][2]
+    assert np.isfinite(n).all()
+
+
+def _surface_points(model, theta, step=8):
+    mesh = build_hand_mesh(model)
+    V = mesh.rigid(model.forward(theta))
+    tm = trimesh.Trimesh(V, mesh.faces, process=False)
+    vis = np.einsum("ij,ij->i", tm.vertex_normals, V) < 0
+    return V[vis][::step]
+
+
+def test_dls_step_decreases_the_error():
+    m = HandModel()
+    gt = _posed(m, "open")
+    P = _surface_points(m, gt)
+    start = gt.copy()
+    start[6:] = GESTURES["relaxed"]
+    start[0:3] += (0.005, -0.004, 0.006)
+    solver = DampedLeastSquares(m, SolverConfig(iterations=1))
+    data = DataTerm(P, CapsuleSet(m))
+    E0 = solver.energy(start, [data])
+    res = solver.solve(start, [data])
+    assert res.energy < 0.5 * E0 and res.iterations == 1
+    res = DampedLeastSquares(m, SolverConfig(iterations=40)).solve(start, [DataTerm(P, CapsuleSet(m))])
+    err = np.linalg.norm(m.keypoints(res.theta) - m.keypoints(gt), axis=1).mean()
+    assert err < 1e-3
+    assert all(b < a for a, b in zip(res.energies, res.energies[1:]))
+
+
+class _Overshoot:
+    """A quadratic energy whose Jacobian is reported 4x too small: the Gauss-Newton step overshoots."""
+
+    def __init__(self, target):
+        self.target = target
+
+    def energy(self, model, pose, theta):
+        return float(np.sum((self.target - theta) ** 2))
+
+    def accumulate(self, model, pose, theta, ne: NormalEquations):
+        # residual r = target - θ with true Jacobian I; reported as I/4, so the step is 4 r
+        ne.add(0.25 * np.eye(N_PARAMS), self.target - theta, 1.0)
+
+
+def test_step_halving_kicks_in_on_an_overshooting_step():
+    m = HandModel()
+    target = _posed(m, "relaxed")
+    start = target.copy()
+    start[6:] += 0.1
+    start[0:3] += 0.02
+    res = DampedLeastSquares(m, SolverConfig(iterations=1, damping_posture=0.0)).solve(start, [_Overshoot(target)])
+    # 4 r raises the energy 9-fold, 2 r keeps it, r reaches the minimum: two halvings
+    assert res.halvings == 2 and res.iterations == 1
+    assert res.energy < 1e-20
+    np.testing.assert_allclose(res.theta, target, atol=1e-12)
+
+
+def test_tracking_a_short_sequence_converges():
+    src = SyntheticSource(frames=45, seed=5, motion="gestures")
+    summary, records, states = evaluate(src, HandTracker(), keep_states=True)
+    assert records[0].status == "init"
+    assert summary["tracking_fraction"] > 0.95
+    assert summary["keypoint_error_mm"]["mean"] < 6.0, summary
+    m = HandModel()
+    assert all(m.within_limits(s.theta) for s in states if s.theta is not None)
+
+
+def test_loss_and_recovery():
+    src = SyntheticSource(frames=60, seed=2, motion="gestures", exit_every=25, exit_frames=6)
+    summary, records, _ = evaluate(src, HandTracker())
+    away = [r for r in records if r.visible is False]
+    assert away and all(r.status == "lost" for r in away)
+    rec = recovery_frames(records)
+    assert rec and max(rec) <= 3
+    assert summary["tracking_fraction"] > 0.9
+
+
+def test_frames_without_a_usable_hand_are_a_status():
+    tr = HandTracker()
+    empty = Frame(0, np.zeros((480, 640), dtype=np.float32), KINECT_V1)
+    nan = Frame(1, np.full((480, 640), np.nan, dtype=np.float32), KINECT_V1)
+    few = np.zeros((480, 640), dtype=np.float32)
+    few[200:204, 300:304] = 0.6
+    for fr in (empty, nan, Frame(2, few, KINECT_V1)):
+        st = tr.step(fr)
+        assert st.status == "lost" and st.reason
+        js = st.to_json()
+        assert js["keypoints_m"] is None and js["status"] == "lost"
+
+
+def test_track_cli_writes_the_hand_state_contract(tmp_path, capsys):
+    out = tmp_path / "s.jsonl"
+    assert main(["track", "synthetic:frames=5,seed=1,motion=gestures", "--out", str(out)]) == 0
+    lines = [json.loads(x) for x in out.read_text().splitlines()]
+    assert len(lines) == 5
+    for rec in lines:
+        assert set(rec) >= {"frame", "t_ns", "status", "keypoints_m", "theta", "alpha", "residual_mm", "iterations", "ms"}
+        assert rec["status"] in ("tracking", "lost", "init")
+        assert len(rec["keypoints_m"]) == 21 and len(rec["theta"]) == 28
+    assert lines[0]["status"] == "init" and lines[-1]["status"] == "tracking"
+
+
+def test_eval_cli_json_contract(tmp_path, capsys):
+    assert main(["eval", "synthetic:frames=8,seed=1,motion=gestures", "--json", "--plot", str(tmp_path / "e.png")]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("frames", "keypoint_error_mm", "fingertip_error_mm", "joint_angle_error_deg", "tracking_fraction",
+                "ms_per_frame", "fps"):
+        assert key in out
+    assert set(out["keypoint_error_mm"]) == {"mean", "p95"} and set(out["ms_per_frame"]) == {"median", "p95"}
+    assert (tmp_path / "e.png").stat().st_size > 10000
