@@ -9,7 +9,7 @@ used for display and rendering).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -105,14 +105,19 @@ class HandMesh:
 
 def build_hand_mesh(model: HandModel, voxel: float = 0.002, blend: float = 0.004) -> HandMesh:
     """Mesh the model's round cones at the rest posture (cached per shape, voxel and blend)."""
-    key = (repr(model.shape), voxel, blend)
+    # Every length and width scales with ``shape.scale``, so the mesh of a scaled hand is the
+    # scaled mesh of the unscaled one (and the voxel size scales with it): one marching-cubes run
+    # serves every scale the tracker calibrates to.
+    s = model.shape.scale
+    unit = replace(model.shape, scale=1.0)
+    key = (repr(unit), voxel, blend)
     if key not in _CACHE:
         if len(_CACHE) >= 8:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = _build(model.shape, voxel, blend)
-    data = _CACHE[key]
+        _CACHE[key] = _build(unit, voxel, blend)
+    verts, faces, bone, local, order, w = _CACHE[key]
     rest_pose = model.forward(np.zeros(28))
-    return HandMesh(model, *data, rest_pose)
+    return HandMesh(model, verts * s, faces, bone, local * s, order, w, rest_pose)
 
 
 _CACHE: dict = {}

@@ -62,3 +62,24 @@ def frame_preview(frame, segmentation=None, keypoints_m=None) -> np.ndarray:
     if keypoints_m is not None:
         right = draw_keypoints(right, keypoints_m, frame.intrinsics)
     return np.concatenate([left, right], axis=1)
+
+
+def model_overlay(frame, model, theta, mesh=None, color=(255, 60, 60), alpha: float = 0.45) -> np.ndarray:
+    """The fitted hand model drawn over the frame's depth image (colour-mapped): the posed mesh is
+    rasterised into the depth camera; its silhouette is tinted and its outline drawn, and the 21
+    keypoints and skeleton on top, for a person to judge the fit."""
+    from scipy import ndimage
+
+    from .hand_mesh import build_hand_mesh
+    from .raster import rasterize
+
+    mesh = mesh or build_hand_mesh(model)
+    pose = model.forward(theta)
+    V = mesh.skinned(pose)
+    z, lab, _ = rasterize(V, mesh.faces_oriented, np.ones(len(mesh.faces), dtype=np.int16), frame.intrinsics)
+    sil = lab > 0
+    img = depth_to_rgb(frame.depth)
+    img = overlay_mask(img, sil, color, alpha)
+    edge = sil & ~ndimage.binary_erosion(sil)
+    img[edge] = color
+    return draw_keypoints(img, model.keypoints(pose), frame.intrinsics, (255, 255, 255), radius=2)

@@ -48,6 +48,10 @@ class TrackerConfig:
     lost_residual_mm: float = 9.0  # RMS point-to-model distance above which the hand is lost
     outlier_mm: float = 15.0
     lost_outlier_fraction: float = 0.3  # fraction of points further than outlier_mm
+    check_points: int = 120  # candidate points (before culling) the monitor checks the fit on
+    point_to_point: float = 0.0  # weight of point-to-point rows beside point-to-plane while tracking
+    init_point_to_point: float = 0.1  # ... and at initialisation, where the start is far (stabilises sliding)
+    verify_every: int = 10  # frames between checks of the estimate against the whole frame (0: never)
     min_points: int = 60
     silhouette_weight: float = 0.5  # the 2-D model-to-data term, relative to the data term
     collision_weight: float = 0.05  # fingers must not interpenetrate (energy per m² of penetration)
@@ -83,18 +87,32 @@ class HandTracker:
         self.theta: np.ndarray | None = None
         self.tracking = False
         self.frames_since_init = 0
+        self._frame_count = 0
 
     # ------------------------------------------------------------------ per frame
     def step(self, frame: Frame) -> HandState:
         ms: dict[str, float] = {}
         t0 = time.perf_counter()
         if self.tracking and self.theta is not None:
-            pts, sil = self._points_near_estimate(frame)
+            pts, sil, check = self._points_near_estimate(frame)
             ms["segment"] = (time.perf_counter() - t0) * 1000
             if len(pts) >= self.config.min_points:
-                state = self._track(frame, pts, sil, ms)
-                if state.status == "tracking":
+                state = self._track(frame, pts, sil, check, ms)
+                self._frame_count += 1
+                verify = self.config.verify_every > 0 and self._frame_count % self.config.verify_every == 0
+                if state.status == "tracking" and not verify:
                     return state
+                if state.status == "tracking":
+                    # Every so many frames, check the estimate against the whole frame's hand: the
+                    # crop around the estimate cannot see a hand that moved far away.
+                    t1 = time.perf_counter()
+                    seg = self.segmenter(frame)
+                    ms["verify"] = (time.perf_counter() - t1) * 1000
+                    if seg.status != "hand" or self._explains(seg.points):
+                        return state
+                    log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
+                    self.tracking = False
+                    return self._initialise(frame, seg, ms)
                 # lost on this frame: try a fresh initialisation at once
             self.tracking = False
         t1 = time.perf_counter()
@@ -103,6 +121,12 @@ class HandTracker:
         if seg.status != "hand" or len(seg.points) < self.config.min_points:
             return self._lost(frame, seg.reason or "too few hand points", ms)
         return self._initialise(frame, seg, ms)
+
+    def _explains(self, points: np.ndarray) -> bool:
+        """Whether the current estimate explains most of these (segmented) hand points."""
+        sample = self._subsample(points, self.config.check_points)
+        d = self.capsules.distances(self.model.forward(self.theta), sample)
+        return float(np.mean(d > self.config.outlier_mm / 1000)) <= self.config.lost_outlier_fraction
 
     def _lost(self, frame: Frame, reason: str, ms: dict) -> HandState:
         self.tracking = False
@@ -131,16 +155,17 @@ class HandTracker:
             terms.append(PostureTerm(theta_prev, posture_weights(cfg.temporal_weight)))
         return terms
 
-    def _track(self, frame: Frame, pts: np.ndarray, sil: Silhouette | None, ms: dict) -> HandState:
+    def _track(self, frame: Frame, pts: np.ndarray, sil: Silhouette | None, check: np.ndarray | None,
+               ms: dict) -> HandState:
         t = time.perf_counter()
-        data = DataTerm(pts, self.capsules)
+        data = DataTerm(pts, self.capsules, point_weight=self.config.point_to_point)
         terms = self._terms(data, sil, frame.intrinsics, self.theta)
         res = self.solver.solve(self.theta, terms, iterations=self.config.iterations)
         ms["solve"] = (time.perf_counter() - t) * 1000
-        return self._finish(frame, res.theta, data, res.iterations, ms, "tracking")
+        return self._finish(frame, res.theta, data, res.iterations, ms, "tracking", check)
 
     def _finish(self, frame: Frame, theta: np.ndarray, data: DataTerm, iterations: int, ms: dict,
-                status: str) -> HandState:
+                status: str, check: np.ndarray | None = None) -> HandState:
         cfg = self.config
         t = time.perf_counter()
         corr = data.corr if data.corr is not None else data.update(self.model.forward(theta))
@@ -148,6 +173,11 @@ class HandTracker:
         inl = d < cfg.outlier_mm / 1000
         residual = float(np.sqrt(np.mean(d[inl] ** 2))) * 1000 if inl.any() else float("inf")
         outliers = 1.0 - float(inl.mean())
+        if check is not None and len(check):
+            # Unexplained points among all candidates near the last estimate (the data points
+            # were culled to those near the model, so they cannot tell that the hand moved away).
+            dc = self.capsules.distances(self.model.forward(theta), check)
+            outliers = max(outliers, float(np.mean(dc > cfg.outlier_mm / 1000)))
         if cfg.calibrate_scale and self.frames_since_init < cfg.scale_frames:
             self._calibrate_scale(theta, data)
         self.frames_since_init += 1
@@ -167,7 +197,7 @@ class HandTracker:
                          len(data.points), self.scale)
 
     # ------------------------------------------------------------------ target points while tracking
-    def _points_near_estimate(self, frame: Frame) -> tuple[np.ndarray, Silhouette | None]:
+    def _points_near_estimate(self, frame: Frame) -> tuple[np.ndarray, Silhouette | None, np.ndarray | None]:
         """Depth points in a box around the last estimate (its projection ± a margin), then culled
         by their distance to the model there; the forearm beyond the model's stub is dropped."""
         cfg = self.config
@@ -177,7 +207,7 @@ class HandTracker:
         intr = frame.intrinsics
         z = ref[:, 2]
         if np.any(z <= 0.05):
-            return np.zeros((0, 3)), None
+            return np.zeros((0, 3)), None, None
         uv = intr.project(ref)
         zmin, zmax = z.min() - cfg.depth_margin, z.max() + cfg.depth_margin
         pad = intr.fx * cfg.roi_margin / max(zmin, 0.2)
@@ -186,7 +216,7 @@ class HandTracker:
         v0 = int(max(np.floor(uv[:, 1].min() - pad), 0))
         v1 = int(min(np.ceil(uv[:, 1].max() + pad) + 1, intr.height))
         if u1 <= u0 or v1 <= v0:
-            return np.zeros((0, 3)), None
+            return np.zeros((0, 3)), None, None
         d = frame.depth[v0:v1, u0:u1]
         seg_cfg = self.segmenter.config
         vs, us = np.nonzero((d >= max(zmin, seg_cfg.z_min)) & (d <= min(zmax, seg_cfg.z_max)))
@@ -196,7 +226,7 @@ class HandTracker:
             skin = skin_mask(frame.color[vs + v0, us + u0][None], seg_cfg.cr_range, seg_cfg.cb_range)[0]
             vs, us = vs[skin], us[skin]
         if len(vs) < cfg.min_points:
-            return np.zeros((0, 3)), None
+            return np.zeros((0, 3)), None, None
         mask = np.zeros(d.shape, dtype=bool)
         mask[vs, us] = True
         sil = Silhouette(mask, u0, v0)
@@ -210,10 +240,11 @@ class HandTracker:
         stub = self.model.shape.forearm_length * self.model.shape.scale
         P = P[q[:, 0] > -stub]
         if len(P) < cfg.min_points:
-            return P, sil
+            return P, sil, None
+        check = self._subsample(P, cfg.check_points)
         dist = self.capsules.distances(pose, P)
         P = P[dist < cfg.cull_distance]
-        return self._subsample(P, cfg.max_points), sil
+        return self._subsample(P, cfg.max_points), sil, check
 
     # ------------------------------------------------------------------ size calibration
     def _calibrate_scale(self, theta: np.ndarray, data: DataTerm) -> None:
@@ -245,7 +276,7 @@ class HandTracker:
         sil = Silhouette(seg.mask[v0:ys.max() + pad, u0:xs.max() + pad], u0, v0)
         best = None
         for theta0 in self._hypotheses(pts, seg.palm_center):
-            data = DataTerm(pts, self.capsules)
+            data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
             theta_r = self._rigid_icp(theta0, data)
             terms = self._terms(data, sil, frame.intrinsics, None)
             res = self.solver.solve(theta_r, terms, iterations=cfg.init_iterations)
