@@ -44,6 +44,7 @@ class Segmentation(NamedTuple):
     points: np.ndarray  # (N, 3) camera-frame metres
     palm_center: np.ndarray | None  # (3,)
     reason: str  # why there is no hand, or ""
+    arm_direction: np.ndarray | None = None  # (3,) unit vector from the forearm towards the palm, if seen
 
     @property
     def pixel_count(self) -> int:
@@ -158,6 +159,7 @@ class HandSegmenter:
             return _no_hand((H, W), f"no component with the area of a hand ({cfg.min_area * 1e4:.0f} cm^2)")
         z_near = float(np.percentile(d[comp], 2))
         in_band = mask & (d <= z_near + cfg.depth_band)
+        comp_full = comp.copy()  # with the forearm beyond the depth band, for its direction
         comp &= in_band
         if comp.sum() < cfg.min_pixels:
             return _no_hand((H, W), "hand candidate too small")
@@ -198,4 +200,15 @@ class HandSegmenter:
             return _no_hand((H, W), "candidate too large to be a hand")
         full = np.zeros((H, W), dtype=bool)
         full[r0:r1, c0:c1] = final
-        return Segmentation("hand", full, P[keep], center, "")
+        # The forearm: the chosen component beyond the hand's radius. Where it lies tells which
+        # way the fingers point (away from it).
+        arm_dir = None
+        arm = comp_full & ~final
+        if arm.sum() >= cfg.min_pixels // 2:
+            av, au = np.nonzero(arm)
+            az = d[av, au]
+            arm_c = np.array([np.mean(rx[av, au] * az), np.mean(ry[av, au] * az), np.mean(az)])
+            v = center - arm_c
+            if np.linalg.norm(v) > 1e-3:
+                arm_dir = v / np.linalg.norm(v)
+        return Segmentation("hand", full, P[keep], center, "", arm_dir)

@@ -37,6 +37,8 @@ class TrackerConfig:
     iterations: int = 4  # DLS iterations per tracked frame
     init_iterations: int = 25
     icp_iterations: int = 6  # rigid Horn-ICP iterations per initial hypothesis
+    init_gestures: tuple = ("open", "fist")  # postures tried at initialisation beside the relaxed one
+    init_refine: int = 3  # hypotheses refined by the full IK after the rigid alignment
     # Pull of the posture towards the last frame (energy per rad²). Off by default: at 30 Hz real
     # hands move fast enough that it lags (benchmark: mean keypoint error 3.5 mm without, 6 mm at
     # 2e-5); smoothing for the robot is the retargeter's low-pass filter.
@@ -274,10 +276,17 @@ class HandTracker:
         pad = 20
         v0, u0 = max(ys.min() - pad, 0), max(xs.min() - pad, 0)
         sil = Silhouette(seg.mask[v0:ys.max() + pad, u0:xs.max() + pad], u0, v0)
-        best = None
-        for theta0 in self._hypotheses(pts, seg.palm_center):
+        # Every hypothesis is aligned rigidly (cheap); the few best are refined by the full IK.
+        ranked = []
+        for theta0 in self._hypotheses(pts, seg.palm_center, seg.arm_direction):
             data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
             theta_r = self._rigid_icp(theta0, data)
+            terms = self._terms(data, sil, frame.intrinsics, None)
+            ranked.append((self.solver.energy(theta_r, terms), theta_r))
+        ranked.sort(key=lambda x: x[0])
+        best = None
+        for _, theta_r in ranked[:cfg.init_refine]:
+            data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
             terms = self._terms(data, sil, frame.intrinsics, None)
             res = self.solver.solve(theta_r, terms, iterations=cfg.init_iterations)
             if best is None or res.energy < best[0].energy:
@@ -288,32 +297,43 @@ class HandTracker:
         state = self._finish(frame, res.theta, data, res.iterations, ms, "init")
         return state
 
-    def _hypotheses(self, pts: np.ndarray, palm_center: np.ndarray) -> list[np.ndarray]:
+    def _hypotheses(self, pts: np.ndarray, palm_center: np.ndarray,
+                    arm_direction: np.ndarray | None = None) -> list[np.ndarray]:
         """Initial θ: the principal axes of the points as the hand's axes, in the four sign
-        combinations (fingers either way along the long axis, palm towards or away from the camera)."""
+        combinations (fingers either way along the long axis, palm towards or away from the
+        camera), each with a few postures (relaxed, open, a fist, and the last estimate's). When the
+        segmentation saw the forearm, the fingers point away from it: two combinations only."""
         mu = pts.mean(axis=0)
         U = np.linalg.svd(pts - mu, full_matrices=False)[2]
         e1, e3 = U[0], U[2]
-        rest = np.concatenate([np.zeros(N_POSE), self.rest_posture])
-        kp = self.model.keypoints(rest)
-        model_palm = kp[[0, 5, 9, 13, 17]].mean(axis=0) @ self.model.mirror  # root frame
+        postures = [self.rest_posture] + [self.model.clamp(np.concatenate([np.zeros(N_POSE), GESTURES[g]]))[N_POSE:]
+                                          for g in self.config.init_gestures]
+        if self.theta is not None:
+            postures.append(self.theta[N_POSE:].copy())
         half_thickness = self.model.shape.palm_half_thickness * self.model.shape.scale
+        # the palm centre seen by the camera is on the palm's surface: the model's lies half a
+        # palm thickness behind it along the ray
+        c = palm_center + half_thickness * palm_center / np.linalg.norm(palm_center)
         out = []
-        for sx in (1.0, -1.0):
-            for sz in (1.0, -1.0):
-                x = sx * e1
-                z = sz * e3
-                z = z - x * (z @ x)
-                z /= np.linalg.norm(z)
-                y = np.cross(z, x)
-                R = np.stack([x, y, z], axis=1)
-                th = rest.copy()
-                th[3:6] = log_so3(R)
-                # the palm centre seen by the camera is on the palm's surface: the model's lies
-                # half a palm thickness behind it along the ray
-                c = palm_center + half_thickness * palm_center / np.linalg.norm(palm_center)
-                th[0:3] = c - R @ (self.model.mirror @ model_palm)
-                out.append(th)
+        for posture in postures:
+            th0 = np.concatenate([np.zeros(N_POSE), posture])
+            kp = self.model.keypoints(th0)
+            model_palm = kp[[0, 5, 9, 13, 17]].mean(axis=0) @ self.model.mirror  # root frame
+            signs = (1.0, -1.0)
+            if arm_direction is not None and abs(e1 @ arm_direction) > 0.3:
+                signs = (float(np.sign(e1 @ arm_direction)),)
+            for sx in signs:
+                for sz in (1.0, -1.0):
+                    x = sx * e1
+                    z = sz * e3
+                    z = z - x * (z @ x)
+                    z /= np.linalg.norm(z)
+                    y = np.cross(z, x)
+                    R = np.stack([x, y, z], axis=1)
+                    th = th0.copy()
+                    th[3:6] = log_so3(R)
+                    th[0:3] = c - R @ (self.model.mirror @ model_palm)
+                    out.append(th)
         return out
 
     def _rigid_icp(self, theta: np.ndarray, data: DataTerm) -> np.ndarray:

@@ -1,0 +1,114 @@
+"""Benchmark: tracking accuracy and speed (per stage) on the synthetic Kinect benchmark, a few more
+seeds, the real SR305 frames (residual, PNG overlays), and how far the fast round-cone
+correspondences depart from exact point-to-triangle distances.
+
+Run: .venv/bin/python benchmarks/tracking.py [--quick]. Prints one JSON object per line.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from tracker.evaluation import evaluate, recovery_frames, stage_times
+from tracker.frames import open_source
+from tracker.paths import REPO_ROOT, shared_path
+from tracker.tracker import HandTracker, TrackerConfig
+
+BENCHMARK_SPEC = "synthetic:frames=330,seed=0,motion=mixed,exit_every=120,exit_frames=10"
+
+
+def _frames(spec: str) -> list:
+    return list(open_source(spec))  # rendered up front: the timing is the tracker's alone
+
+
+def bench_synthetic(spec: str, label: str) -> None:
+    frames = _frames(spec)
+    tracker = HandTracker()
+    tracker.step(frames[0])  # compile the numba kernels before timing
+    tracker.reset()
+    summary, records, _ = evaluate(frames, tracker)
+    summary.update({"bench": "tracking.accuracy", "label": label, "source": spec,
+                    "recovery_frames": recovery_frames(records)})
+    print(json.dumps(summary))
+    stages = stage_times([r for r in records if r.status == "tracking"])
+    ms = np.array([r.ms for r in records if r.status == "tracking"])
+    print(json.dumps({"bench": "tracking.speed", "label": label, "frames_tracking": len(ms),
+                      "ms_per_frame": {"median": round(float(np.median(ms)), 3), "p95": round(float(np.percentile(ms, 95)), 3)},
+                      "stages_ms_median": stages, "init_ms_median": stage_times(records).get("init"),
+                      "machine": platform.processor() or platform.machine(), "cores": __import__("os").cpu_count()}))
+
+
+def bench_sr305(out_dir: Path) -> None:
+    from tracker.frames_dir import FramesDirSource
+    from tracker.preview import model_overlay, save_png
+
+    root = shared_path("data", "depth", "sr305", "datasets", "custom")
+    if not root.is_dir():
+        print(json.dumps({"bench": "tracking.sr305", "skipped": f"not found: {root}"}))
+        return
+    cam = REPO_ROOT / "configs" / "cameras" / "sr305.yaml"
+    for d in sorted(p for p in root.iterdir() if p.is_dir()):
+        # the SR305 frames are 20 camera frames (0.67 s) apart: check the estimate on every frame
+        tracker = HandTracker(config=TrackerConfig(verify_every=1))
+        status, residual, iters = {}, [], []
+        for fr in FramesDirSource(d, camera=cam):
+            st = tracker.step(fr)
+            status[st.status] = status.get(st.status, 0) + 1
+            if st.residual_mm is not None:
+                residual.append(st.residual_mm)
+                iters.append(st.iterations)
+            if st.theta is not None:
+                save_png(out_dir / d.name / f"{Path(fr.meta['path']).stem}.png", model_overlay(fr, tracker.model, st.theta))
+        print(json.dumps({"bench": "tracking.sr305", "sequence": d.name, "frames": sum(status.values()),
+                          "status": status, "residual_mm": {"median": round(float(np.median(residual)), 3),
+                                                            "max": round(float(np.max(residual)), 3)},
+                          "iterations_median": float(np.median(iters)), "scale": round(tracker.scale, 3),
+                          "overlays": str(out_dir / d.name)}))
+
+
+def bench_correspondences() -> None:
+    from tracker.correspondences import CapsuleSet, mesh_closest_points
+    from tracker.hand_mesh import build_hand_mesh
+    from tracker.hand_model import HandModel
+    from tracker.motion import GESTURES
+
+    m = HandModel()
+    cs = CapsuleSet(m)
+    mesh = build_hand_mesh(m)
+    rng = np.random.default_rng(0)
+    diffs = []
+    for g in ("open", "relaxed", "fist", "pinch", "point"):
+        th = np.zeros(28)
+        th[2] = 0.6
+        th[6:] = GESTURES[g]
+        pose = m.forward(m.clamp(th))
+        V = mesh.rigid(pose)
+        P = V[rng.choice(len(V), 500, replace=False)] + rng.normal(0, 0.006, (500, 3))
+        _, d_exact = mesh_closest_points(V, mesh.faces, P)
+        diffs.append(np.abs(d_exact - np.abs(cs.closest(pose, P, front_only=False).distance)) * 1000)
+    d = np.concatenate(diffs)
+    print(json.dumps({"bench": "tracking.correspondences", "scheme": "round cones vs exact point-to-triangle",
+                      "points": len(d), "abs_distance_difference_mm": {"median": round(float(np.median(d)), 3),
+                                                                       "p95": round(float(np.percentile(d, 95)), 3),
+                                                                       "max": round(float(d.max()), 3)}}))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="the benchmark sequence only")
+    ap.add_argument("--out", default=str(REPO_ROOT / "out" / "bench"), help="folder for PNG overlays")
+    args = ap.parse_args()
+    bench_synthetic(BENCHMARK_SPEC, "benchmark")
+    if not args.quick:
+        for seed in (1, 2):
+            bench_synthetic(f"synthetic:frames=300,seed={seed},motion=mixed,exit_every=150", f"seed {seed}")
+        bench_sr305(Path(args.out) / "sr305")
+        bench_correspondences()
+
+
+if __name__ == "__main__":
+    main()
