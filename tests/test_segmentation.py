@@ -28,9 +28,9 @@ def test_synthetic_segmentation_finds_the_hand():
         precision = (s.mask & hand).sum() / s.mask.sum()
         recall = (s.mask & hand).sum() / hand.sum()
         assert precision > 0.7 and recall > 0.85, (i, precision, recall)
-        # the palm centre (the initialisation's anchor) lies on the hand: near its skeleton
-        kp = fr.groundtruth.keypoints_m
-        assert np.min(np.linalg.norm(kp - s.palm_center, axis=1)) < 0.03
+        # the palm centre (the initialisation's anchor) is a point of the hand's own surface
+        u, v = np.rint(fr.intrinsics.project(s.palm_center[None])[0]).astype(int)
+        assert r.label[v, u] == LABEL_HAND and abs(r.true_depth[v, u] - s.palm_center[2]) < 0.01
 
 
 def test_head_is_cut_by_the_working_volume():
