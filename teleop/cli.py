@@ -162,6 +162,8 @@ def _tracker_from_args(args):
         kw["iterations"] = args.iterations
     if getattr(args, "side", None):
         kw["side"] = args.side
+    if getattr(args, "verify_every", None) is not None:
+        kw["verify_every"] = args.verify_every
     return HandTracker(config=TrackerConfig(**kw))
 
 
@@ -187,6 +189,10 @@ def cmd_track(args) -> int:
             st = tracker.step(fr)
             counts[st.status] = counts.get(st.status, 0) + 1
             fh.write(json.dumps(st.to_json()) + "\n")
+            if args.overlay and st.theta is not None and k % args.overlay_every == 0:
+                from tracker.preview import model_overlay, save_png
+
+                save_png(Path(args.overlay) / f"{fr.index:06d}.png", model_overlay(fr, tracker.model, st.theta))
             prog.advance(task)
     log.info("wrote %s: %s", out, counts)
     print(json.dumps({"out": str(out), "frames": sum(counts.values()), "status": counts}))
@@ -231,40 +237,40 @@ def cmd_eval(args) -> int:
 
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
-    """The main job (for now): a synthetic Kinect session, segmented, with previews and a summary."""
-    from tracker.frames import Pacer, SyntheticSource
-    from tracker.preview import frame_preview, save_png
-    from tracker.segmentation import HandSegmenter
+    """The main job (so far): synthetic Kinect frames at 30 Hz through the tracker, a live status
+    line, PNG overlays and a closing summary. Later stages (retargeting, Zenoh) join here."""
+    from tracker.evaluation import EvalRecord, summarize
+    from tracker.frames import Pacer, Prefetcher, SyntheticSource
+    from tracker.preview import model_overlay, save_png
+    from tracker.tracker import HandTracker
 
     n = max(1, int(round(args.seconds * 30)))
     src = SyntheticSource(frames=n, seed=args.seed, motion="mixed", exit_every=150)
-    seg = HandSegmenter()
+    tracker = HandTracker()
     out = Path(args.out)
     pacer = Pacer(0 if args.fast else 30.0)
-    times, hand, gt_in_mask = [], 0, []
+    records = []
     t0 = time.perf_counter()
     with _progress() as prog:
-        task = prog.add_task("synthetic Kinect session", total=n)
-        for fr in src:
+        task = prog.add_task("synthetic Kinect → tracker", total=n)
+        for fr in Prefetcher(src):  # the "camera" renders in its own thread, as a sensor would
             pacer.wait()
             t = time.perf_counter()
-            s = seg(fr)
-            times.append((time.perf_counter() - t) * 1000)
-            if s.status == "hand":
-                hand += 1
-                uv = np.rint(fr.intrinsics.project(fr.groundtruth.keypoints_m)).astype(int)
-                ok = (uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0) & (uv[:, 1] < 480)
-                gt_in_mask.append(float(np.mean(s.mask[uv[ok, 1], uv[ok, 0]])) if ok.any() else 0.0)
-            if fr.index % 30 == 0:
-                kp = fr.groundtruth.keypoints_m if fr.groundtruth.visible else None
-                save_png(out / f"frame_{fr.index:04d}.png", frame_preview(fr, s, kp))
-            prog.advance(task)
+            st = tracker.step(fr)
+            ms = (time.perf_counter() - t) * 1000
+            gt = fr.groundtruth
+            err = None
+            if gt.visible and st.keypoints_m is not None:
+                err = np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1) * 1000
+            records.append(EvalRecord(fr.index, st.status, gt.visible, err, None, ms, dict(st.ms), st.residual_mm))
+            if fr.index % 30 == 0 and st.theta is not None:
+                save_png(out / f"frame_{fr.index:04d}.png", model_overlay(fr, tracker.model, st.theta))
+            e = f"{err.mean():5.1f} mm" if err is not None else "   -    "
+            prog.update(task, advance=1, description=f"{st.status:8s} err {e} {ms:5.1f} ms")
     wall = time.perf_counter() - t0
-    summary = {"frames": n, "fps": round(n / wall, 1), "hand_frames": hand,
-               "visible_frames": int(src.motion_data.visible.sum()),
-               "segmentation_ms": {"median": round(float(np.median(times)), 2), "p95": round(float(np.percentile(times, 95)), 2)},
-               "keypoints_on_hand_mask": round(float(np.mean(gt_in_mask)), 3) if gt_in_mask else 0.0,
-               "previews": str(out)}
+    s = summarize(records)
+    summary = {"frames": n, "fps": round(n / wall, 1), "tracking_fraction": s["tracking_fraction"],
+               "keypoint_error_mm": s["keypoint_error_mm"], "tracker_ms": s["ms_per_frame"], "previews": str(out)}
     _print_result(summary, args.json)
     return 0
 
@@ -324,6 +330,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--iterations", type=int, help="DLS iterations per frame (default 4)")
     t.add_argument("--full", action="store_true", help="track in the full 28-DoF space (the default)")
     t.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
+    t.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate "
+                   "(default 10; 1 for recordings whose frames lie far apart in time)")
+    t.add_argument("--overlay", help="folder for PNGs of the fitted model over the depth image")
+    t.add_argument("--overlay-every", type=int, default=10, help="one overlay every N frames")
     t.set_defaults(func=cmd_track)
 
     e = sub.add_parser("eval", help="tracking accuracy and speed against ground truth",
@@ -337,10 +347,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--iterations", type=int, help="DLS iterations per frame (default 4)")
     e.add_argument("--full", action="store_true", help="track in the full 28-DoF space (the default)")
     e.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
+    e.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate (default 10)")
     e.set_defaults(func=cmd_eval)
 
     d = sub.add_parser("demo", help="the main job: a synthetic Kinect session through the pipeline",
-                       description="Run the whole pipeline on an embedded default: synthetic Kinect frames at 30 Hz.")
+                       description="Run the whole pipeline on an embedded default: synthetic Kinect frames at 30 Hz "
+                                   "through the hand tracker, with a live status line, overlays and a summary.")
     d.add_argument("--seconds", type=float, default=10.0, help="session length in seconds")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--fast", action="store_true", help="as fast as possible instead of 30 Hz")

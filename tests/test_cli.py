@@ -54,4 +54,5 @@ def test_mesh_export(tmp_path, capsys):
 def test_demo_json(tmp_path, capsys):
     assert main(["demo", "--seconds", "1", "--fast", "--json", "--out", str(tmp_path)]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["frames"] == 30 and s["hand_frames"] == 30 and s["keypoints_on_hand_mask"] > 0.7
+    assert s["frames"] == 30 and s["tracking_fraction"] > 0.9 and s["keypoint_error_mm"]["mean"] < 10
+    assert (tmp_path / "frame_0000.png").is_file()

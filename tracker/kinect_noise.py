@@ -29,7 +29,7 @@ def gaussian_texture() -> np.ndarray:
     return _TEXTURE[0]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _measure(z, valid, a, b, sigma, tex, oy, ox, raw):
     H, W = z.shape
     TH, TW = tex.shape
@@ -45,7 +45,7 @@ def _measure(z, valid, a, b, sigma, tex, oy, ox, raw):
             raw[v, u] = int(min(max(r, 0.0), RAW_INVALID - 1))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _shadow(z, zp, fx, fy, cx, cy, baseline, tol, out):
     H, W = z.shape
     for v in range(H):

@@ -11,7 +11,7 @@ from numba import njit
 from .camera import Intrinsics
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, nogil=True)
 def _raster(V, F, labels, fx, fy, cx, cy, W, H, near, zbuf, lbuf, cbuf):
     nf = F.shape[0]
     for t in range(nf):

@@ -159,7 +159,7 @@ class SyntheticKinect:
         return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _shade_kernel(label, cosv, palette, noise, tex, oy, ox, out):
     # Lambert-like shading from a light at the camera, plus per-pixel sensor noise.
     H, W = label.shape
