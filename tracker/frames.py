@@ -229,3 +229,103 @@ class Prefetcher:
                 yield item
         finally:
             self._stop.set()
+
+
+def _source_process_main(spec: str, shm_name: str, slots: int, shape: tuple, ready, free, stop) -> None:
+    from multiprocessing import shared_memory
+
+    shm = shared_memory.SharedMemory(name=shm_name)
+    H, W = shape
+    depth = np.ndarray((slots, H, W), dtype=np.float32, buffer=shm.buf)
+    color = np.ndarray((slots, H, W, 3), dtype=np.uint8, buffer=shm.buf, offset=depth.nbytes)
+    try:
+        for fr in open_source(spec):
+            slot = None
+            while slot is None and not stop.is_set():
+                try:
+                    slot = free.get(timeout=0.2)
+                except Exception:  # queue.Empty: the consumer is behind
+                    continue
+            if stop.is_set():
+                return
+            if fr.depth.shape != (H, W):
+                raise InputError(f"frame {fr.index}: size changed to {fr.depth.shape}")
+            depth[slot] = fr.depth
+            has_color = fr.color is not None
+            if has_color:
+                color[slot] = fr.color
+            fr.meta.pop("raw", None)
+            ready.put((slot, fr.index, fr.intrinsics, has_color, fr.t_ns, fr.groundtruth, fr.meta))
+        ready.put(None)
+    except BaseException as e:  # noqa: BLE001 - reported to the consumer
+        ready.put(InputError(f"frame source '{spec}' failed: {type(e).__name__}: {e}"))
+    finally:
+        del depth, color
+        shm.close()
+
+
+class SourceProcess:
+    """A frame source (by spec) run in its own process, a few frames ahead of the consumer, as a
+    camera driver would be: producing frames (here: rendering) then costs the consumer nothing.
+    Images travel through a ring of shared-memory slots (no pickling of megabytes per frame)."""
+
+    def __init__(self, spec: str, slots: int = 4, shape: tuple = (480, 640)) -> None:
+        import multiprocessing as mp
+        import os
+        from multiprocessing import shared_memory
+
+        self.spec = spec
+        self.shape = shape
+        H, W = shape
+        self._shm = shared_memory.SharedMemory(create=True, size=slots * H * W * (4 + 3))
+        self._depth = np.ndarray((slots, H, W), dtype=np.float32, buffer=self._shm.buf)
+        self._color = np.ndarray((slots, H, W, 3), dtype=np.uint8, buffer=self._shm.buf, offset=self._depth.nbytes)
+        ctx = mp.get_context("spawn")
+        self._ready = ctx.Queue()
+        self._free = ctx.Queue()
+        for k in range(slots):
+            self._free.put(k)
+        self._stop = ctx.Event()
+        self._proc = ctx.Process(target=_source_process_main,
+                                 args=(spec, self._shm.name, slots, shape, self._ready, self._free, self._stop),
+                                 daemon=True)
+        # One BLAS/OpenMP thread in the camera process: it must not compete with the consumer's.
+        saved = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS")}
+        os.environ.update({k: "1" for k in saved})
+        try:
+            self._proc.start()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+
+    def __iter__(self) -> Iterator[Frame]:
+        import queue
+
+        try:
+            while True:
+                try:
+                    item = self._ready.get(timeout=60.0)
+                except queue.Empty:
+                    raise InputError(f"frame source '{self.spec}' produced no frame for 60 s") from None
+                if item is None:
+                    return
+                if isinstance(item, BaseException):
+                    raise item
+                slot, index, intr, has_color, t_ns, gt, meta = item
+                depth = self._depth[slot].copy()
+                color = self._color[slot].copy() if has_color else None
+                self._free.put(slot)
+                yield Frame(index, depth, intr, color, t_ns, gt, meta)
+        finally:
+            self._stop.set()
+            self._proc.join(timeout=3.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+            self._shm.close()
+            try:
+                self._shm.unlink()
+            except FileNotFoundError:
+                pass

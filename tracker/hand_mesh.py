@@ -13,12 +13,31 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from .hand_model import N_BONES, HandModel, HandPose, HandShape
 
 log = logging.getLogger(__name__)
 
 MAX_INFLUENCES = 4
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _lbs(rel, W, B, V, M, t, out):
+    # v' = M (Σ_k w_k rel[b_k]) v + t for every vertex
+    for i in range(V.shape[0]):
+        x, y, z = V[i, 0], V[i, 1], V[i, 2]
+        px = py = pz = 0.0
+        for k in range(W.shape[1]):
+            w = W[i, k]
+            if w == 0.0:
+                continue
+            T = rel[B[i, k]]
+            px += w * (T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3])
+            py += w * (T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3])
+            pz += w * (T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3])
+        for r in range(3):
+            out[i, r] = M[r, 0] * px + M[r, 1] * py + M[r, 2] * pz + t[r]
 
 
 def round_cone_sdf(p: np.ndarray, a: np.ndarray, b: np.ndarray, r1: float, r2: float) -> np.ndarray:
@@ -82,9 +101,10 @@ class HandMesh:
         B = self.weight_bones if weight_bones is None else weight_bones
         # Relative bone motion in the root frame: T_b(θ) T_b(θ0)⁻¹
         rel = pose.root_frames @ np.linalg.inv(self.rest_pose.root_frames)
-        A = np.einsum("vk,vkij->vij", W, rel[B])
-        v = np.einsum("vij,vj->vi", A[:, :3, :3], self.vertices_rest) + A[:, :3, 3]
-        return v @ pose.M.T + pose.t
+        out = np.empty_like(self.vertices_rest)
+        _lbs(rel, np.ascontiguousarray(W, dtype=np.float64), np.ascontiguousarray(B, dtype=np.int64),
+             self.vertices_rest, pose.M, pose.t, out)
+        return out
 
     def trimesh(self, pose: HandPose | None = None, skinned: bool = True):
         import trimesh

@@ -59,13 +59,19 @@ def _raster(V, F, labels, fx, fy, cx, cy, W, H, near, zbuf, lbuf, cbuf):
 
 
 def rasterize(vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray, intr: Intrinsics,
-              near: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              near: float = 0.05, base: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Render camera-frame triangles: depth (H, W) metres (inf: empty), label (H, W) int16 (-1: empty),
-    and |cos| of the angle between the surface normal and the view ray (H, W)."""
+    and |cos| of the angle between the surface normal and the view ray (H, W).
+
+    ``base``: buffers (depth, label, cos) of an earlier render to draw over (copied, not changed),
+    e.g. a static background rendered once."""
     H, W = intr.height, intr.width
-    zbuf = np.full((H, W), np.inf)
-    lbuf = np.full((H, W), -1, dtype=np.int16)
-    cbuf = np.zeros((H, W))
+    if base is not None:
+        zbuf, lbuf, cbuf = (b.copy() for b in base)
+    else:
+        zbuf = np.full((H, W), np.inf)
+        lbuf = np.full((H, W), -1, dtype=np.int16)
+        cbuf = np.zeros((H, W))
     _raster(np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64),
             np.ascontiguousarray(labels, dtype=np.int16), float(intr.fx), float(intr.fy), float(intr.cx),
             float(intr.cy), W, H, near, zbuf, lbuf, cbuf)

@@ -114,6 +114,28 @@ class SyntheticKinect:
             off += len(v)
         return np.concatenate(vs), np.concatenate(fs), np.concatenate(ls)
 
+    def _static_buffers(self):
+        # The background (wall, body, head) does not move: rendered once from the camera and
+        # from the projector, and each frame's hand and arm are drawn over copies.
+        if getattr(self, "_static", None) is None:
+            cam = rasterize(self._static_v, self._static_f, self._static_l, self.intr)
+            proj = rasterize(self._static_v - np.array([self.noise.baseline, 0.0, 0.0]), self._static_f,
+                             self._static_l, self.intr)
+            self._static = (cam, proj)
+        return self._static
+
+    def dynamic_mesh(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The hand and forearm triangles at θ in the camera frame, with per-triangle labels."""
+        pose = self.model.forward(theta)
+        hand_v = self.mesh.skinned(pose)
+        arm_v = self._arm_v @ pose.M.T + pose.t
+        arm_f = self._arm_f[:, ::-1] if self.model.side == "left" else self._arm_f
+        hf = self.mesh.faces_oriented
+        V = np.concatenate([hand_v, arm_v])
+        F = np.concatenate([hf, arm_f + len(hand_v)])
+        L = np.concatenate([np.full(len(hf), LABEL_HAND, dtype=np.int16), np.full(len(arm_f), LABEL_ARM, dtype=np.int16)])
+        return V, F, L
+
     def scene_mesh(self, theta: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All triangles of the scene in the camera frame, with per-triangle labels."""
         parts = [(self._static_v, self._static_f, None)]
@@ -133,20 +155,23 @@ class SyntheticKinect:
 
     def render(self, theta: np.ndarray | None, rng: np.random.Generator) -> RenderResult:
         """Render one frame; ``theta=None`` renders the scene without the hand."""
-        V, F, L = self.scene_mesh(theta)
-        z, label, cosv = rasterize(V, F, L, self.intr)
-        shadow = self._projector_shadow(V, F, L, z) if self.noise.enabled else None
+        cam_bg, proj_bg = self._static_buffers()
+        if theta is None:
+            z, label, cosv = (b.copy() for b in cam_bg)
+            zp = proj_bg[0]
+        else:
+            V, F, L = self.dynamic_mesh(theta)
+            z, label, cosv = rasterize(V, F, L, self.intr, base=cam_bg)
+            zp = None
+            if self.noise.enabled:
+                zp, _, _ = rasterize(V - np.array([self.noise.baseline, 0.0, 0.0]), F, L, self.intr, base=proj_bg)
+        shadow = self.noise.projector_shadow(z, zp if zp is not None else proj_bg[0], self.intr) \
+            if self.noise.enabled else None
         valid = self.noise.valid_mask(z, cosv, shadow)
         raw = self.noise.measure_raw(z, valid, rng)
         depth = self.noise.raw_to_depth(raw).astype(np.float32)
         color = self._shade(label, cosv, rng)
         return RenderResult(depth, color, label, z.astype(np.float32), raw)
-
-    def _projector_shadow(self, V, F, L, z) -> np.ndarray:
-        # Render from the projector (baseline to the right); a camera pixel whose point the
-        # projector sees behind a nearer surface gets no pattern and so no depth.
-        zp, _, _ = rasterize(V - np.array([self.noise.baseline, 0.0, 0.0]), F, L, self.intr)
-        return self.noise.projector_shadow(z, zp, self.intr)
 
     def _shade(self, label: np.ndarray, cosv: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         palette = np.zeros((8, 3), dtype=np.float64)
@@ -161,10 +186,12 @@ class SyntheticKinect:
 
 @njit(cache=True, nogil=True)
 def _shade_kernel(label, cosv, palette, noise, tex, oy, ox, out):
-    # Lambert-like shading from a light at the camera, plus per-pixel sensor noise.
+    # Lambert-like shading from a light at the camera, plus per-pixel sensor noise (one value per
+    # pixel, on all three channels: luminance noise).
     H, W = label.shape
     TH, TW = tex.shape
     for v in range(H):
+        trow = tex[(v + oy) % TH]
         for u in range(W):
             lab = label[v, u]
             if lab < 0:
@@ -172,10 +199,9 @@ def _shade_kernel(label, cosv, palette, noise, tex, oy, ox, out):
                 out[v, u, 1] = 0
                 out[v, u, 2] = 0
                 continue
-            c = min(max(cosv[v, u], 0.0), 1.0)
-            light = 0.6 + 0.4 * c
+            c = cosv[v, u]
+            light = 0.6 + 0.4 * (0.0 if c < 0.0 else (1.0 if c > 1.0 else c))
+            n = noise * trow[(u + ox) % TW]
             for k in range(3):
-                x = palette[lab, k] * light
-                if noise > 0:
-                    x += noise * tex[(v + oy + 331 * k) % TH, (u + ox + 97 * k) % TW]
-                out[v, u, k] = int(min(max(x, 0.0), 255.0))
+                x = palette[lab, k] * light + n
+                out[v, u, k] = int(0.0 if x < 0.0 else (255.0 if x > 255.0 else x))
