@@ -213,7 +213,7 @@ def _fk_all(theta, parent, local_fixed, dof_param, dof_axis, S, root, axes, orig
     _so3(theta[3:6], R, Jl)
     M[:, :] = R @ S
     for b in range(root.shape[0]):
-        frames[b, :3, :3] = M @ root[b, :3, :3] @ S  # keep frames proper rotations
+        frames[b, :3, :3] = M @ np.ascontiguousarray(root[b, :3, :3]) @ S  # keep frames proper rotations
         for i in range(3):
             frames[b, i, 3] = M[i, 0] * root[b, 0, 3] + M[i, 1] * root[b, 1, 3] + M[i, 2] * root[b, 2, 3] + theta[i]
         frames[b, 3, 0] = 0.0
