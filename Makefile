@@ -6,7 +6,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEBS := libusb-1.0-0 libfreenect0.5
 
-.PHONY: demo test bench setup debs clean
+.PHONY: demo test bench setup debs clean synergies
 
 setup: debs $(STAMP)
 
@@ -37,3 +37,7 @@ bench: setup
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
+
+# The shipped default synergy basis, refitted from the project's grasp corpus (repeatable).
+synergies: setup
+	$(VENV)/bin/teleop synergies fit corpus --out tracker/data/synergies_default.npz --plot out/synergies/corpus

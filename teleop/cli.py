@@ -235,6 +235,52 @@ def cmd_eval(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- synergies
+DEFAULT_SYNERGIES_COMMAND = "teleop synergies fit corpus --out tracker/data/synergies_default.npz"
+
+
+def _postures_from(data: str):
+    from tracker.posture_corpus import CORPUS_NAME, grasp_corpus
+    from tracker.synergies import load_postures
+
+    if data == "corpus":
+        return grasp_corpus(), {"data": f"corpus:{CORPUS_NAME}", "seed": 0}
+    X, info = load_postures(data)
+    return X, {"data": info.pop("source"), **info}
+
+
+def cmd_synergies_fit(args) -> int:
+    from tracker.synergies import SynergyBasis, data_digest
+
+    X, prov = _postures_from(args.data)
+    prov.update(digest=data_digest(X), command=f"teleop synergies fit {args.data} --out {args.out}")
+    basis = SynergyBasis.fit(X, pcs=args.pcs, variance=args.variance, provenance=prov)
+    basis.save(args.out)
+    cum = np.cumsum(basis.explained_variance_ratio)
+    summary = {"out": args.out, "samples": len(X), "pcs": basis.pcs,
+               "cumulative_variance": {str(k): round(float(cum[k - 1]), 4) for k in (1, 2, 3, 6, 10)},
+               "reconstruction_rms_deg": round(float(np.degrees(basis.reconstruction_error(X).mean())), 3)}
+    if args.plot:
+        from .plots import plot_synergies
+
+        summary["plots"] = [str(p) for p in plot_synergies(basis, X, args.plot)]
+    _print_result(summary, args.json)
+    return 0
+
+
+def cmd_synergies_compare(args) -> int:
+    from tracker.synergies import SynergyBasis, principal_angles
+
+    a, b = SynergyBasis.load(args.a), SynergyBasis.load(args.b)
+    k = args.pcs or min(a.pcs, b.pcs)
+    out = {"a": args.a, "b": args.b, "pcs": k,
+           "cumulative_variance_a": [round(float(x), 4) for x in np.cumsum(a.explained_variance_ratio)[:k]],
+           "cumulative_variance_b": [round(float(x), 4) for x in np.cumsum(b.explained_variance_ratio)[:k]],
+           "principal_angles_deg": [round(float(x), 2) for x in principal_angles(a, b, k)]}
+    _print_result(out, args.json)
+    return 0
+
+
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
     """The main job (so far): synthetic Kinect frames at 30 Hz through the tracker, a live status
@@ -356,6 +402,29 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
     e.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate (default 10)")
     e.set_defaults(func=cmd_eval)
+
+    sy = sub.add_parser("synergies", help="fit, compare and inspect hand synergy bases (PCA of postures)",
+                        description="Hand synergies: PCA of postures (paper section V).")
+    ssub = sy.add_subparsers(dest="synergies_command", required=True, metavar="SUBCOMMAND")
+    sf = ssub.add_parser("fit", help="fit a synergy basis to posture data",
+                         description="Fit a basis to posture data: 'corpus' (the project's grasp taxonomy), an "
+                                     "(N, 22) joint-angle .npy/.csv, or an (N, 21, 3) keypoint .npy (fitted by IK). "
+                                     f"The shipped default: {DEFAULT_SYNERGIES_COMMAND}")
+    sf.add_argument("data", help="'corpus' or a posture file")
+    sf.add_argument("--out", required=True, help="basis file (.npz)")
+    g = sf.add_mutually_exclusive_group()
+    g.add_argument("--pcs", type=int, help="number of PCs l (default 6)")
+    g.add_argument("--variance", type=float, help="choose l to explain this fraction of the variance")
+    sf.add_argument("--plot", help="PNG prefix: PREFIX_variance.png, PREFIX_reconstruction.png, PREFIX_pcs.png")
+    sf.add_argument("--json", action="store_true", help="print one JSON object")
+    sf.set_defaults(func=cmd_synergies_fit)
+    sc = ssub.add_parser("compare", help="explained variance and principal angles of two bases",
+                         description="Compare two synergy bases: explained variance and principal angles.")
+    sc.add_argument("a")
+    sc.add_argument("b")
+    sc.add_argument("--pcs", type=int, help="subspace size (default: the smaller l)")
+    sc.add_argument("--json", action="store_true")
+    sc.set_defaults(func=cmd_synergies_compare)
 
     d = sub.add_parser("demo", help="the main job: a synthetic Kinect session through the pipeline",
                        description="Run the whole pipeline on an embedded default: synthetic Kinect frames at 30 Hz "

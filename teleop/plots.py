@@ -59,3 +59,76 @@ def plot_eval(records, frames_states: dict, path: str | Path, title: str = "") -
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_synergies(basis, postures, prefix: str | Path) -> list[Path]:
+    """Three PNGs after the paper's figures: eigenvalues and cumulative explained variance
+    (Fig. 4/5), reconstruction error against the number of PCs (Fig. 7), and the motion of the
+    first two PCs drawn on the hand (Fig. 6)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tracker.hand_model import HandModel, N_POSE
+    from tracker.preview import _BONES
+
+    prefix = Path(prefix)
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    out = []
+    ratio = basis.explained_variance_ratio
+    k = np.arange(1, len(ratio) + 1)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.bar(k, ratio * 100, color="tab:blue", alpha=0.7, label="explained variance per PC")
+    ax.plot(k, np.cumsum(ratio) * 100, "o-", color="tab:red", label="cumulative")
+    ax.axvline(basis.pcs + 0.5, color="gray", ls="--", lw=1)
+    ax.set_xlabel("principal component")
+    ax.set_ylabel("% of variance")
+    ax.set_title(f"synergies of {basis.provenance.get('data', '?')} ({basis.provenance.get('samples', '?')} postures)", fontsize=9)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    p = prefix.with_name(prefix.name + "_variance.png")
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    out.append(p)
+
+    errs = [np.degrees(basis.reconstruction_error(postures, l)) for l in k]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(k, [e.mean() for e in errs], "o-", label="mean")
+    ax.plot(k, [np.percentile(e, 95) for e in errs], "s--", label="95th percentile")
+    ax.set_xlabel("number of PCs l")
+    ax.set_ylabel("RMS joint-angle error [deg]")
+    ax.set_title("reconstruction error of a posture from l PCs", fontsize=9)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    p = prefix.with_name(prefix.name + "_reconstruction.png")
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    out.append(p)
+
+    model = HandModel()
+    fig, axes = plt.subplots(2, 5, figsize=(14, 6))
+    for row, pc in enumerate((0, 1)):
+        sd = np.sqrt(basis.eigenvalues[pc])
+        for col, s in enumerate((-2, -1, 0, 1, 2)):
+            th = np.zeros(28)
+            th[N_POSE:] = basis.mean + s * sd * basis.vectors[:, pc]
+            kp = model.keypoints(model.clamp(th))
+            ax = axes[row, col]
+            for a, b in _BONES:
+                ax.plot([kp[a, 0], kp[b, 0]], [kp[a, 2], kp[b, 2]], "-", color="tab:blue", lw=1.5)
+                ax.plot([kp[a, 0], kp[b, 0]], [kp[a, 1] - 0.25, kp[b, 1] - 0.25], "-", color="tab:orange", lw=1.5)
+            ax.set_aspect("equal")
+            ax.set_xlim(-0.02, 0.22)
+            ax.set_ylim(-0.33, 0.06)
+            ax.axis("off")
+            ax.set_title(f"PC{pc + 1} {s:+d}σ", fontsize=9)
+    fig.suptitle("first two synergies on the hand (blue: side view, orange: palm view)", fontsize=10)
+    p = prefix.with_name(prefix.name + "_pcs.png")
+    fig.tight_layout()
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    out.append(p)
+    return out

@@ -285,3 +285,22 @@ class CollisionTerm:
         # penetration f = ra + rb - u·(pa - pb): ∂f/∂θ = -(u·∂pa - u·∂pb)
         Jf = -(model.jacobian_along(pose, ba, la, uh) - model.jacobian_along(pose, bb, lb, uh))
         ne.add(Jf, -pen[hit], np.full(int(hit.sum()), self.weight))
+
+
+class QuadraticPrior:
+    """E = (θ - c)ᵀ P (θ - c) for a fixed symmetric P (28 x 28): e.g. the synergy prior, the
+    distance from the PC subspace weighted by the eigenvalues (``SynergyBasis.prior_matrix``)."""
+
+    def __init__(self, P: np.ndarray, center: np.ndarray) -> None:
+        self.P = np.asarray(P, dtype=float)
+        self.center = np.asarray(center, dtype=float)
+
+    def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:
+        d = theta - self.center
+        return float(d @ self.P @ d)
+
+    def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
+        d = theta - self.center
+        ne.A += self.P
+        ne.b -= self.P @ d
+        ne.energy += float(d @ self.P @ d)

@@ -18,7 +18,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .correspondences import CapsuleSet
-from .energies import CollisionTerm, DataTerm, PostureTerm, Silhouette, SilhouetteTerm, posture_weights
+from .energies import (CollisionTerm, DataTerm, PostureTerm, QuadraticPrior, Silhouette, SilhouetteTerm,
+                       posture_weights)
 from .frames import Frame
 from .hand_model import N_POSE, HandModel, HandShape
 from .hand_state import HandState
@@ -61,6 +62,15 @@ class TrackerConfig:
     scale_frames: int = 45  # frames of online size calibration after each initialisation
     scale_range: tuple = (0.8, 1.25)
     side: str = "right"
+    # Synergies (paper §V and beyond): "full" (28-DoF), "pc" (6 + l PC space, eq. 11) or
+    # "hierarchical" (PC space first, then full DoF under a synergy prior).
+    mode: str = "full"
+    synergies: str | None = None  # basis file; None: the shipped default
+    pcs: int = 6
+    pc_iterations: int = 3  # PC-space iterations (the first stage of "hierarchical")
+    refine_iterations: int = 2  # full-DoF iterations of the second stage of "hierarchical"
+    synergy_prior_weight: float = 5e-8  # energy per (rad² / eigenvalue) outside the PC subspace
+    synergy_floor: float = 0.0076  # rad² added to each eigenvalue of the prior, (5 deg)²
 
 
 class HandTracker:
@@ -73,6 +83,16 @@ class HandTracker:
         self.segmenter = HandSegmenter(segmentation)
         self.solver_config = solver or SolverConfig()
         self.scale = 1.0
+        if self.config.mode not in ("full", "pc", "hierarchical"):
+            raise ValueError(f"tracker mode must be full, pc or hierarchical, got {self.config.mode!r}")
+        self.basis = None
+        if self.config.mode != "full":
+            from .synergies import SynergyBasis, default_basis_path
+
+            self.basis = SynergyBasis.load(self.config.synergies or default_basis_path()).with_pcs(self.config.pcs)
+            self._M = self.basis.M
+            self._prior = QuadraticPrior(self.basis.prior_matrix(self.config.synergy_prior_weight,
+                                                                 self.config.synergy_floor), self.basis.offset)
         self._set_model(1.0)
         self.rest_posture = np.clip(GESTURES["relaxed"], self.model.lower[N_POSE:], self.model.upper[N_POSE:])
         self.reset()
@@ -162,9 +182,28 @@ class HandTracker:
         t = time.perf_counter()
         data = DataTerm(pts, self.capsules, point_weight=self.config.point_to_point)
         terms = self._terms(data, sil, frame.intrinsics, self.theta)
-        res = self.solver.solve(self.theta, terms, iterations=self.config.iterations)
+        res = self._solve(self.theta, terms, self.config.iterations)
         ms["solve"] = (time.perf_counter() - t) * 1000
         return self._finish(frame, res.theta, data, res.iterations, ms, "tracking", check)
+
+    def _solve(self, theta0: np.ndarray, terms: list, iterations: int, init: bool = False):
+        """One frame's solve in the configured space (full DoF, PC space, or PC then full)."""
+        cfg = self.config
+        if self.basis is None:
+            return self.solver.solve(theta0, terms, iterations=iterations)
+        damping = np.concatenate([np.full(N_POSE, self.solver_config.damping_pose),
+                                  np.full(self.basis.pcs, self.solver_config.damping_posture)])
+        # PC space proper (and any initialisation) starts on the subspace; the hierarchical scheme
+        # keeps what the last frame's full-DoF refinement found outside it and moves along it first.
+        start = self.model.clamp(self.basis.project(theta0)) if (cfg.mode == "pc" or init) else theta0
+        pc_iters = iterations if cfg.mode == "pc" or init else cfg.pc_iterations
+        res = self.solver.solve(start, terms, basis=self._M, basis_damping=damping, iterations=pc_iters)
+        if cfg.mode == "pc":
+            return res
+        # hierarchical: free the full 28 DoF, under the synergy prior
+        res2 = self.solver.solve(res.theta, terms + [self._prior],
+                                 iterations=cfg.init_iterations if init else cfg.refine_iterations)
+        return res2._replace(iterations=res.iterations + res2.iterations, halvings=res.halvings + res2.halvings)
 
     def _finish(self, frame: Frame, theta: np.ndarray, data: DataTerm, iterations: int, ms: dict,
                 status: str, check: np.ndarray | None = None) -> HandState:
@@ -194,8 +233,9 @@ class HandTracker:
         self.theta = theta
         self.tracking = not lost
         ms["total"] = sum(ms.values())
+        alpha = self.basis.to_alpha(theta) if self.basis is not None else None
         return HandState(frame.index, frame.t_ns, status if not lost else "lost", self.model.keypoints(theta), theta,
-                         None, residual, iterations, ms, "" if not lost else "initialisation did not fit",
+                         alpha, residual, iterations, ms, "" if not lost else "initialisation did not fit",
                          len(data.points), self.scale)
 
     # ------------------------------------------------------------------ target points while tracking
@@ -288,7 +328,7 @@ class HandTracker:
         for _, theta_r in ranked[:cfg.init_refine]:
             data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
             terms = self._terms(data, sil, frame.intrinsics, None)
-            res = self.solver.solve(theta_r, terms, iterations=cfg.init_iterations)
+            res = self._solve(theta_r, terms, cfg.init_iterations, init=True)
             if best is None or res.energy < best[0].energy:
                 best = (res, data)
         res, data = best
