@@ -97,6 +97,30 @@ def bench_correspondences() -> None:
                                                                        "max": round(float(d.max()), 3)}}))
 
 
+def bench_modes(spec: str, label: str, modes=("full", "pc", "hierarchical")) -> None:
+    """Full DoF vs (6+6) PC space vs hierarchical, one after the other on the same frames."""
+    from tracker.evaluation import plausibility
+    from tracker.synergies import SynergyBasis, default_basis_path
+
+    frames = _frames(spec)
+    basis = SynergyBasis.load(default_basis_path())
+    for mode in modes:
+        tracker = HandTracker(config=TrackerConfig(mode=mode))
+        tracker.step(frames[0])
+        tracker.reset()
+        summary, records, states = evaluate(frames, tracker, keep_states=True)
+        tracked = [r for r in records if r.status == "tracking"]
+        thetas = np.array([s.theta for s in states if s.theta is not None and s.status != "lost"])
+        print(json.dumps({"bench": "tracking.modes", "label": label, "source": spec, "mode": mode,
+                          "pcs": tracker.config.pcs if mode != "full" else None,
+                          "keypoint_error_mm": summary["keypoint_error_mm"],
+                          "fingertip_error_mm": summary["fingertip_error_mm"],
+                          "tracking_fraction": summary["tracking_fraction"],
+                          "ms_per_frame": {"median": round(float(np.median([r.ms for r in tracked])), 3)},
+                          "solve_ms_median": stage_times(tracked).get("solve"),
+                          "plausibility": plausibility(thetas, basis, tracker.model)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="the benchmark sequence only")
@@ -106,6 +130,9 @@ def main() -> None:
     if not args.quick:
         for seed in (1, 2):
             bench_synthetic(f"synthetic:frames=300,seed={seed},motion=mixed,exit_every=150", f"seed {seed}")
+        bench_modes(BENCHMARK_SPEC, "benchmark")
+        for inc in ("occlude_ring_pinky", "merge_ring_pinky"):
+            bench_modes(f"synthetic:frames=240,seed=3,motion=mixed,incomplete={inc}", inc)
         bench_sr305(Path(args.out) / "sr305")
         bench_correspondences()
 

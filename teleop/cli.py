@@ -155,11 +155,22 @@ BENCHMARK_SPEC = "synthetic:frames=330,seed=0,motion=mixed,exit_every=120,exit_f
 
 
 def _tracker_from_args(args):
+    from tracker.errors import InputError
     from tracker.tracker import HandTracker, TrackerConfig
 
     kw = {}
     if args.iterations is not None:
         kw["iterations"] = args.iterations
+    modes = [m for m in ("full", "pc", "hierarchical") if getattr(args, m, False)]
+    if len(modes) > 1:
+        raise InputError(f"choose one of --full, --pc, --hierarchical (got {', '.join(modes)})")
+    if modes:
+        kw["mode"] = modes[0]
+    if getattr(args, "synergies", None):
+        kw["synergies"] = args.synergies
+    if getattr(args, "pcs", None) is not None:
+        kw["pcs"] = args.pcs
+        kw.setdefault("mode", "pc")
     if getattr(args, "side", None):
         kw["side"] = args.side
     if getattr(args, "verify_every", None) is not None:
@@ -381,7 +392,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--camera", help="camera YAML for folders without camera.yaml")
     t.add_argument("--frames", type=int, help="stop after N frames")
     t.add_argument("--iterations", type=int, help="DLS iterations per frame (default 4)")
-    t.add_argument("--full", action="store_true", help="track in the full 28-DoF space (the default)")
+    t.add_argument("--full", action="store_true", help="track in the full 28-DoF space")
+    t.add_argument("--pc", action="store_true", help="track in (6 + l)-DoF PC space (paper eq. 11)")
+    t.add_argument("--hierarchical", action="store_true",
+                     help="PC space, then full DoF under a synergy prior (the default)")
+    t.add_argument("--synergies", help="synergy basis file (default: the shipped tracker/data/synergies_default.npz)")
+    t.add_argument("--pcs", type=int, help="number of PCs l (alone: implies --pc)")
     t.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
     t.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate "
                    "(default 10; 1 for recordings whose frames lie far apart in time)")
@@ -398,7 +414,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--plot", help="PNG: error over time and a keypoint overlay on one frame")
     e.add_argument("--camera", help="camera YAML for folders without camera.yaml")
     e.add_argument("--iterations", type=int, help="DLS iterations per frame (default 4)")
-    e.add_argument("--full", action="store_true", help="track in the full 28-DoF space (the default)")
+    e.add_argument("--full", action="store_true", help="track in the full 28-DoF space")
+    e.add_argument("--pc", action="store_true", help="track in (6 + l)-DoF PC space (paper eq. 11)")
+    e.add_argument("--hierarchical", action="store_true",
+                     help="PC space, then full DoF under a synergy prior (the default)")
+    e.add_argument("--synergies", help="synergy basis file (default: the shipped tracker/data/synergies_default.npz)")
+    e.add_argument("--pcs", type=int, help="number of PCs l (alone: implies --pc)")
     e.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
     e.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate (default 10)")
     e.set_defaults(func=cmd_eval)

@@ -4,7 +4,6 @@ JᵀWe into one normal-equation system (htrack's structure; mink/pink's small ta
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -13,19 +12,38 @@ from .correspondences import CapsuleSet, Correspondences
 from .hand_model import N_PARAMS, N_POSE, HandModel, HandPose
 
 
-@dataclass
 class NormalEquations:
-    """Σ JᵀWJ (28 x 28) and Σ JᵀWe (28,) over all terms, and the energy Σ eᵀWe."""
+    """Σ JᵀWJ and Σ JᵀWe over all terms, and the energy Σ eᵀWe; in θ (28) or, with a ``basis``
+    M (28 x n), in the coefficients of θ = θ₀ + M α (J_α = J M, paper eq. 11), so that the system
+    is only n x n."""
 
-    A: np.ndarray = field(default_factory=lambda: np.zeros((N_PARAMS, N_PARAMS)))
-    b: np.ndarray = field(default_factory=lambda: np.zeros(N_PARAMS))
-    energy: float = 0.0
+    def __init__(self, basis: np.ndarray | None = None) -> None:
+        self.basis = basis
+        n = N_PARAMS if basis is None else basis.shape[1]
+        self.A = np.zeros((n, n))
+        self.b = np.zeros(n)
+        self.energy = 0.0
 
     def add(self, J: np.ndarray, e: np.ndarray, w: np.ndarray | float = 1.0) -> None:
+        """Residuals e with Jacobian J w.r.t. θ (rows x 28)."""
+        self.add_reduced(J if self.basis is None else J @ self.basis, e, w)
+
+    def add_reduced(self, J: np.ndarray, e: np.ndarray, w: np.ndarray | float = 1.0) -> None:
+        """Residuals e with a Jacobian already in this system's unknowns (rows x n)."""
         Jw = J * w[:, None] if np.ndim(w) else J * w
         self.A += Jw.T @ J
         self.b += Jw.T @ e
         self.energy += float(np.sum(w * e * e))
+
+    def add_quadratic(self, P: np.ndarray, g: np.ndarray, energy: float) -> None:
+        """A quadratic term with Hessian-like P (28 x 28) and right-hand side g (28,)."""
+        if self.basis is None:
+            self.A += P
+            self.b += g
+        else:
+            self.A += self.basis.T @ P @ self.basis
+            self.b += self.basis.T @ g
+        self.energy += energy
 
 
 class DataTerm:
@@ -97,9 +115,7 @@ class PostureTerm:
 
     def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
         e = self.reference - theta
-        ne.A[np.diag_indices(N_PARAMS)] += self.weights
-        ne.b += self.weights * e
-        ne.energy += float(np.sum(self.weights * e * e))
+        ne.add_quadratic(np.diag(self.weights), self.weights * e, float(np.sum(self.weights * e * e)))
 
 
 def posture_weights(weight: float, pose_weight: float = 0.0) -> np.ndarray:
@@ -301,6 +317,4 @@ class QuadraticPrior:
 
     def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
         d = theta - self.center
-        ne.A += self.P
-        ne.b -= self.P @ d
-        ne.energy += float(d @ self.P @ d)
+        ne.add_quadratic(self.P, -self.P @ d, float(d @ self.P @ d))

@@ -100,3 +100,25 @@ def stage_times(records: list[EvalRecord]) -> dict:
     """Median milliseconds per stage over frames that have the stage."""
     keys = sorted({k for r in records for k in r.stages})
     return {k: round(float(np.median([r.stages[k] for r in records if k in r.stages])), 3) for k in keys}
+
+
+def plausibility(thetas: np.ndarray, basis, model, limit_tol_deg: float = 0.5) -> dict:
+    """How plausible estimated postures are (paper Fig. 8): Mahalanobis distance under the PCA
+    model, the fraction of joint angles resting on a joint limit, and the interpenetration of
+    fingers (mean over frames of the summed penetration depth of phalanges of different fingers)."""
+    from .correspondences import CapsuleSet
+    from .energies import CollisionTerm
+
+    th = np.atleast_2d(thetas)
+    post = th[:, N_POSE:]
+    tol = np.radians(limit_tol_deg)
+    at_limit = (post <= model.lower[N_POSE:] + tol) | (post >= model.upper[N_POSE:] - tol)
+    coll = CollisionTerm(CapsuleSet(model), tolerance=0.0)
+    pen = []
+    for t in th:
+        _, _, _, p, hit = coll._penetration(model, model.forward(t))
+        pen.append(float(p[hit].sum()) * 1000)
+    maha = basis.mahalanobis(post, floor=1e-3)
+    return {"mahalanobis": {"mean": round(float(maha.mean()), 3), "p95": round(float(np.percentile(maha, 95)), 3)},
+            "joint_limit_fraction": round(float(at_limit.mean()), 4),
+            "interpenetration_mm": {"mean": round(float(np.mean(pen)), 3), "p95": round(float(np.percentile(pen, 95)), 3)}}

@@ -72,6 +72,11 @@ class FrameSource(Protocol):
     def __iter__(self) -> Iterator[Frame]: ...
 
 
+#: Incomplete-data scenarios of the synthetic source: (bones without depth, bones merged).
+_RING, _PINKY = (11, 12, 13), (14, 15, 16)
+INCOMPLETE = {"none": ((), ()), "occlude_ring_pinky": (_RING + _PINKY, ()), "occlude_pinky": (_PINKY, ()),
+              "merge_ring_pinky": ((), _RING + _PINKY)}
+
 #: The rendered hand of the synthetic benchmark: another size and proportion than the tracker's default.
 RENDER_SHAPE = HandShape().variant(scale=1.05, length_factors={"index": 1.04, "pinky": 0.95, "thumb": 1.03},
                                    width_factor=1.08, splay_offset_deg=3.0)
@@ -94,6 +99,7 @@ class SyntheticSource:
     exit_every: int = 0
     exit_frames: int = 10
     shape: str = "render"
+    incomplete: str = "none"  # none | occlude_ring_pinky | occlude_pinky | merge_ring_pinky
     intrinsics: Intrinsics = KINECT_V1
 
     def __post_init__(self) -> None:
@@ -103,6 +109,8 @@ class SyntheticSource:
 
         if self.frames < 1:
             raise InputError(f"synthetic source: frames must be >= 1, got {self.frames}")
+        if self.incomplete not in INCOMPLETE:
+            raise InputError(f"synthetic source: incomplete must be one of {', '.join(INCOMPLETE)}, got {self.incomplete!r}")
         if self.shape not in ("render", "default"):
             raise InputError(f"synthetic source: shape must be render or default, got {self.shape!r}")
         shape = RENDER_SHAPE if self.shape == "render" else HandShape()
@@ -118,7 +126,8 @@ class SyntheticSource:
         rng = np.random.default_rng([self.seed, i])
         th = self.motion_data.theta[i]
         vis = bool(self.motion_data.visible[i])
-        r = self.renderer.render(th if vis else None, rng)
+        occlude, merge = INCOMPLETE[self.incomplete]
+        r = self.renderer.render(th if vis else None, rng, occlude, merge)
         gt = GroundTruth(th.copy(), self.model.keypoints(th), vis)
         return Frame(i, r.depth, self.intrinsics, r.color, i * FRAME_PERIOD_NS, gt,
                      {"segment": self.motion_data.segment[i], "raw": r.raw})
@@ -151,7 +160,7 @@ def open_source(spec: str, **overrides) -> FrameSource:
     """Open a frame source by spec: ``synthetic[:...]``, ``kinect[:...]`` or a frames directory path."""
     if spec == "synthetic" or spec.startswith("synthetic:"):
         allowed = {"frames": int, "seed": int, "motion": str, "side": str, "noise": bool,
-                   "exit_every": int, "exit_frames": int, "shape": str}
+                   "exit_every": int, "exit_frames": int, "shape": str, "incomplete": str}
         opts = parse_spec_options(spec, allowed)
         opts.update(overrides)
         return SyntheticSource(**opts)

@@ -64,14 +64,13 @@ class DampedLeastSquares:
         n_iter = cfg.iterations if iterations is None else iterations
         for it in range(1, n_iter + 1):
             pose = model.forward(theta)
-            ne = NormalEquations()
+            ne = NormalEquations(basis)
             for term in terms:
                 term.accumulate(model, pose, theta, ne)
             if basis is not None:
-                A = basis.T @ ne.A @ basis
-                b = basis.T @ ne.b
+                A = ne.A
                 A[np.diag_indices_from(A)] += basis_damping if basis_damping is not None else 0.0
-                step = basis @ np.linalg.solve(A + 1e-12 * np.eye(len(A)), b)
+                step = basis @ _solve(A + 1e-12 * np.eye(len(A)), ne.b)
             else:
                 A = ne.A + np.diag(damp)
                 b = ne.b.copy()

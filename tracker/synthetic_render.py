@@ -21,6 +21,7 @@ from .raster import rasterize
 from .rotations import rot_y
 
 LABEL_NONE, LABEL_HAND, LABEL_ARM, LABEL_BODY, LABEL_HEAD, LABEL_WALL = -1, 1, 2, 3, 4, 5
+PART_BASE = 100  # hand triangles are labelled PART_BASE + bone inside the renderer
 LABEL_NAMES = {LABEL_HAND: "hand", LABEL_ARM: "arm", LABEL_BODY: "body", LABEL_HEAD: "head", LABEL_WALL: "wall"}
 
 
@@ -49,6 +50,7 @@ class RenderResult(NamedTuple):
     label: np.ndarray  # (H, W) int16 scene label of each pixel (before dropouts)
     true_depth: np.ndarray  # (H, W) float32 metres, noise-free, inf = nothing
     raw: np.ndarray  # (H, W) uint16 Kinect 11-bit disparity (2047 = no data)
+    part: np.ndarray | None = None  # (H, W) int16 hand bone of each hand pixel (-1 elsewhere)
 
 
 def _ellipsoid(center, radii, subdivisions=3):
@@ -133,7 +135,9 @@ class SyntheticKinect:
         hf = self.mesh.faces_oriented
         V = np.concatenate([hand_v, arm_v])
         F = np.concatenate([hf, arm_f + len(hand_v)])
-        L = np.concatenate([np.full(len(hf), LABEL_HAND, dtype=np.int16), np.full(len(arm_f), LABEL_ARM, dtype=np.int16)])
+        # hand faces carry PART_BASE + their bone, so a render also tells which bone each pixel shows
+        hand_l = (PART_BASE + self.mesh.bone[hf[:, 0]]).astype(np.int16)
+        L = np.concatenate([hand_l, np.full(len(arm_f), LABEL_ARM, dtype=np.int16)])
         return V, F, L
 
     def scene_mesh(self, theta: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -153,25 +157,37 @@ class SyntheticKinect:
             off += len(v)
         return np.concatenate(vs), np.concatenate(fs), np.concatenate(ls)
 
-    def render(self, theta: np.ndarray | None, rng: np.random.Generator) -> RenderResult:
-        """Render one frame; ``theta=None`` renders the scene without the hand."""
+    def render(self, theta: np.ndarray | None, rng: np.random.Generator, occlude: tuple = (),
+               merge: tuple = ()) -> RenderResult:
+        """Render one frame; ``theta=None`` renders the scene without the hand.
+
+        Incomplete data (paper Fig. 8): ``occlude`` lists hand bones whose pixels return no depth
+        (a finger hidden, e.g. behind an object); ``merge`` lists bones whose pixels are grown
+        into each other's gaps, so that those fingers form one segment of the point cloud."""
         cam_bg, proj_bg = self._static_buffers()
+        part = None
         if theta is None:
             z, label, cosv = (b.copy() for b in cam_bg)
             zp = proj_bg[0]
         else:
             V, F, L = self.dynamic_mesh(theta)
             z, label, cosv = rasterize(V, F, L, self.intr, base=cam_bg)
+            part = np.where(label >= PART_BASE, label - PART_BASE, -1).astype(np.int16)
+            label = np.where(label >= PART_BASE, LABEL_HAND, label).astype(np.int16)
             zp = None
             if self.noise.enabled:
                 zp, _, _ = rasterize(V - np.array([self.noise.baseline, 0.0, 0.0]), F, L, self.intr, base=proj_bg)
         shadow = self.noise.projector_shadow(z, zp if zp is not None else proj_bg[0], self.intr) \
             if self.noise.enabled else None
         valid = self.noise.valid_mask(z, cosv, shadow)
+        if occlude and part is not None:
+            valid &= ~np.isin(part, occlude)
         raw = self.noise.measure_raw(z, valid, rng)
         depth = self.noise.raw_to_depth(raw).astype(np.float32)
         color = self._shade(label, cosv, rng)
-        return RenderResult(depth, color, label, z.astype(np.float32), raw)
+        if merge and part is not None:
+            depth = _merge_parts(depth, part, merge)
+        return RenderResult(depth, color, label, z.astype(np.float32), raw, part)
 
     def _shade(self, label: np.ndarray, cosv: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         palette = np.zeros((8, 3), dtype=np.float64)
@@ -205,3 +221,18 @@ def _shade_kernel(label, cosv, palette, noise, tex, oy, ox, out):
             for k in range(3):
                 x = palette[lab, k] * light + n
                 out[v, u, k] = int(0.0 if x < 0.0 else (255.0 if x > 255.0 else x))
+
+
+def _merge_parts(depth: np.ndarray, part: np.ndarray, bones: tuple, grow: int = 4) -> np.ndarray:
+    """Fill the gaps between the pixels of the given bones with their nearest depth, as a sensor
+    does that cannot separate two fingers pressed together."""
+    from scipy import ndimage
+
+    sel = np.isin(part, bones) & (depth > 0)
+    if not sel.any():
+        return depth
+    grown = ndimage.binary_closing(sel, structure=np.ones((3, 3)), iterations=grow) & ~sel
+    _, idx = ndimage.distance_transform_edt(~sel, return_indices=True)
+    out = depth.copy()
+    out[grown] = depth[idx[0][grown], idx[1][grown]]
+    return out

@@ -64,10 +64,13 @@ class TrackerConfig:
     side: str = "right"
     # Synergies (paper §V and beyond): "full" (28-DoF), "pc" (6 + l PC space, eq. 11) or
     # "hierarchical" (PC space first, then full DoF under a synergy prior).
-    mode: str = "full"
+    # The default: on the synthetic benchmark it has lower fingertip and p95 errors than full DoF
+    # and keeps postures plausible on incomplete data (docs/architecture.md).
+    mode: str = "hierarchical"
     synergies: str | None = None  # basis file; None: the shipped default
     pcs: int = 6
-    pc_iterations: int = 3  # PC-space iterations (the first stage of "hierarchical")
+    pc_only_iterations: int = 3  # iterations per tracked frame in "pc" mode (the 6 + l system converges sooner)
+    pc_iterations: int = 2  # PC-space iterations (the first stage of "hierarchical")
     refine_iterations: int = 2  # full-DoF iterations of the second stage of "hierarchical"
     synergy_prior_weight: float = 5e-8  # energy per (rad² / eigenvalue) outside the PC subspace
     synergy_floor: float = 0.0076  # rad² added to each eigenvalue of the prior, (5 deg)²
@@ -196,7 +199,10 @@ class HandTracker:
         # PC space proper (and any initialisation) starts on the subspace; the hierarchical scheme
         # keeps what the last frame's full-DoF refinement found outside it and moves along it first.
         start = self.model.clamp(self.basis.project(theta0)) if (cfg.mode == "pc" or init) else theta0
-        pc_iters = iterations if cfg.mode == "pc" or init else cfg.pc_iterations
+        if cfg.mode == "pc":
+            pc_iters = iterations if init else cfg.pc_only_iterations
+        else:
+            pc_iters = 10 if init else cfg.pc_iterations
         res = self.solver.solve(start, terms, basis=self._M, basis_damping=damping, iterations=pc_iters)
         if cfg.mode == "pc":
             return res
