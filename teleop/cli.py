@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.errors import InputError
+
 log = logging.getLogger("teleop")
 
 
@@ -292,6 +294,82 @@ def cmd_synergies_compare(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- robot hands
+HANDS_DIR = Path(__file__).resolve().parents[1] / "configs" / "hands"
+
+
+def cmd_hands_list(args) -> int:
+    from retarget.robot_hand import RobotHand, RobotHandConfig
+
+    rows = []
+    for p in sorted(HANDS_DIR.glob("*.yaml")):
+        try:
+            cfg = RobotHandConfig.load(p)
+            h = RobotHand(cfg)
+            rows.append({"config": str(p.relative_to(HANDS_DIR.parents[1])), "name": cfg.name, "joints": len(h.joint_names),
+                         "actuated": h.n, "mimic": len(h.mimic), "fingers": h.finger_names, "ok": True})
+        except InputError as e:
+            rows.append({"config": str(p.relative_to(HANDS_DIR.parents[1])), "ok": False, "error": str(e)})
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        for r in rows:
+            print(f"{r['config']:36s} " + (f"{r['name']:16s} {r['actuated']:2d} actuated, {r['mimic']} mimic, "
+                                            f"fingers {', '.join(r['fingers'])}" if r["ok"] else f"ERROR {r['error']}"))
+    return 0
+
+
+def cmd_hands_check(args) -> int:
+    from retarget.retargeter import Retargeter
+
+    rt = Retargeter(args.config, method="synergy", cache=not args.no_cache)
+    h = rt.robot
+    out = {"config": args.config, "name": h.name, "urdf": str(h.config.urdf), "joints": h.joint_names,
+           "actuated": h.actuated,
+           "mimic": {j: {"joint": s, "multiplier": m, "offset": o} for j, (s, m, o) in h.mimic.items()},
+           "limits": {j: [round(float(lo), 4), round(float(hi), 4)] for j, lo, hi in zip(h.actuated, h.lower, h.upper)},
+           "fingers": {f: {"tip_frame": h.config.fingers[f][0], "human": h.config.fingers[f][1]} for f in h.finger_names},
+           "scale": round(rt.targets.scale, 4),
+           "robot_synergies_explained_variance": [round(float(x), 4) for x in rt.map.explained_variance[:6]],
+           "synergy_map_fingertip_error_mm": round(rt.map.fingertip_error_mm, 2),
+           "filter_lag_ms": round(rt.lag_ms, 1)}
+    _print_result(out, args.json)
+    return 0
+
+
+def cmd_retarget(args) -> int:
+    from retarget.retargeter import Retargeter
+
+    rt = Retargeter(args.hand, method=args.method, refine=args.refine, cutoff_hz=args.cutoff)
+    src = Path(args.file)
+    if not src.is_file():
+        raise InputError(f"hand-state file not found: {src}")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    n, held = 0, 0
+    with open(src) as fin, open(out, "w") as fout:
+        for lineno, line in enumerate(fin, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+                theta = None if rec.get("theta") is None or rec.get("status") == "lost" else np.asarray(rec["theta"], float)
+                t_ns = int(rec.get("t_ns", 0))
+            except (ValueError, TypeError) as e:
+                raise InputError(f"{src}:{lineno}: not a hand-state record ({e})") from e
+            if theta is not None and theta.shape != (28,):
+                raise InputError(f"{src}:{lineno}: field 'theta' must hold 28 numbers")
+            r = rt.step(theta, None, t_ns / 1e9)
+            held += r.status == "held"
+            fout.write(json.dumps({"frame": rec.get("frame", n), "t_ns": t_ns, "status": r.status,
+                                   "joint_names": rt.robot.actuated, "q": np.round(r.q, 6).tolist(),
+                                   "alpha_r": None if r.alpha_r is None else np.round(r.alpha_r, 6).tolist(),
+                                   "reason": r.reason, "us": round(r.us, 1)}) + "\n")
+            n += 1
+    print(json.dumps({"out": str(out), "frames": n, "held": held, "hand": rt.robot.name, "filter_lag_ms": round(rt.lag_ms, 1)}))
+    return 0
+
+
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
     """The main job (so far): synthetic Kinect frames at 30 Hz through the tracker, a live status
@@ -447,6 +525,30 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--json", action="store_true")
     sc.set_defaults(func=cmd_synergies_compare)
 
+    hs = sub.add_parser("hands", help="robot hands configured by YAML (configs/hands)",
+                        description="List and check robot hand configs (one YAML file per hand).")
+    hsub = hs.add_subparsers(dest="hands_command", required=True, metavar="SUBCOMMAND")
+    hl = hsub.add_parser("list", help="the hand configs in configs/hands", description="List configs/hands/*.yaml.")
+    hl.add_argument("--json", action="store_true")
+    hl.set_defaults(func=cmd_hands_list)
+    hc = hsub.add_parser("check", help="joints, limits, fingertips, mimic joints, synergies, mapping error",
+                         description="Load a hand config and report its joints, limits, fingertips, mimic joints, the "
+                                     "robot synergy basis' explained variance and the mapping's fingertip error.")
+    hc.add_argument("config")
+    hc.add_argument("--json", action="store_true")
+    hc.add_argument("--no-cache", action="store_true", help="refit the synergy map instead of using the cache")
+    hc.set_defaults(func=cmd_hands_check)
+    rt = sub.add_parser("retarget", help="tracker hand states (JSON lines) to robot joint commands",
+                        description="Retarget `teleop track` output to a robot hand: one JSON object per frame with the "
+                                    "actuated joint names and positions.")
+    rt.add_argument("file", help="hand states (.jsonl) from `teleop track`")
+    rt.add_argument("--hand", default=str(HANDS_DIR / "default.yaml"), help="robot hand config (YAML)")
+    rt.add_argument("--out", required=True, help="output .jsonl")
+    rt.add_argument("--method", choices=("synergy", "ik"), default="synergy")
+    rt.add_argument("--refine", type=int, default=2, help="fingertip IK iterations after the synergy map")
+    rt.add_argument("--cutoff", type=float, default=8.0, help="low-pass cutoff in Hz (0: off)")
+    rt.set_defaults(func=cmd_retarget)
+
     d = sub.add_parser("demo", help="the main job: a synthetic Kinect session through the pipeline",
                        description="Run the whole pipeline on an embedded default: synthetic Kinect frames at 30 Hz "
                                    "through the hand tracker, with a live status line, overlays and a summary.")
@@ -460,8 +562,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tracker.errors import InputError
-
     args = build_parser().parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose + 1, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)

@@ -1,0 +1,11 @@
+# Wonik Allegro hand, right (16 joints, 4 fingers; no little finger). Data: ../shared (dex-urdf).
+name: allegro_right
+urdf: ../../../shared/data/urdf/allegro_hand/allegro_hand_right.urdf
+palm_frame: palm
+fingers:
+  thumb: {tip_frame: link_15.0_tip, human: thumb}
+  index: {tip_frame: link_3.0_tip, human: index}
+  middle: {tip_frame: link_7.0_tip, human: middle}
+  ring: {tip_frame: link_11.0_tip, human: ring}
+scale: auto
+hand_axes: auto

@@ -1,0 +1,12 @@
+# Inspire hand, right: 12 joints of which 6 mimic others (6 actuated). Data: ../shared (dex-urdf).
+name: inspire_right
+urdf: ../../../shared/data/urdf/inspire_hand/inspire_hand_right.urdf
+palm_frame: hand_base_link
+fingers:
+  thumb: {tip_frame: thumb_tip, human: thumb}
+  index: {tip_frame: index_tip, human: index}
+  middle: {tip_frame: middle_tip, human: middle}
+  ring: {tip_frame: ring_tip, human: ring}
+  pinky: {tip_frame: pinky_tip, human: pinky}
+scale: auto
+hand_axes: auto

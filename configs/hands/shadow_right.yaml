@@ -1,0 +1,12 @@
+# Shadow dexterous hand, right (24 joints with 2 at the wrist). Data: ../shared (dex-urdf).
+name: shadow_right
+urdf: ../../../shared/data/urdf/shadow_hand/shadow_hand_right.urdf
+palm_frame: palm
+fingers:
+  thumb: {tip_frame: thtip, human: thumb}
+  index: {tip_frame: fftip, human: index}
+  middle: {tip_frame: mftip, human: middle}
+  ring: {tip_frame: rftip, human: ring}
+  little: {tip_frame: lftip, human: pinky}
+scale: auto
+hand_axes: auto
