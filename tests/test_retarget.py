@@ -1,0 +1,134 @@
+import numpy as np
+import pytest
+
+from retarget.default_urdf import default_hand_urdf, default_urdf_path
+from retarget.retargeter import Retargeter, TargetMap, human_tip_vectors, ik_solve
+from retarget.robot_hand import RobotHand, RobotHandConfig
+from tracker.errors import InputError
+from tracker.hand_model import HandModel
+from tracker.paths import REPO_ROOT, shared_path
+
+HANDS = REPO_ROOT / "configs" / "hands"
+THIRD_PARTY = ["allegro_right", "shadow_right", "inspire_right"]
+
+
+def _hands():
+    out = ["default"]
+    if shared_path("data", "urdf").is_dir():
+        out += THIRD_PARTY
+    return out
+
+
+def test_shipped_default_urdf_is_the_generated_one():
+    assert default_urdf_path().read_text() == default_hand_urdf()
+
+
+@pytest.mark.parametrize("name", ["default"] + THIRD_PARTY)
+def test_fingertip_jacobians_match_finite_differences(name, rng):
+    if name != "default" and not shared_path("data", "urdf").is_dir():
+        pytest.skip("shared URDFs not present")
+    h = RobotHand(RobotHandConfig.load(HANDS / f"{name}.yaml"))
+    for _ in range(3):
+        q = rng.uniform(h.lower, h.upper)
+        _, J = h.fingertip_jacobians(q)
+        Jn = np.zeros_like(J)
+        for k in range(h.n):
+            d = np.zeros(h.n)
+            d[k] = 1e-6
+            Jn[:, :, k] = (h.fingertips(q + d) - h.fingertips(q - d)) / 2e-6
+        np.testing.assert_allclose(J, Jn, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", ["default"] + THIRD_PARTY)
+def test_round_trip_robot_posture_fk_retarget(name, rng):
+    """dex-retargeting's test: robot postures → FK → fingertip targets → retarget → compare."""
+    if name != "default" and not shared_path("data", "urdf").is_dir():
+        pytest.skip("shared URDFs not present")
+    h = RobotHand(RobotHandConfig.load(HANDS / f"{name}.yaml"))
+    errs = []
+    for _ in range(12):
+        q = rng.uniform(h.lower + 0.1 * (h.upper - h.lower), h.upper - 0.1 * (h.upper - h.lower))
+        targets = h.fingertips(q)
+        start = h.clamp(q + rng.normal(0, 0.15, h.n))  # a warm start one frame away
+        q_hat = ik_solve(h, targets, start, iterations=30)
+        assert np.all(q_hat >= h.lower - 1e-12) and np.all(q_hat <= h.upper + 1e-12)
+        errs.append(np.linalg.norm(h.fingertips(q_hat) - targets, axis=1).max() * 1000)
+    assert np.median(errs) < 1.0, errs
+
+
+def test_mimic_joints_follow_their_source():
+    if not shared_path("data", "urdf").is_dir():
+        pytest.skip("shared URDFs not present")
+    h = RobotHand(RobotHandConfig.load(HANDS / "inspire_right.yaml"))
+    assert h.n == 6 and len(h.mimic) == 6
+    q = h.safe
+    full = h.full(q)
+    idx = {j: i for i, j in enumerate(h.joint_names)}
+    for j, (src, mult, off) in h.mimic.items():
+        assert full[idx[j]] == pytest.approx(mult * q[h.actuated.index(src)] + off)
+
+
+def test_retargeter_stays_within_limits_filters_and_holds_on_nan():
+    rt = Retargeter(HANDS / "default.yaml", cache=False)
+    h = rt.robot
+    th = np.zeros(28)
+    r = rt.step(th, t=0.0)
+    assert r.status == "ok" and np.all(r.q >= h.lower) and np.all(r.q <= h.upper)
+    th2 = th.copy()
+    th2[6:] = np.clip(1.2, HandModel().lower[6:], HandModel().upper[6:])  # a sudden fist
+    r2 = rt.step(th2, t=1 / 30)
+    assert np.abs(r2.q - r.q).max() <= rt.max_velocity / 30 + 1e-9  # rate limited
+    bad = th.copy()
+    bad[10] = np.nan
+    r3 = rt.step(bad, t=2 / 30)
+    assert r3.status == "held" and "finite" in r3.reason
+    np.testing.assert_array_equal(r3.q, r2.q)
+    assert rt.lag_ms == pytest.approx(1000 / (2 * np.pi * 8.0))
+
+
+def test_open_hand_maps_onto_the_open_robot_hand():
+    h = RobotHand(RobotHandConfig.load(HANDS / "default.yaml"))
+    tm = TargetMap(h, HandModel())
+    t = tm.targets(human_tip_vectors(HandModel(), np.zeros(28), h.human_fingers))
+    # the fingertip centroid is aligned by construction; each fingertip lands within 2.5 cm
+    assert np.linalg.norm(t.mean(0) - h.fingertips(h.clamp(np.zeros(h.n))).mean(0)) < 1e-9
+    assert np.linalg.norm(t - h.fingertips(h.clamp(np.zeros(h.n))), axis=1).max() < 0.025
+
+
+def _write(tmp_path, text, name="hand.yaml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_bad_configs_name_the_file_and_field(tmp_path):
+    urdf = default_urdf_path()
+    base = f"urdf: {urdf}\npalm_frame: palm\nfingers:\n  thumb: {{tip_frame: thumb_tip, human: thumb}}\n  index: {{tip_frame: index_tip, human: index}}\n"
+    with pytest.raises(InputError, match="not found"):
+        RobotHandConfig.load(tmp_path / "none.yaml")
+    with pytest.raises(InputError, match="field 'urdf': file not found"):
+        RobotHandConfig.load(_write(tmp_path, base.replace(str(urdf), "missing.urdf")))
+    (tmp_path / "broken.urdf").write_text("<robot name='x'><link name='a'>")
+    with pytest.raises(InputError, match="does not parse"):
+        RobotHand(RobotHandConfig.load(_write(tmp_path, base.replace(str(urdf), str(tmp_path / "broken.urdf")))))
+    with pytest.raises(InputError, match="tip_frame: frame 'nope'"):
+        RobotHand(RobotHandConfig.load(_write(tmp_path, base.replace("index_tip,", "nope,"))))
+    with pytest.raises(InputError, match="mapped twice"):
+        RobotHandConfig.load(_write(tmp_path, base.replace("human: index", "human: thumb")))
+    with pytest.raises(InputError, match=r"unknown key\(s\) \['colour'\]"):
+        RobotHandConfig.load(_write(tmp_path, base + "colour: red\n"))
+    with pytest.raises(InputError, match="palm_frame"):
+        RobotHand(RobotHandConfig.load(_write(tmp_path, base.replace("palm_frame: palm", "palm_frame: wrist"))))
+    with pytest.raises(InputError, match="not valid YAML"):
+        RobotHandConfig.load(_write(tmp_path, "urdf: [\n"))
+    with pytest.raises(InputError, match="joint_overrides.bogus"):
+        RobotHand(RobotHandConfig.load(_write(tmp_path, base + "joint_overrides: {bogus: {lower: 0}}\n")))
+
+
+def test_joint_overrides_narrow_the_urdf_limits(tmp_path):
+    p = _write(tmp_path, f"urdf: {default_urdf_path()}\npalm_frame: palm\nfingers:\n"
+                         "  thumb: {tip_frame: thumb_tip, human: thumb}\n  index: {tip_frame: index_tip, human: index}\n"
+                         "joint_overrides: {index_flex1: {lower: 0.1, upper: 5.0}}\n")
+    h = RobotHand(RobotHandConfig.load(p))
+    i = h.actuated.index("index_flex1")
+    assert h.lower[i] == pytest.approx(0.1) and h.upper[i] == pytest.approx(1.6)  # never beyond the URDF
