@@ -6,7 +6,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEBS := libusb-1.0-0 libfreenect0.5
 
-.PHONY: demo test bench setup debs clean synergies
+.PHONY: demo test bench setup debs clean synergies bench-env
 
 setup: debs $(STAMP)
 
@@ -41,3 +41,10 @@ clean:
 # The shipped default synergy basis, refitted from the project's grasp corpus (repeatable).
 synergies: setup
 	$(VENV)/bin/teleop synergies fit corpus --out tracker/data/synergies_default.npz --plot out/synergies/corpus
+
+# The benchmark-only environment of the retargeting peer (dex-retargeting imports torch at run time
+# without declaring it; torch==2.13.0 is a CPU build). Never part of the product's or the tests'.
+bench-env:
+	$(PY) -m venv .venv-bench
+	.venv-bench/bin/python -m pip install -q --upgrade pip
+	.venv-bench/bin/python -m pip install -q torch==2.13.0 dex-retargeting six

@@ -86,20 +86,21 @@ def ik_solve(robot: RobotHand, targets: np.ndarray, q0: np.ndarray, iterations: 
     joint moves more than ``max_step`` rad per iteration, which keeps straight, singular fingers sane)."""
     q = robot.clamp(np.asarray(q0, dtype=float))
     lam = damping
+    eye = np.eye(robot.n)
     tips, J = robot.fingertip_jacobians(q)
     err = float(np.sum((targets - tips) ** 2))
-    for _ in range(iterations):
+    for it in range(iterations):
         e = (targets - tips).reshape(-1)
         Jf = J.reshape(-1, robot.n)
         A = Jf.T @ Jf
         g = Jf.T @ e
         for _ in range(6):
-            dq = np.linalg.solve(A + lam * np.eye(robot.n), g)
+            dq = np.linalg.solve(A + lam * eye, g)
             m = np.abs(dq).max()
             if m > max_step:
                 dq *= max_step / m
             q_new = robot.clamp(q + dq)
-            tips_new, J_new = robot.fingertip_jacobians(q_new)
+            tips_new = robot.fingertips(q_new)  # positions only: cheaper than a Jacobian for a trial
             err_new = float(np.sum((targets - tips_new) ** 2))
             if err_new < err:
                 lam = max(lam * 0.3, 1e-7)
@@ -108,9 +109,10 @@ def ik_solve(robot: RobotHand, targets: np.ndarray, q0: np.ndarray, iterations: 
         else:
             break
         converged = err - err_new < tol * tol
-        q, tips, J, err = q_new, tips_new, J_new, err_new
-        if converged:
+        q, err = q_new, err_new
+        if converged or it == iterations - 1:
             break
+        tips, J = robot.fingertip_jacobians(q)
     return q
 
 
@@ -198,11 +200,12 @@ class RetargetResult:
 class Retargeter:
     """Stateful per-stream retargeter: human θ (and α) → robot q, filtered and rate limited.
 
-    ``method``: "synergy" (linear map, optionally + ``refine`` IK iterations) or "ik".
+    ``method``: "synergy" (linear map, optionally + ``refine`` IK iterations; default: the hand
+    config's ``refine_iterations``) or "ik".
     ``cutoff_hz``: first-order low-pass on q (lag ≈ 1 / (2π f_c)); ``max_velocity`` rad/s.
     """
 
-    def __init__(self, config: str | Path | RobotHandConfig, method: str = "synergy", refine: int = 2,
+    def __init__(self, config: str | Path | RobotHandConfig, method: str = "synergy", refine: int | None = None,
                  cutoff_hz: float = 8.0, max_velocity: float = 6.0, basis: SynergyBasis | None = None,
                  human: HandModel | None = None, cache: bool = True) -> None:
         if method not in ("synergy", "ik"):
@@ -213,7 +216,7 @@ class Retargeter:
         self.basis = basis or SynergyBasis.load(default_basis_path())
         self.targets = TargetMap(self.robot, self.human)
         self.method = method
-        self.refine = refine
+        self.refine = cfg.refine_iterations if refine is None else refine
         self.cutoff_hz = cutoff_hz
         self.max_velocity = max_velocity
         self.map = None

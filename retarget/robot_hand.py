@@ -13,6 +13,7 @@ Config (one file per hand, see docs/adding-a-robot-hand.md)::
     hand_axes: auto                       # or {distal: [x,y,z], radial: [x,y,z]} in the palm frame
     joint_overrides: {joint_0.0: {lower: -0.4, upper: 0.4}}   # optional, within the URDF's limits
     safe_posture: {joint_1.0: 0.2}        # optional, radians; default: the middle of each range
+    refine_iterations: 2                  # optional: fingertip IK iterations after the synergy map
 
 Mimic joints (``<mimic joint= multiplier= offset=>`` in the URDF) are not commanded: q_full =
 expand(q_actuated), and Jacobians are reduced to the actuated joints by the chain rule.
@@ -34,7 +35,7 @@ from tracker.hand_model import FINGERS
 log = logging.getLogger(__name__)
 
 CONFIG_KEYS = {"name", "urdf", "package_dir", "palm_frame", "fingers", "scale", "hand_axes", "joint_overrides",
-               "safe_posture", "description"}
+               "safe_posture", "description", "refine_iterations"}
 FINGER_KEYS = {"tip_frame", "human"}
 
 
@@ -50,6 +51,7 @@ class RobotHandConfig:
     hand_axes: dict | None = None
     joint_overrides: dict = field(default_factory=dict)
     safe_posture: dict = field(default_factory=dict)
+    refine_iterations: int = 2  # fingertip IK iterations after the synergy map
 
     @staticmethod
     def load(path: str | Path) -> "RobotHandConfig":
@@ -116,8 +118,11 @@ class RobotHandConfig:
         safe = doc.get("safe_posture") or {}
         if not isinstance(safe, dict):
             raise InputError(f"{path}: field 'safe_posture' must map joint names to radians")
+        refine = doc.get("refine_iterations", 2)
+        if isinstance(refine, bool) or not isinstance(refine, int) or not 0 <= refine <= 20:
+            raise InputError(f"{path}: field 'refine_iterations' must be an integer 0..20, got {refine!r}")
         return RobotHandConfig(path, str(doc.get("name", path.stem)), urdf, pkg, str(doc["palm_frame"]), fingers,
-                               None if scale is None else float(scale), axes, overrides, safe)
+                               None if scale is None else float(scale), axes, overrides, safe, refine)
 
     def digest(self) -> str:
         """Changes whenever the config or the URDF changes (cache invalidation)."""
@@ -190,6 +195,8 @@ class RobotHand:
         if not m.existFrame(config.palm_frame):
             raise InputError(f"{config.path}: field 'palm_frame': frame '{config.palm_frame}' is not in {config.urdf.name}")
         self.palm_id = m.getFrameId(config.palm_frame)
+        # does any joint move the palm (a wrist)? Then its Jacobian enters the fingertips'
+        self.palm_moves = m.frames[self.palm_id].parentJoint != 0
         self.finger_names = list(config.fingers)
         self.human_fingers = [config.fingers[f][1] for f in self.finger_names]
         self.tip_ids = []
@@ -236,15 +243,19 @@ class RobotHand:
         pin.updateFramePlacements(self.model, self.data)
         palm = self.data.oMf[self.palm_id]
         R, p = palm.rotation, palm.translation
-        Jp = pin.getFrameJacobian(self.model, self.data, self.palm_id, pin.LOCAL_WORLD_ALIGNED)
+        Jp = pin.getFrameJacobian(self.model, self.data, self.palm_id, pin.LOCAL_WORLD_ALIGNED) \
+            if self.palm_moves else None
         tips, Js = [], []
         for i in self.tip_ids:
             x = self.data.oMf[i].translation
             J = pin.getFrameJacobian(self.model, self.data, i, pin.LOCAL_WORLD_ALIGNED)[:3]
-            # d/dq of Rᵀ(x - p), the palm moving too (a wrist in the chain): Rᵀ(J_x - J_p + [d]x ω_p)
             d = x - p
             tips.append(R.T @ d)
-            Js.append(R.T @ (J - Jp[:3] + _skew(d) @ Jp[3:]))
+            if Jp is None:
+                Js.append(R.T @ J)
+            else:
+                # d/dq of Rᵀ(x - p), the palm moving too (a wrist in the chain): Rᵀ(J_x - J_p + [d]x ω_p)
+                Js.append(R.T @ (J - Jp[:3] + _skew(d) @ Jp[3:]))
         Jt = np.array(Js) @ self.E  # chain rule through the mimic joints
         return np.array(tips), Jt
 

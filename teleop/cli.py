@@ -545,7 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--hand", default=str(HANDS_DIR / "default.yaml"), help="robot hand config (YAML)")
     rt.add_argument("--out", required=True, help="output .jsonl")
     rt.add_argument("--method", choices=("synergy", "ik"), default="synergy")
-    rt.add_argument("--refine", type=int, default=2, help="fingertip IK iterations after the synergy map")
+    rt.add_argument("--refine", type=int, help="fingertip IK iterations after the synergy map (default: the hand config's)")
     rt.add_argument("--cutoff", type=float, default=8.0, help="low-pass cutoff in Hz (0: off)")
     rt.set_defaults(func=cmd_retarget)
 

@@ -7,5 +7,5 @@ fingers:
   index: {tip_frame: link_3.0_tip, human: index}
   middle: {tip_frame: link_7.0_tip, human: middle}
   ring: {tip_frame: link_11.0_tip, human: ring}
-scale: auto
+scale: 1.6   # the human→robot scaling factor of dex-retargeting's config for this hand
 hand_axes: auto

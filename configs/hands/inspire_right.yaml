@@ -8,5 +8,6 @@ fingers:
   middle: {tip_frame: middle_tip, human: middle}
   ring: {tip_frame: ring_tip, human: ring}
   pinky: {tip_frame: pinky_tip, human: pinky}
-scale: auto
+scale: 1.15  # the human→robot scaling factor of dex-retargeting's config for this hand
 hand_axes: auto
+refine_iterations: 1   # 6 actuated joints: one fingertip IK iteration after the synergy map is enough

@@ -8,5 +8,5 @@ fingers:
   middle: {tip_frame: mftip, human: middle}
   ring: {tip_frame: rftip, human: ring}
   little: {tip_frame: lftip, human: pinky}
-scale: auto
+scale: 1.2   # the human→robot scaling factor of dex-retargeting's config for this hand
 hand_axes: auto
