@@ -33,7 +33,7 @@ test: setup
 	$(VPY) -m pytest -q
 
 bench: setup
-	@for b in benchmarks/*.py; do echo "# $$b" >&2; $(VPY) $$b || exit 1; done
+	@for b in benchmarks/[!_]*.py; do echo "# $$b" >&2; $(VPY) $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -27,9 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from tracker.errors import InputError
+from tracker.errors import InputError, load_yaml_mapping
 from tracker.hand_model import FINGERS
 
 log = logging.getLogger(__name__)
@@ -56,17 +55,7 @@ class RobotHandConfig:
     @staticmethod
     def load(path: str | Path) -> "RobotHandConfig":
         path = Path(path)
-        if not path.is_file():
-            raise InputError(f"robot hand config not found: {path}")
-        try:
-            doc = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise InputError(f"{path}: not valid YAML ({e})") from e
-        if not isinstance(doc, dict):
-            raise InputError(f"{path}: expected a mapping")
-        unknown = sorted(set(doc) - CONFIG_KEYS)
-        if unknown:
-            raise InputError(f"{path}: unknown key(s) {unknown} (known: {sorted(CONFIG_KEYS)})")
+        doc = load_yaml_mapping(path, "robot hand config", CONFIG_KEYS)
         for key in ("urdf", "palm_frame", "fingers"):
             if key not in doc:
                 raise InputError(f"{path}: missing key '{key}'")

@@ -418,6 +418,21 @@ def cmd_demo(args) -> int:
 
 
 # ----------------------------------------------------------------------------- parser
+def _add_tracker_args(p: argparse.ArgumentParser) -> None:
+    """The options every tracking command shares."""
+    p.add_argument("--camera", help="camera YAML for folders without camera.yaml")
+    p.add_argument("--iterations", type=int, help="DLS iterations per frame (default 4)")
+    p.add_argument("--full", action="store_true", help="track in the full 28-DoF space")
+    p.add_argument("--pc", action="store_true", help="track in (6 + l)-DoF PC space (paper eq. 11)")
+    p.add_argument("--hierarchical", action="store_true",
+                   help="PC space, then full DoF under a synergy prior (the default)")
+    p.add_argument("--synergies", help="synergy basis file (default: the shipped tracker/data/synergies_default.npz)")
+    p.add_argument("--pcs", type=int, help="number of PCs l (alone: implies --pc)")
+    p.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
+    p.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate "
+                   "(default 10; 1 for recordings whose frames lie far apart in time)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="teleop", description="Kinect → synergy hand tracker → robot hand teleoperation.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
@@ -467,18 +482,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(the DESIGN.md hand-state contract).")
     t.add_argument("source", help=_source_help())
     t.add_argument("--out", required=True, help="output .jsonl file")
-    t.add_argument("--camera", help="camera YAML for folders without camera.yaml")
     t.add_argument("--frames", type=int, help="stop after N frames")
-    t.add_argument("--iterations", type=int, help="DLS iterations per frame (default 4)")
-    t.add_argument("--full", action="store_true", help="track in the full 28-DoF space")
-    t.add_argument("--pc", action="store_true", help="track in (6 + l)-DoF PC space (paper eq. 11)")
-    t.add_argument("--hierarchical", action="store_true",
-                     help="PC space, then full DoF under a synergy prior (the default)")
-    t.add_argument("--synergies", help="synergy basis file (default: the shipped tracker/data/synergies_default.npz)")
-    t.add_argument("--pcs", type=int, help="number of PCs l (alone: implies --pc)")
-    t.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
-    t.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate "
-                   "(default 10; 1 for recordings whose frames lie far apart in time)")
+    _add_tracker_args(t)
     t.add_argument("--overlay", help="folder for PNGs of the fitted model over the depth image")
     t.add_argument("--overlay-every", type=int, default=10, help="one overlay every N frames")
     t.set_defaults(func=cmd_track)
@@ -490,16 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("source", help=_source_help() + "; 'synthetic' alone: the benchmark")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.add_argument("--plot", help="PNG: error over time and a keypoint overlay on one frame")
-    e.add_argument("--camera", help="camera YAML for folders without camera.yaml")
-    e.add_argument("--iterations", type=int, help="DLS iterations per frame (default 4)")
-    e.add_argument("--full", action="store_true", help="track in the full 28-DoF space")
-    e.add_argument("--pc", action="store_true", help="track in (6 + l)-DoF PC space (paper eq. 11)")
-    e.add_argument("--hierarchical", action="store_true",
-                     help="PC space, then full DoF under a synergy prior (the default)")
-    e.add_argument("--synergies", help="synergy basis file (default: the shipped tracker/data/synergies_default.npz)")
-    e.add_argument("--pcs", type=int, help="number of PCs l (alone: implies --pc)")
-    e.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
-    e.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate (default 10)")
+    _add_tracker_args(e)
     e.set_defaults(func=cmd_eval)
 
     sy = sub.add_parser("synergies", help="fit, compare and inspect hand synergy bases (PCA of postures)",

@@ -58,7 +58,7 @@ def test_camera_yaml_errors_name_file_and_field(tmp_path):
     with pytest.raises(InputError, match="not valid YAML"):
         load_camera_yaml(p)
     p.write_text("width: 640\nheight: 480\nfx: 500\nfy: 500\ncx: 320\ncy: 240\ndepth_scale: 0.001\nfocal: 3\n")
-    with pytest.raises(InputError, match="unknown field"):
+    with pytest.raises(InputError, match=r"unknown key\(s\) \[.focal.\]"):
         load_camera_yaml(p)
 
 

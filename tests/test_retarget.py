@@ -132,3 +132,23 @@ def test_joint_overrides_narrow_the_urdf_limits(tmp_path):
     h = RobotHand(RobotHandConfig.load(p))
     i = h.actuated.index("index_flex1")
     assert h.lower[i] == pytest.approx(0.1) and h.upper[i] == pytest.approx(1.6)  # never beyond the URDF
+
+
+def test_synergy_map_is_cached_and_invalidated_by_config_changes(tmp_path, monkeypatch):
+    import shutil
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    hands = tmp_path / "hands"
+    shutil.copytree(HANDS / "default_hand", hands / "default_hand")
+    cfg = hands / "default.yaml"
+    cfg.write_text((HANDS / "default.yaml").read_text())
+    a = Retargeter(cfg)
+    files = list((tmp_path / "cache" / "synergy-teleop").glob("retarget-*.npz"))
+    assert len(files) == 1
+    b = Retargeter(cfg)  # from the cache: the same map
+    np.testing.assert_array_equal(a.map.A, b.map.A)
+    cfg.write_text(cfg.read_text() + "safe_posture: {index_flex1: 0.3}\n")
+    Retargeter(cfg)
+    assert len(list((tmp_path / "cache" / "synergy-teleop").glob("retarget-*.npz"))) == 2
+    assert b.map.explained_variance[-1] == pytest.approx(1.0)
+    assert a.map.fingertip_error_mm < 15.0

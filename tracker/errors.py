@@ -7,3 +7,26 @@ class InputError(ValueError):
 
 class FrameError(InputError):
     """A depth/colour frame that cannot be used (wrong dtype, shape, all invalid)."""
+
+
+def load_yaml_mapping(path, what: str, known: set | None = None) -> dict:
+    """A YAML file holding a mapping, with clear errors: missing file, bad YAML, not a mapping,
+    unknown keys (when ``known`` is given). ``what`` names the file's role in messages."""
+    from pathlib import Path
+
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{what} not found: {path}")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise InputError(f"{path}: not valid YAML ({e})") from e
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: expected a mapping" + (f" with keys {sorted(known)}" if known else ""))
+    if known is not None:
+        unknown = sorted(set(doc) - set(known))
+        if unknown:
+            raise InputError(f"{path}: unknown key(s) {unknown} (known: {sorted(known)})")
+    return doc

@@ -25,7 +25,7 @@ import yaml
 from PIL import Image
 
 from .camera import Intrinsics
-from .errors import FrameError, InputError
+from .errors import FrameError, InputError, load_yaml_mapping
 from .frames import FRAME_PERIOD_NS, Frame, GroundTruth
 from .pointcloud import register_color_to_depth
 
@@ -73,18 +73,8 @@ def _intrinsics(doc: dict, where: str) -> Intrinsics:
 def load_camera_yaml(path: str | Path) -> CameraConfig:
     """Read a camera.yaml; every error names the file and the field."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"camera file not found: {path}")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise InputError(f"{path}: not valid YAML ({e})") from e
-    if not isinstance(doc, dict):
-        raise InputError(f"{path}: expected a mapping with fields {', '.join(_REQUIRED)}")
     known = set(_REQUIRED) | {"color", "depth_to_color", "registered", "name", "notes"}
-    unknown = sorted(set(doc) - known)
-    if unknown:
-        raise InputError(f"{path}: unknown field(s) {unknown} (known: {sorted(known)})")
+    doc = load_yaml_mapping(path, "camera file", known)
     depth = _intrinsics(doc, str(path))
     scale = _number(doc, "depth_scale", str(path))
     if not scale > 0:
