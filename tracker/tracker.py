@@ -298,6 +298,11 @@ class HandTracker:
     def _calibrate_scale(self, theta: np.ndarray, data: DataTerm) -> None:
         corr = data.corr
         w = data.robust_weights(corr)
+        # Only clean evidence: front-facing matches (rim matches of points behind the model, e.g.
+        # a sensor's flying pixels at depth edges, would always ask for a bigger hand) within 6 mm.
+        view = corr.model_points / np.linalg.norm(corr.model_points, axis=1, keepdims=True)
+        front = np.einsum("ij,ij->i", corr.normals, view) < -0.2
+        w = w * (front & (np.abs(corr.distance) < 0.006))
         if w.sum() <= 0:
             return
         t = theta[0:3]
