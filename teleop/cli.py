@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -370,6 +371,38 @@ def cmd_retarget(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- robot bridge
+def _bus_from_args(args):
+    from .bus import BusConfig
+
+    bus = BusConfig.load(args.bus) if getattr(args, "bus", None) else BusConfig()
+    if getattr(args, "listen", None):
+        bus.listen = list(args.listen)
+    if getattr(args, "connect", None):
+        bus.connect = list(args.connect)
+    if getattr(args, "session", None):
+        bus.session = args.session
+    return bus
+
+
+def cmd_robot(args) -> int:
+    import signal
+    import threading
+
+    from .robot_bridge import RobotBridge
+
+    bus = _bus_from_args(args)
+    if not bus.listen and not bus.connect:
+        bus.listen = ["tcp/127.0.0.1:7447"]
+    bridge = RobotBridge(args.hand, bus, timeout_ms=args.timeout_ms, safe=args.safe)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    bridge.run(stop, seconds=args.seconds, parent_pid=os.getppid() if args.exit_with_parent else None)
+    print(json.dumps(bridge.info()))
+    return 0
+
+
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
     """The main job (so far): synthetic Kinect frames at 30 Hz through the tracker, a live status
@@ -544,6 +577,21 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--refine", type=int, help="fingertip IK iterations after the synergy map (default: the hand config's)")
     rt.add_argument("--cutoff", type=float, default=8.0, help="low-pass cutoff in Hz (0: off)")
     rt.set_defaults(func=cmd_retarget)
+
+    rb = sub.add_parser("robot", help="the robot-side bridge: validate commands, watchdog, drive the robot",
+                        description="Run the robot bridge for one hand: receives joint commands over Zenoh, validates "
+                                    "each, drives a simulated servo, reports status, goes stale on silence or when the "
+                                    "sender is gone.")
+    rb.add_argument("--hand", default=str(HANDS_DIR / "default.yaml"), help="robot hand config (YAML)")
+    rb.add_argument("--bus", help="bus config (YAML: mode, listen, connect, prefix, session, tls)")
+    rb.add_argument("--listen", action="append", help="endpoint to listen on (default tcp/127.0.0.1:7447)")
+    rb.add_argument("--connect", action="append", help="endpoint to connect to")
+    rb.add_argument("--session", help="teleop session name (key prefix)")
+    rb.add_argument("--timeout-ms", type=float, default=200.0, help="watchdog timeout")
+    rb.add_argument("--safe", choices=("hold", "safe"), default="hold", help="when stale: hold, or move to the safe posture")
+    rb.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds (0: until Ctrl-C)")
+    rb.add_argument("--exit-with-parent", action="store_true", help="stop when the starting process dies")
+    rb.set_defaults(func=cmd_robot)
 
     d = sub.add_parser("demo", help="the main job: a synthetic Kinect session through the pipeline",
                        description="Run the whole pipeline on an embedded default: synthetic Kinect frames at 30 Hz "

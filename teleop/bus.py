@@ -1,0 +1,78 @@
+"""The Zenoh bus: sessions from config, the key expressions of a teleop session.
+
+Defaults: peer mode on explicit loopback TCP endpoints, multicast scouting off. ``mode: client`` or
+``router`` and other endpoints for several machines; a ``tls`` mapping is passed through to Zenoh's
+``transport/link/tls`` settings unchanged.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+from tracker.errors import InputError, load_yaml_mapping
+
+BUS_KEYS = {"mode", "listen", "connect", "prefix", "session", "scouting", "tls", "lease_ms"}
+
+
+@dataclass
+class BusConfig:
+    mode: str = "peer"
+    listen: list = field(default_factory=list)
+    connect: list = field(default_factory=list)
+    prefix: str = "teleop"
+    session: str = "default"
+    scouting: bool = False
+    tls: dict = field(default_factory=dict)
+    lease_ms: int | None = None  # how soon a hung peer counts as gone (Zenoh's default: 10 s)
+
+    @staticmethod
+    def load(path) -> "BusConfig":
+        doc = load_yaml_mapping(path, "bus config", BUS_KEYS)
+        cfg = BusConfig(**{k: v for k, v in doc.items()})
+        if cfg.mode not in ("peer", "client", "router"):
+            raise InputError(f"{path}: field 'mode' must be peer, client or router, got {cfg.mode!r}")
+        for k in ("listen", "connect"):
+            v = getattr(cfg, k)
+            if not isinstance(v, list) or not all(isinstance(e, str) for e in v):
+                raise InputError(f"{path}: field '{k}' must be a list of endpoints like tcp/127.0.0.1:7447")
+        return cfg
+
+    def zenoh_config(self):
+        import zenoh
+
+        c = zenoh.Config()
+        c.insert_json5("mode", json.dumps(self.mode))
+        c.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.scouting)))
+        if self.listen:
+            c.insert_json5("listen/endpoints", json.dumps(self.listen))
+        if self.connect:
+            c.insert_json5("connect/endpoints", json.dumps(self.connect))
+        if self.tls:
+            c.insert_json5("transport/link/tls", json.dumps(self.tls))
+        if self.lease_ms:
+            c.insert_json5("transport/link/tx/lease", json.dumps(int(self.lease_ms)))
+        return c
+
+    def open(self):
+        import zenoh
+
+        return zenoh.open(self.zenoh_config())
+
+    # key expressions
+    def key(self, *parts: str) -> str:
+        return "/".join([self.prefix, self.session, *parts])
+
+    def command_key(self, hand: str) -> str:
+        return self.key("robot", hand, "command")
+
+    def status_key(self, hand: str) -> str:
+        return self.key("robot", hand, "status")
+
+    def info_key(self, hand: str) -> str:
+        return self.key("robot", hand, "info")
+
+    def hand_state_key(self) -> str:
+        return self.key("hand", "state")
+
+    def alive_key(self, who: str) -> str:
+        return self.key("alive", who)

@@ -1,0 +1,73 @@
+"""The pipeline's side of the robot link: publishes joint commands, holds a liveliness token, and
+keeps the latest robot status (latest-value semantics: a ring channel of one)."""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+
+from .bus import BusConfig
+from .messages import InvalidMessage, JointCommand, RobotStatus, decode, joint_states
+
+
+class CommandSender:
+    def __init__(self, bus: BusConfig, hand: str, joint_names: list[str], session=None, name: str | None = None,
+                 liveliness: bool = True) -> None:
+        import zenoh
+
+        self.bus = bus
+        self.hand = hand
+        self.joint_names = list(joint_names)
+        self.session = session or bus.open()
+        self._own = session is None
+        self.name = name or f"pid{os.getpid()}"
+        # the robot watches this token: when it vanishes (the pipeline died), the robot goes stale
+        self.token = self.session.liveliness().declare_token(bus.alive_key(f"pipeline/{self.name}")) \
+            if liveliness else None
+        self.pub = self.session.declare_publisher(bus.command_key(hand), priority=zenoh.Priority.REAL_TIME,
+                                                  congestion_control=zenoh.CongestionControl.DROP, express=True)
+        self.status_sub = self.session.declare_subscriber(bus.status_key(hand), zenoh.handlers.RingChannel(1))
+        self.seq = 0
+
+    def send(self, q, source_t_ns: int = 0, synergy=None, tracking_status: str = "tracking",
+             names: list[str] | None = None) -> int:
+        """Publish one command; returns its sequence number."""
+        now = time.time_ns()
+        cmd = JointCommand(seq=self.seq, source_t_ns=int(source_t_ns or now), sent_t_ns=now, hand=self.hand,
+                           tracking_status=tracking_status)
+        cmd.joints.CopyFrom(joint_states(names or self.joint_names, np.asarray(q, dtype=float), now))
+        if synergy is not None:
+            cmd.synergy.extend(float(x) for x in synergy)
+        self.pub.put(cmd.SerializeToString())
+        self.seq += 1
+        return self.seq - 1
+
+    def send_raw(self, payload: bytes) -> None:
+        self.pub.put(payload)
+
+    def latest_status(self):
+        s = self.status_sub.try_recv()
+        if s is None:
+            return None
+        try:
+            return decode(RobotStatus, s.payload.to_bytes())
+        except InvalidMessage:
+            return None
+
+    def robot_info(self, timeout: float = 2.0) -> dict | None:
+        for reply in self.session.get(self.bus.info_key(self.hand), timeout=timeout):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+        return None
+
+    def robot_alive(self) -> bool:
+        replies = self.session.liveliness().get(self.bus.alive_key(f"robot/{self.hand}"), timeout=1.0)
+        return any(r.ok is not None for r in replies)
+
+    def close(self) -> None:
+        if self.token is not None:
+            self.token.undeclare()
+        if self._own:
+            self.session.close()

@@ -1,0 +1,147 @@
+"""Real Zenoh sessions across two processes: the robot bridge as its own process, senders here
+(and one in a process of its own, to be killed)."""
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from retarget.robot_hand import RobotHand, RobotHandConfig
+from teleop.bus import BusConfig
+from teleop.command_sender import CommandSender
+from tracker.paths import REPO_ROOT
+
+HAND = REPO_ROOT / "configs" / "hands" / "default.yaml"
+
+
+def _free_port():
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+@pytest.fixture(scope="module")
+def bridge():
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = subprocess.Popen([sys.executable, "-m", "teleop.cli", "robot", "--hand", str(HAND), "--listen", endpoint,
+                             "--timeout-ms", "200", "--session", "test", "--exit-with-parent"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    bus = BusConfig(connect=[endpoint], session="test")
+    hand = RobotHand(RobotHandConfig.load(HAND))
+    # the tests' own sender holds no liveliness token, so that a killed child sender is the only one
+    sender = CommandSender(bus, hand.name, hand.actuated, name="tests", liveliness=False)
+    t0 = time.monotonic()
+    while not sender.robot_alive():
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() - t0 < 30, "the bridge did not come up"
+        time.sleep(0.2)
+    yield proc, bus, hand, sender, endpoint
+    sender.close()
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=10)
+
+
+def _wait_status(sender, pred, timeout=2.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        st = sender.latest_status()
+        if st is not None and pred(st):
+            return st, time.monotonic() - t0
+        time.sleep(0.005)
+    return None, timeout
+
+
+def test_good_commands_arrive_in_order(bridge):
+    _, _, hand, sender, _ = bridge
+    before = sender.robot_info()["accepted"]
+    q = hand.safe.copy()
+    for k in range(20):
+        q = hand.clamp(q + 0.005)
+        sender.send(q)
+        time.sleep(0.01)
+    time.sleep(0.1)
+    info = sender.robot_info()
+    assert info["accepted"] - before == 20
+    st, _ = _wait_status(sender, lambda s: s.last_seq == sender.seq - 1)
+    assert st is not None and st.state == "ok"
+    measured = np.array([j.position for j in st.measured.joints])
+    assert np.abs(measured - q).max() < 0.05  # the simulated servo follows
+
+
+def test_bad_commands_are_rejected_and_counted(bridge):
+    _, _, hand, sender, _ = bridge
+    before = sender.robot_info()
+    q = hand.safe.copy()
+    bad_nan = q.copy()
+    bad_nan[3] = np.nan
+    bad_lim = q.copy()
+    bad_lim[5] = hand.upper[5] + 0.5
+    for kind in range(5):
+        sender.send(q)
+        time.sleep(0.01)
+        if kind == 0:
+            sender.send(bad_nan)
+        elif kind == 1:
+            sender.send(bad_lim)
+        elif kind == 2:
+            sender.send(q, names=[n + "_x" for n in hand.actuated])
+        elif kind == 3:
+            sender.send(q[:-1], names=hand.actuated[:-1])
+        else:
+            sender.send_raw(b"\x07not a protobuf\xff\xff")
+        time.sleep(0.01)
+    sender.send(q)
+    time.sleep(0.15)
+    after = sender.robot_info()
+    assert after["accepted"] - before["accepted"] == 6  # the good ones keep flowing
+    for reason in ("not_finite", "out_of_limits", "wrong_names", "wrong_length", "garbled"):
+        assert after["rejected"].get(reason, 0) - before["rejected"].get(reason, 0) == 1, (reason, after)
+
+
+def test_watchdog_fires_on_silence(bridge):
+    _, _, hand, sender, _ = bridge
+    sender.send(hand.safe)
+    st, _ = _wait_status(sender, lambda s: s.state == "ok")
+    assert st is not None
+    t_last = time.monotonic()
+    st, _ = _wait_status(sender, lambda s: s.state == "stale", timeout=2.0)
+    elapsed = time.monotonic() - t_last
+    assert st is not None and "no command" in st.reason
+    assert 0.2 <= elapsed < 0.2 + 0.1  # timeout + status period + scheduling
+    sender.send(hand.clamp(hand.safe + 0.01))  # a good command resumes
+    st, _ = _wait_status(sender, lambda s: s.state == "ok")
+    assert st is not None
+
+
+def test_killed_sender_is_noticed_and_a_restarted_one_is_accepted(bridge):
+    _, bus, hand, sender, endpoint = bridge
+    code = (
+        "import time, numpy as np\n"
+        "from teleop.bus import BusConfig\n"
+        "from teleop.command_sender import CommandSender\n"
+        "from retarget.robot_hand import RobotHand, RobotHandConfig\n"
+        f"h = RobotHand(RobotHandConfig.load({str(HAND)!r}))\n"
+        f"s = CommandSender(BusConfig(connect=[{endpoint!r}], session='test'), h.name, h.actuated, name='child')\n"
+        "print('ready', flush=True)\n"
+        "while True:\n"
+        "    s.send(h.safe); time.sleep(0.02)\n"
+    )
+    for attempt in range(2):  # the second run is the restarted sender
+        child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=str(REPO_ROOT))
+        assert child.stdout.readline().strip() == "ready"
+        time.sleep(0.5)
+        st, _ = _wait_status(sender, lambda s: s.state == "ok")
+        assert st is not None, "the sender's commands were not accepted"
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait()
+        st, dt = _wait_status(sender, lambda s: s.state == "stale", timeout=3.0)
+        assert st is not None and st.reason == "sender gone", st  # liveliness, not the silence timeout
+        assert dt < 0.5
+    assert sender.robot_info()["state"] == "stale"
