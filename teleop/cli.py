@@ -404,50 +404,79 @@ def cmd_robot(args) -> int:
 
 
 # ----------------------------------------------------------------------------- demo
-def cmd_demo(args) -> int:
-    """The main job (so far): synthetic Kinect frames at 30 Hz through the tracker, a live status
-    line, PNG overlays and a closing summary. Later stages (retargeting, Zenoh) join here."""
-    from tracker.evaluation import EvalRecord, summarize
-    from tracker.frames import Pacer, SourceProcess
-    from tracker.preview import model_overlay, save_png
-    from tracker.tracker import HandTracker
+def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
+    """The pipeline with a robot bridge process on loopback: shared by `teleop demo` and `teleop run`."""
+    import signal
+    import threading
 
-    n = max(1, int(round(args.seconds * 30)))
-    # the synthetic camera renders in its own process, as a Kinect driver would deliver frames
-    src = SourceProcess(f"synthetic:frames={n},seed={args.seed},motion=mixed,exit_every=150")
-    tracker = HandTracker()
-    from tracker.hand_mesh import build_hand_mesh
+    from retarget.retargeter import Retargeter
+    from tracker.frames import Pacer, SourceProcess, open_source
+    from tracker.tracker import HandTracker, TrackerConfig
 
-    build_hand_mesh(tracker.model)  # the overlays' mesh, built before the clock starts
-    out = Path(args.out)
-    pacer = Pacer(0 if args.fast else 30.0)
-    records = []
-    t0 = time.perf_counter()
-    with _progress() as prog:
-        task = prog.add_task("synthetic Kinect → tracker", total=n)
-        t_first = None
-        for fr in src:
-            if t_first is None and records:
-                t_first = time.perf_counter()  # start-up (camera process, first compiled calls) is over
-            pacer.wait()
-            t = time.perf_counter()
-            st = tracker.step(fr)
-            ms = (time.perf_counter() - t) * 1000
-            gt = fr.groundtruth
-            err = None
-            if gt.visible and st.keypoints_m is not None:
-                err = np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1) * 1000
-            records.append(EvalRecord(fr.index, st.status, gt.visible, err, None, ms, dict(st.ms), st.residual_mm))
-            if fr.index % 90 == 0 and st.theta is not None:  # an overlay every 3 s (each costs ~50 ms)
-                save_png(out / f"frame_{fr.index:04d}.png", model_overlay(fr, tracker.model, st.theta))
-            e = f"{err.mean():5.1f} mm" if err is not None else "   -    "
-            prog.update(task, advance=1, description=f"{st.status:8s} err {e} {ms:5.1f} ms")
-    wall = time.perf_counter() - (t_first or t0)
-    s = summarize(records)
-    summary = {"frames": n, "fps": round((n - 2) / max(wall, 1e-9), 1), "tracking_fraction": s["tracking_fraction"],
-               "keypoint_error_mm": s["keypoint_error_mm"], "tracker_ms": s["ms_per_frame"], "previews": str(out)}
+    from .bus import BusConfig
+    from .command_sender import CommandSender
+    from .pipeline import BridgeProcess, run_pipeline
+
+    bus = _bus_from_args(args) if getattr(args, "bus", None) else BusConfig(session=f"demo{os.getpid()}")
+    bridge = BridgeProcess(args.hand, bus)
+    stop = threading.Event()
+    old = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        tracker = HandTracker(config=TrackerConfig(mode=getattr(args, "mode", None) or "hierarchical",
+                                                   defer_verify=True))
+        retargeter = Retargeter(args.hand)
+        sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated, name="pipeline")
+        t0 = time.monotonic()
+        while not sender.robot_alive():
+            if not bridge.alive():
+                raise InputError(f"the robot bridge did not start: {bridge.proc.stderr.read()[-500:]}")
+            if time.monotonic() - t0 > 30:
+                raise InputError("the robot bridge did not come up within 30 s")
+            time.sleep(0.1)
+        frames = SourceProcess(source_spec) if in_process_source is False else open_source(source_spec)
+        pacer = Pacer(0 if getattr(args, "fast", False) else args.rate)
+        n_total = None if not args.seconds else int(args.seconds * args.rate)
+        with _progress() as prog:
+            task = prog.add_task("teleop", total=n_total)
+
+            def on_frame(fr, hs, rr, st):
+                robot = sender.latest_status()
+                lat = f"{robot.last_latency_ms:5.1f} ms" if robot is not None else "   -    "
+                state = robot.state if robot is not None else "?"
+                prog.update(task, advance=1, description=f"{hs.status:8s} robot {state:5s} e2e {lat} "
+                                                         f"{st.fps():4.1f} fps")
+
+            stats = run_pipeline(frames, tracker, retargeter, sender, pacer, args.seconds, on_frame, stop)
+        time.sleep(0.3)  # let the last commands arrive
+        info = sender.robot_info() or {}
+        sender.close()
+    finally:
+        signal.signal(signal.SIGINT, old)
+        bridge.stop()
+    lat = info.get("latency_ms", {})
+    summary = {"frames": stats.frames, "fps": round(stats.fps(), 1),
+               "tracking_fraction": round(stats.tracking / max(stats.visible, 1), 4),
+               "commands_sent": stats.commands_sent,
+               "commands_received": int(info.get("accepted", 0)) + int(sum(info.get("rejected", {}).values())),
+               "commands_rejected": info.get("rejected", {}),
+               "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "stages_ms": stats.stages(),
+               "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1)}
     _print_result(summary, args.json)
     return 0
+
+
+def cmd_demo(args) -> int:
+    """The main job: synthetic Kinect frames at 30 Hz (a camera process) → tracker (hierarchical) →
+    retargeter (the default hand) → Zenoh on loopback → a robot bridge process; a live status line
+    and a closing summary; Ctrl-C stops both."""
+    n = int(args.seconds * args.rate) + 5 if args.seconds else 100000
+    spec = f"synthetic:frames={n},seed={args.seed},motion=mixed,exit_every=300"
+    return _run_teleop(args, spec, in_process_source=False)
+
+
+def cmd_run(args) -> int:
+    """Any frame source through the pipeline to a robot bridge."""
+    return _run_teleop(args, args.source, in_process_source=True)
 
 
 # ----------------------------------------------------------------------------- parser
@@ -593,15 +622,28 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--exit-with-parent", action="store_true", help="stop when the starting process dies")
     rb.set_defaults(func=cmd_robot)
 
-    d = sub.add_parser("demo", help="the main job: a synthetic Kinect session through the pipeline",
-                       description="Run the whole pipeline on an embedded default: synthetic Kinect frames at 30 Hz "
-                                   "through the hand tracker, with a live status line, overlays and a summary.")
-    d.add_argument("--seconds", type=float, default=10.0, help="session length in seconds")
+    d = sub.add_parser("demo", help="the main job: synthetic Kinect → tracker → robot hand over Zenoh",
+                       description="Synthetic Kinect frames at 30 Hz → tracker (hierarchical) → retargeter (default "
+                                   "hand) → Zenoh on loopback → a robot bridge it starts as a second process; a live "
+                                   "status line and a closing summary. Ctrl-C stops both.")
+    d.add_argument("--seconds", type=float, default=20.0, help="session length (0: until Ctrl-C)")
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--fast", action="store_true", help="as fast as possible instead of 30 Hz")
+    d.add_argument("--rate", type=float, default=30.0, help="frame rate, Hz")
+    d.add_argument("--fast", action="store_true", help="as fast as possible instead of the frame rate")
+    d.add_argument("--hand", default=str(HANDS_DIR / "default.yaml"), help="robot hand config (YAML)")
     d.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    d.add_argument("--out", default="out/demo", help="folder for PNG previews")
     d.set_defaults(func=cmd_demo)
+
+    r = sub.add_parser("run", help="a frame source → tracker → retargeter → robot bridge over Zenoh",
+                       description="Run the pipeline on any source, with a robot bridge process on loopback.")
+    r.add_argument("--source", required=True, help=_source_help())
+    r.add_argument("--hand", default=str(HANDS_DIR / "default.yaml"), help="robot hand config (YAML)")
+    r.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds (0: the whole source)")
+    r.add_argument("--rate", type=float, default=30.0, help="frame rate, Hz (0: as fast as possible)")
+    r.add_argument("--mode", choices=("full", "pc", "hierarchical"), help="tracking space (default hierarchical)")
+    r.add_argument("--bus", help="bus config (YAML)")
+    r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    r.set_defaults(func=cmd_run)
     return p
 
 

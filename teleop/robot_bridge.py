@@ -29,6 +29,14 @@ from .messages import InvalidMessage, JointCommand, RobotStatus, decode, joint_s
 log = logging.getLogger(__name__)
 
 
+def _percentiles(values) -> dict:
+    if not values:
+        return {"n": 0}
+    a = np.asarray(values)
+    return {"n": int(len(a)), "p50": round(float(np.percentile(a, 50)), 3), "p95": round(float(np.percentile(a, 95)), 3),
+            "p99": round(float(np.percentile(a, 99)), 3), "max": round(float(a.max()), 3)}
+
+
 class CommandValidator:
     def __init__(self, hand: RobotHand, max_velocity: float = 8.0, tolerance: float = 1e-6) -> None:
         self.hand = hand
@@ -54,13 +62,16 @@ class CommandValidator:
         if cmd.seq <= self.last_seq:
             return None, "old_sequence"
         if self.last_q is not None and self.last_t is not None:
-            dt = max(now - self.last_t, 1e-3)
+            # the sender's clock, not the arrival times: network jitter must not fail a smooth command
+            t = cmd.sent_t_ns / 1e9 if cmd.sent_t_ns else now
+            dt = max(t - self.last_t, 1e-3)
             if np.max(np.abs(q - self.last_q)) / dt > self.max_velocity:
                 return None, "too_fast"
         return q, ""
 
-    def accept(self, q: np.ndarray, seq: int, now: float) -> None:
-        self.last_q, self.last_t, self.last_seq = q, now, seq
+    def accept(self, q: np.ndarray, seq: int, now: float, sent_t_ns: int = 0) -> None:
+        self.last_q, self.last_seq = q, seq
+        self.last_t = sent_t_ns / 1e9 if sent_t_ns else now
 
 
 class SimDriver:
@@ -101,6 +112,9 @@ class RobotBridge:
         self.last_latency_ms = 0.0
         self.senders: set[str] = set()
         self.sender_gone = False
+        from collections import deque
+
+        self.latencies: deque = deque(maxlen=100000)  # ms, source frame → command received
 
     # ------------------------------------------------------------------ callbacks (Zenoh threads)
     def _on_command(self, sample) -> None:
@@ -117,13 +131,14 @@ class RobotBridge:
             if q is None:
                 self.rejected[reason] += 1
                 return
-            self.validator.accept(q, cmd.seq, now)
+            self.validator.accept(q, cmd.seq, now, cmd.sent_t_ns)
             self.target = q
             self.accepted += 1
             self.last_cmd_time = now
             self.sender_gone = False
             if cmd.source_t_ns:
                 self.last_latency_ms = (recv_ns - cmd.source_t_ns) / 1e6
+                self.latencies.append(self.last_latency_ms)
 
     def _on_liveliness(self, sample) -> None:
         key = str(sample.key_expr)
@@ -150,7 +165,8 @@ class RobotBridge:
             return {"hand": self.hand.name, "joints": self.hand.actuated,
                     "lower": self.hand.lower.tolist(), "upper": self.hand.upper.tolist(),
                     "state": self.state, "reason": self.reason, "accepted": self.accepted,
-                    "rejected": dict(self.rejected), "timeout_ms": self.timeout * 1000, "safe": self.safe_mode}
+                    "rejected": dict(self.rejected), "timeout_ms": self.timeout * 1000, "safe": self.safe_mode,
+                    "latency_ms": _percentiles(self.latencies)}
 
     def _status(self) -> bytes:
         with self.lock:
@@ -204,7 +220,7 @@ class RobotBridge:
                 if now - last_status >= self.status_period:
                     pub.put(self._status())
                     last_status = now
-                time.sleep(0.004)
+                time.sleep(0.01)  # a 100 Hz servo loop; commands are taken in the Zenoh callback
             token.undeclare()
         finally:
             session.close()

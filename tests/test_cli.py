@@ -52,7 +52,11 @@ def test_mesh_export(tmp_path, capsys):
 
 
 def test_demo_json(tmp_path, capsys):
-    assert main(["demo", "--seconds", "1", "--fast", "--json", "--out", str(tmp_path)]) == 0
-    s = json.loads(capsys.readouterr().out)
-    assert s["frames"] == 30 and s["tracking_fraction"] > 0.9 and s["keypoint_error_mm"]["mean"] < 10
-    assert (tmp_path / "frame_0000.png").is_file()
+    """The main job end to end: camera process → tracker → retargeter → Zenoh → robot bridge process."""
+    assert main(["demo", "--seconds", "2", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("frames", "fps", "tracking_fraction", "commands_sent", "commands_received", "e2e_ms"):
+        assert key in s
+    assert s["frames"] >= 50 and s["tracking_fraction"] > 0.9
+    assert s["commands_received"] == s["commands_sent"] and sum(s["commands_rejected"].values()) == 0
+    assert s["e2e_ms"]["p50"] is not None and s["e2e_ms"]["p50"] > 0

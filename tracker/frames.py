@@ -176,10 +176,15 @@ def open_source(spec: str, **overrides) -> FrameSource:
 
 
 class Pacer:
-    """Releases frames at a fixed rate (real-time playback); ``rate_hz <= 0`` means as fast as possible."""
+    """Releases frames at a fixed rate (real-time playback); ``rate_hz <= 0`` means as fast as possible.
 
-    def __init__(self, rate_hz: float) -> None:
+    Sleeps until ``spin`` seconds before each deadline and spins the rest, for an exact release
+    time. (Work right after a long sleep runs slower on these machines: the tracker's median is
+    4.0 ms back to back and 5.7 ms paced at 30 Hz; spinning longer did not help.)"""
+
+    def __init__(self, rate_hz: float, spin: float = 0.002) -> None:
         self.period = 1.0 / rate_hz if rate_hz > 0 else 0.0
+        self.spin = spin
         self.next = None
 
     def wait(self) -> None:
@@ -188,9 +193,11 @@ class Pacer:
         now = time.monotonic()
         if self.next is None:
             self.next = now
-        delay = self.next - now
+        delay = self.next - now - self.spin
         if delay > 0:
             time.sleep(delay)
+        while time.monotonic() < self.next:
+            pass
         self.next = max(self.next + self.period, time.monotonic() - self.period)
 
 

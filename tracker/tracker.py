@@ -55,6 +55,7 @@ class TrackerConfig:
     point_to_point: float = 0.0  # weight of point-to-point rows beside point-to-plane while tracking
     init_point_to_point: float = 0.1  # ... and at initialisation, where the start is far (stabilises sliding)
     verify_every: int = 10  # frames between checks of the estimate against the whole frame (0: never)
+    defer_verify: bool = False  # leave the check to ``idle()`` (a pipeline calls it after publishing)
     min_points: int = 60
     silhouette_weight: float = 0.5  # the 2-D model-to-data term, relative to the data term
     collision_weight: float = 0.05  # fingers must not interpenetrate (energy per m² of penetration)
@@ -113,6 +114,7 @@ class HandTracker:
         self.tracking = False
         self.frames_since_init = 0
         self._frame_count = 0
+        self._pending_verify = None
 
     # ------------------------------------------------------------------ per frame
     def step(self, frame: Frame) -> HandState:
@@ -126,6 +128,10 @@ class HandTracker:
                 self._frame_count += 1
                 verify = self.config.verify_every > 0 and self._frame_count % self.config.verify_every == 0
                 if state.status == "tracking" and not verify:
+                    return state
+                if state.status == "tracking" and self.config.defer_verify:
+                    # off the latency-critical path: ``idle()`` checks it before the next frame
+                    self._pending_verify = frame
                     return state
                 if state.status == "tracking":
                     # Every so many frames, check the estimate against the whole frame's hand: the
@@ -147,10 +153,28 @@ class HandTracker:
             return self._lost(frame, seg.reason or "too few hand points", ms)
         return self._initialise(frame, seg, ms)
 
+    def idle(self) -> None:
+        """Work that can wait until the result is out: the deferred whole-frame check. A pipeline
+        calls it after publishing; when the estimate does not explain the frame's hand, the next
+        frame initialises afresh."""
+        frame, self._pending_verify = self._pending_verify, None
+        if frame is None or not self.tracking or self.theta is None:
+            return
+        seg = self.segmenter(frame)
+        if seg.status == "hand" and not self._explains(seg.points):
+            log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
+            self.tracking = False
+
     def _explains(self, points: np.ndarray) -> bool:
         """Whether the current estimate explains most of these (segmented) hand points."""
+        pose = self.model.forward(self.theta)
+        # the forearm beyond the model's stub is no evidence against the estimate
+        q = (points - pose.t) @ pose.M
+        points = points[q[:, 0] > -self.model.shape.forearm_length * self.model.shape.scale]
+        if len(points) < self.config.min_points:
+            return True
         sample = self._subsample(points, self.config.check_points)
-        d = self.capsules.distances(self.model.forward(self.theta), sample)
+        d = self.capsules.distances(pose, sample)
         return float(np.mean(d > self.config.outlier_mm / 1000)) <= self.config.lost_outlier_fraction
 
     def _lost(self, frame: Frame, reason: str, ms: dict) -> HandState:

@@ -1,0 +1,107 @@
+"""Benchmark: end-to-end latency at 30 Hz, frame available → command received in the robot bridge
+process over Zenoh on loopback, per stage; and the robot side's reactions (commands stop → stale;
+sender killed → noticed through liveliness).
+
+Frames are rendered before the clock starts (a recording's frames), so the renderer does not share
+the two cores with the pipeline. Run: .venv/bin/python benchmarks/latency.py [--seconds S]
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# benchmarks/retarget.py would shadow the `retarget` package: keep this folder off the path
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import time  # noqa: E402
+
+from retarget.retargeter import Retargeter  # noqa: E402
+from teleop.bus import BusConfig  # noqa: E402
+from teleop.command_sender import CommandSender  # noqa: E402
+from teleop.pipeline import BridgeProcess, run_pipeline  # noqa: E402
+from tracker.frames import Pacer, open_source  # noqa: E402
+from tracker.paths import REPO_ROOT  # noqa: E402
+from tracker.tracker import HandTracker, TrackerConfig  # noqa: E402
+
+HAND = REPO_ROOT / "configs" / "hands" / "default.yaml"
+
+
+def _wait(sender, pred, timeout):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        st = sender.latest_status()
+        if st is not None and pred(st):
+            return time.monotonic() - t0
+        time.sleep(0.001)
+    return None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    args = ap.parse_args()
+    n = int(args.seconds * 30)
+    frames = list(open_source(f"synthetic:frames={n},seed=0,motion=mixed"))
+    bus = BusConfig(session=f"bench{os.getpid()}")
+    bridge = BridgeProcess(HAND, bus, timeout_ms=200)
+    try:
+        tracker = HandTracker(config=TrackerConfig(defer_verify=True))
+        retargeter = Retargeter(HAND)
+        tracker.step(frames[0])
+        tracker.reset()
+        sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated, name="bench")
+        while not sender.robot_alive():
+            time.sleep(0.1)
+        stats = run_pipeline(frames, tracker, retargeter, sender, Pacer(30.0))
+        time.sleep(0.3)
+        info = sender.robot_info()
+        print(json.dumps({"bench": "latency.e2e", "frames": stats.frames, "rate_hz": round(stats.fps(), 2),
+                          "e2e_ms": info["latency_ms"], "stages_ms": stats.stages(),
+                          "commands_sent": stats.commands_sent, "commands_accepted": info["accepted"],
+                          "commands_rejected": info["rejected"]}))
+        # commands stop: how long until the bridge says stale (timeout 200 ms)
+        reactions = []
+        for _ in range(5):
+            sender.send(retargeter.q)
+            _wait(sender, lambda s: s.state == "ok", 1.0)
+            sender.send(retargeter.q)  # the last command
+            t_stop = time.monotonic()
+            dt = _wait(sender, lambda s: s.state == "stale", 2.0)
+            reactions.append((time.monotonic() - t_stop) * 1000 if dt is not None else None)
+        sender.close()
+        # a sender killed with SIGKILL: noticed through liveliness
+        watcher = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated,
+                                name="watch", liveliness=False)
+        code = (
+            "import time\n"
+            "from teleop.bus import BusConfig\nfrom teleop.command_sender import CommandSender\n"
+            "from retarget.robot_hand import RobotHand, RobotHandConfig\n"
+            f"h = RobotHand(RobotHandConfig.load({str(HAND)!r}))\n"
+            f"s = CommandSender(BusConfig(connect=[{bridge.endpoint!r}], session={bus.session!r}), h.name, h.actuated, name='child')\n"
+            "print('ready', flush=True)\n"
+            "while True:\n    s.send(h.safe); time.sleep(0.01)\n")
+        kills = []
+        for _ in range(3):
+            child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=str(REPO_ROOT))
+            child.stdout.readline()
+            _wait(watcher, lambda s: s.state == "ok", 3.0)
+            os.kill(child.pid, signal.SIGKILL)
+            t_kill = time.monotonic()
+            child.wait()
+            dt = _wait(watcher, lambda s: s.state == "stale" and s.reason == "sender gone", 3.0)
+            kills.append((time.monotonic() - t_kill) * 1000 if dt is not None else None)
+        watcher.close()
+        print(json.dumps({"bench": "latency.robot_reaction", "timeout_ms": 200,
+                          "silence_to_stale_ms": [round(x, 1) if x else None for x in reactions],
+                          "sigkill_to_sender_gone_ms": [round(x, 1) if x else None for x in kills]}))
+    finally:
+        bridge.stop()
+
+
+if __name__ == "__main__":
+    main()

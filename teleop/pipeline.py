@@ -1,0 +1,114 @@
+"""The teleoperation pipeline: frames → tracker → retargeter → Zenoh, each stage timed.
+
+The robot bridge runs as its own process (``start_bridge`` starts one on loopback for the demo);
+the command carries the time the frame became available, so the bridge measures end-to-end latency.
+"""
+from __future__ import annotations
+
+import logging
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .bus import BusConfig
+from .command_sender import CommandSender
+
+log = logging.getLogger(__name__)
+
+
+def free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class BridgeProcess:
+    """A robot bridge (`teleop robot`) in a child process that exits with its parent."""
+
+    def __init__(self, hand_config: str | Path, bus: BusConfig, timeout_ms: float = 200.0) -> None:
+        self.endpoint = bus.listen[0] if bus.listen else f"tcp/127.0.0.1:{free_port()}"
+        args = [sys.executable, "-m", "teleop.cli", "robot", "--hand", str(hand_config), "--listen", self.endpoint,
+                "--session", bus.session, "--timeout-ms", str(timeout_ms), "--exit-with-parent"]
+        self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def client_bus(self, bus: BusConfig) -> BusConfig:
+        return BusConfig(mode="peer", connect=[self.endpoint], prefix=bus.prefix, session=bus.session)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+@dataclass
+class PipelineStats:
+    frames: int = 0
+    tracking: int = 0
+    visible: int = 0
+    commands_sent: int = 0
+    stage_ms: dict = field(default_factory=lambda: {"track": [], "retarget": [], "publish": [], "total": []})
+    t_first: float | None = None
+    t_last: float | None = None
+
+    def fps(self) -> float:
+        if self.t_first is None or self.t_last is None or self.frames < 2:
+            return 0.0
+        return (self.frames - 1) / max(self.t_last - self.t_first, 1e-9)
+
+    def stages(self) -> dict:
+        return {k: {"p50": round(float(np.percentile(v, 50)), 3), "p99": round(float(np.percentile(v, 99)), 3)}
+                for k, v in self.stage_ms.items() if v}
+
+
+def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None, seconds: float = 0.0,
+                 on_frame=None, stop=None) -> PipelineStats:
+    """Frames through the tracker and retargeter, each result sent as a joint command."""
+    st = PipelineStats()
+    t0 = None
+    for fr in frames:
+        if t0 is None:
+            t0 = time.monotonic()  # the session's clock starts with the first frame
+        if stop is not None and stop.is_set():
+            break
+        if pacer is not None:
+            pacer.wait()
+        t_avail = time.time_ns()  # the frame is available to the pipeline
+        a = time.perf_counter()
+        hs = tracker.step(fr)
+        b = time.perf_counter()
+        theta = hs.theta if hs.status != "lost" else None
+        rr = retargeter.step(theta, hs.alpha)
+        c = time.perf_counter()
+        sender.send(rr.q, source_t_ns=t_avail, synergy=rr.alpha_r, tracking_status=hs.status)
+        d = time.perf_counter()
+        st.commands_sent += 1
+        st.frames += 1
+        st.tracking += hs.status == "tracking"
+        st.visible += bool(fr.groundtruth is None or fr.groundtruth.visible)
+        for k, v in (("track", b - a), ("retarget", c - b), ("publish", d - c), ("total", d - a)):
+            st.stage_ms[k].append(v * 1000)
+        now = time.monotonic()
+        if st.t_first is None:
+            st.t_first = now
+        st.t_last = now
+        if hasattr(tracker, "idle"):
+            tracker.idle()  # deferred checks, after the command is out
+        if on_frame is not None:
+            on_frame(fr, hs, rr, st)
+        if seconds and now - t0 >= seconds:
+            break
+    return st
