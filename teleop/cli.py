@@ -418,20 +418,24 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
     from .pipeline import BridgeProcess, run_pipeline
 
     bus = _bus_from_args(args) if getattr(args, "bus", None) else BusConfig(session=f"demo{os.getpid()}")
-    bridge = BridgeProcess(args.hand, bus)
+    external = bool(getattr(args, "no_bridge", False))
+    if external and not bus.connect and not bus.listen:
+        raise InputError("--no-bridge needs a bus config (--bus FILE) that connects to the robot's bridge")
+    bridge = None if external else BridgeProcess(args.hand, bus)
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         tracker = HandTracker(config=TrackerConfig(mode=getattr(args, "mode", None) or "hierarchical",
                                                    defer_verify=True))
         retargeter = Retargeter(args.hand)
-        sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated, name="pipeline")
+        sender = CommandSender(bus if bridge is None else bridge.client_bus(bus), retargeter.robot.name,
+                               retargeter.robot.actuated, name="pipeline")
         t0 = time.monotonic()
         while not sender.robot_alive():
-            if not bridge.alive():
+            if bridge is not None and not bridge.alive():
                 raise InputError(f"the robot bridge did not start: {bridge.proc.stderr.read()[-500:]}")
             if time.monotonic() - t0 > 30:
-                raise InputError("the robot bridge did not come up within 30 s")
+                raise InputError("no robot bridge answered within 30 s")
             time.sleep(0.1)
         frames = SourceProcess(source_spec) if in_process_source is False else open_source(source_spec)
         pacer = Pacer(0 if getattr(args, "fast", False) else args.rate)
@@ -452,7 +456,8 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
         sender.close()
     finally:
         signal.signal(signal.SIGINT, old)
-        bridge.stop()
+        if bridge is not None:
+            bridge.stop()
     lat = info.get("latency_ms", {})
     summary = {"frames": stats.frames, "fps": round(stats.fps(), 1),
                "tracking_fraction": round(stats.tracking / max(stats.visible, 1), 4),
@@ -642,6 +647,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rate", type=float, default=30.0, help="frame rate, Hz (0: as fast as possible)")
     r.add_argument("--mode", choices=("full", "pc", "hierarchical"), help="tracking space (default hierarchical)")
     r.add_argument("--bus", help="bus config (YAML)")
+    r.add_argument("--no-bridge", action="store_true",
+                   help="do not start a bridge: send to the one the bus config connects to (another machine)")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.set_defaults(func=cmd_run)
     return p

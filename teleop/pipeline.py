@@ -80,8 +80,6 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
     st = PipelineStats()
     t0 = None
     for fr in frames:
-        if t0 is None:
-            t0 = time.monotonic()  # the session's clock starts with the first frame
         if stop is not None and stop.is_set():
             break
         if pacer is not None:
@@ -102,6 +100,10 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
         for k, v in (("track", b - a), ("retarget", c - b), ("publish", d - c), ("total", d - a)):
             st.stage_ms[k].append(v * 1000)
         now = time.monotonic()
+        if t0 is None:
+            # the session's clock starts once the first frame is through (start-up, first compiled
+            # calls and the initial hand acquisition are not the session)
+            t0 = now
         if st.t_first is None:
             st.t_first = now
         st.t_last = now
