@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from tracker.errors import InputError
-from tracker.frames import Pacer, Prefetcher, SourceProcess, SyntheticSource, open_source
+from tracker.frames import Pacer, SourceProcess, open_source
 
 
 def test_source_process_delivers_the_same_frames():
@@ -19,11 +19,6 @@ def test_source_process_delivers_the_same_frames():
 def test_source_process_reports_a_bad_source(tmp_path):
     with pytest.raises(InputError, match="not found"):
         list(SourceProcess(str(tmp_path / "missing")))
-
-
-def test_prefetcher_keeps_order():
-    src = SyntheticSource(frames=4, seed=1, motion="gestures", noise=False)
-    assert [f.index for f in Prefetcher(src)] == [0, 1, 2, 3]
 
 
 def test_pacer_holds_the_rate():

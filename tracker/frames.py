@@ -201,52 +201,6 @@ class Pacer:
         self.next = max(self.next + self.period, time.monotonic() - self.period)
 
 
-class Prefetcher:
-    """Iterates a frame source in a background thread, ``depth`` frames ahead (a bounded queue),
-    so that producing frames (rendering, decoding, a driver) overlaps the per-frame work."""
-
-    _END = object()
-
-    def __init__(self, source, depth: int = 4) -> None:
-        import queue
-        import threading
-
-        self.source = source
-        self.intrinsics = getattr(source, "intrinsics", None)
-        self._q: queue.Queue = queue.Queue(maxsize=depth)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        try:
-            for fr in self.source:
-                while not self._stop.is_set():
-                    try:
-                        self._q.put(fr, timeout=0.1)
-                        break
-                    except Exception:  # queue.Full: wait for the consumer
-                        continue
-                if self._stop.is_set():
-                    return
-        except BaseException as e:  # noqa: BLE001 - handed to the consumer
-            self._q.put(e)
-            return
-        self._q.put(self._END)
-
-    def __iter__(self) -> Iterator[Frame]:
-        try:
-            while True:
-                item = self._q.get()
-                if item is self._END:
-                    return
-                if isinstance(item, BaseException):
-                    raise item
-                yield item
-        finally:
-            self._stop.set()
-
-
 def _source_process_main(spec: str, shm_name: str, slots: int, shape: tuple, ready, free, stop) -> None:
     from multiprocessing import shared_memory
 

@@ -460,12 +460,6 @@ class HandModel:
                 acc += L[k]
         return caps
 
-    def rest_theta(self, translation=(0.0, 0.0, 0.0), rotvec=(0.0, 0.0, 0.0)) -> np.ndarray:
-        th = np.zeros(N_PARAMS)
-        th[0:3] = translation
-        th[3:6] = rotvec
-        return th
-
 
 def posture_index(name: str) -> int:
     """Index into θ (28) of a posture parameter by name, e.g. ``index_pip_flex``."""
