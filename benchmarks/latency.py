@@ -61,7 +61,8 @@ def main() -> None:
         time.sleep(0.3)
         info = sender.robot_info()
         print(json.dumps({"bench": "latency.e2e", "frames": stats.frames, "rate_hz": round(stats.fps(), 2),
-                          "e2e_ms": info["latency_ms"], "stages_ms": stats.stages(),
+                          "e2e_ms": info["latency_ms"], "e2e_steady_ms": info["latency_steady_ms"],
+                          "stages_ms": stats.stages(),
                           "commands_sent": stats.commands_sent, "commands_accepted": info["accepted"],
                           "commands_rejected": info["rejected"]}))
         # commands stop: how long until the bridge says stale (timeout 200 ms)

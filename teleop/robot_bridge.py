@@ -29,6 +29,11 @@ from .messages import InvalidMessage, JointCommand, RobotStatus, decode, joint_s
 log = logging.getLogger(__name__)
 
 
+#: commands with a lower sequence number (the first second at 30 Hz: start-up, hand acquisition)
+#: are left out of the steady-state latency figures
+STEADY_AFTER = 30
+
+
 def _percentiles(values) -> dict:
     if not values:
         return {"n": 0}
@@ -115,6 +120,7 @@ class RobotBridge:
         from collections import deque
 
         self.latencies: deque = deque(maxlen=100000)  # ms, source frame → command received
+        self.latencies_steady: deque = deque(maxlen=100000)  # the same after the first second
 
     # ------------------------------------------------------------------ callbacks (Zenoh threads)
     def _on_command(self, sample) -> None:
@@ -139,6 +145,8 @@ class RobotBridge:
             if cmd.source_t_ns:
                 self.last_latency_ms = (recv_ns - cmd.source_t_ns) / 1e6
                 self.latencies.append(self.last_latency_ms)
+                if cmd.seq >= STEADY_AFTER:
+                    self.latencies_steady.append(self.last_latency_ms)
 
     def _on_liveliness(self, sample) -> None:
         key = str(sample.key_expr)
@@ -166,7 +174,8 @@ class RobotBridge:
                     "lower": self.hand.lower.tolist(), "upper": self.hand.upper.tolist(),
                     "state": self.state, "reason": self.reason, "accepted": self.accepted,
                     "rejected": dict(self.rejected), "timeout_ms": self.timeout * 1000, "safe": self.safe_mode,
-                    "latency_ms": _percentiles(self.latencies)}
+                    "latency_ms": _percentiles(self.latencies),
+                    "latency_steady_ms": _percentiles(self.latencies_steady)}
 
     def _status(self) -> bytes:
         with self.lock:
