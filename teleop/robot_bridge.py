@@ -202,6 +202,7 @@ class RobotBridge:
             log.info("robot bridge for %s on %s (timeout %.0f ms, %s)", name, self.bus.command_key(name),
                      self.timeout * 1000, self.safe_mode)
             t_start = last = last_status = time.monotonic()
+            last_state = None
             while not stop.is_set():
                 now = time.monotonic()
                 if seconds and now - t_start > seconds:
@@ -225,8 +226,10 @@ class RobotBridge:
                     else:
                         self.state, self.reason = "ok", ""
                     target = self.target.copy()
+                    changed = self.state != last_state
+                    last_state = self.state
                 self.driver.step(target, dt)
-                if now - last_status >= self.status_period:
+                if changed or now - last_status >= self.status_period:  # a state change goes out at once
                     pub.put(self._status())
                     last_status = now
                 time.sleep(0.01)  # a 100 Hz servo loop; commands are taken in the Zenoh callback

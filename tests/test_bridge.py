@@ -66,13 +66,13 @@ def test_good_commands_arrive_in_order(bridge):
         q = hand.clamp(q + 0.005)
         sender.send(q)
         time.sleep(0.01)
-    time.sleep(0.1)
-    info = sender.robot_info()
-    assert info["accepted"] - before == 20
-    st, _ = _wait_status(sender, lambda s: s.last_seq == sender.seq - 1)
-    assert st is not None and st.state == "ok"
+    # within the watchdog's 200 ms: the last command is in, the state is ok, the servo follows
+    st, _ = _wait_status(sender, lambda s: s.last_seq == sender.seq - 1 and s.state == "ok", timeout=0.15)
+    assert st is not None
     measured = np.array([j.position for j in st.measured.joints])
     assert np.abs(measured - q).max() < 0.05  # the simulated servo follows
+    info = sender.robot_info()
+    assert info["accepted"] - before == 20  # all of them, none out of order
 
 
 def test_bad_commands_are_rejected_and_counted(bridge):
@@ -108,9 +108,9 @@ def test_bad_commands_are_rejected_and_counted(bridge):
 def test_watchdog_fires_on_silence(bridge):
     _, _, hand, sender, _ = bridge
     sender.send(hand.safe)
+    t_last = time.monotonic()  # silence starts with the last command sent
     st, _ = _wait_status(sender, lambda s: s.state == "ok")
     assert st is not None
-    t_last = time.monotonic()
     st, _ = _wait_status(sender, lambda s: s.state == "stale", timeout=2.0)
     elapsed = time.monotonic() - t_last
     assert st is not None and "no command" in st.reason
