@@ -35,8 +35,7 @@ from retarget.retargeter import Retargeter  # noqa: E402
 from tracker.keypoint_fit import _palm_frame, fit_keypoints  # noqa: E402
 from tracker.paths import REPO_ROOT, shared_path  # noqa: E402
 
-HANDS = {"allegro": ("allegro_right", [("thumb", 4), ("index", 8), ("middle", 12), ("ring", 16)]),
-         "shadow": ("shadow_right", None), "inspire": ("inspire_right", None)}
+HANDS = {"allegro": "allegro_right", "shadow": "shadow_right", "inspire": "inspire_right"}  # dex name: our config
 TIPS = {"thumb": 4, "index": 8, "middle": 12, "ring": 16, "pinky": 20}
 REFINE = int(__import__("os").environ["RETARGET_REFINE"]) if "RETARGET_REFINE" in __import__("os").environ else None
 PEER_PY = REPO_ROOT / ".venv-bench" / "bin" / "python"
@@ -85,7 +84,7 @@ def main() -> None:
         return
     kp = gaussian_filter1d(np.load(kp_path).astype(float), 1.0, axis=0, mode="nearest")
     theta = fit_keypoints(kp).theta  # the human posture as the tracker would give it
-    for robot, (cfg_name, _) in HANDS.items():
+    for robot, cfg_name in HANDS.items():
         rt = Retargeter(REPO_ROOT / "configs" / "hands" / f"{cfg_name}.yaml", refine=REFINE, cutoff_hz=0)
         lin = Retargeter(REPO_ROOT / "configs" / "hands" / f"{cfg_name}.yaml", refine=0, cutoff_hz=0)
         ours_q, ours_ms, lin_us = [], [], []

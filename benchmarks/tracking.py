@@ -13,12 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.evaluation import evaluate, recovery_frames, stage_times
+from tracker.evaluation import BENCHMARK_SPEC, evaluate, recovery_frames, stage_times
 from tracker.frames import open_source
 from tracker.paths import REPO_ROOT, shared_path
 from tracker.tracker import HandTracker, TrackerConfig
 
-BENCHMARK_SPEC = "synthetic:frames=330,seed=0,motion=mixed,exit_every=120,exit_frames=10"
 
 
 def _frames(spec: str) -> list:

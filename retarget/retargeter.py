@@ -18,7 +18,6 @@ says so.
 from __future__ import annotations
 
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 
 from tracker.errors import InputError
 from tracker.hand_model import FINGERS, N_POSE, HandModel
+from tracker.paths import cache_dir
 from tracker.synergies import SynergyBasis, default_basis_path
 
 from .robot_hand import RobotHand, RobotHandConfig
@@ -128,11 +128,6 @@ class SynergyMap(NamedTuple):
     explained_variance: np.ndarray  # cumulative, robot PCA
 
 
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "synergy-teleop"
-
-
 def fit_synergy_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, targets: TargetMap,
                     postures: np.ndarray, robot_pcs: int | None = None, iterations: int = 25) -> SynergyMap:
     """Corpus postures → human α and robot q (IK onto the mapped fingertips, warm-started along the
@@ -167,7 +162,7 @@ def fit_synergy_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, tar
 def load_or_fit_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, targets: TargetMap,
                     postures_fn, cache: bool = True) -> SynergyMap:
     key = f"{robot.config.digest()}-{basis.provenance.get('digest', 'x')}-{basis.pcs}-v{MAP_VERSION}"
-    path = _cache_dir() / f"retarget-{robot.name}-{key}.npz"
+    path = cache_dir() / f"retarget-{robot.name}-{key}.npz"
     if cache and path.is_file():
         try:
             with np.load(path) as z:

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.errors import InputError
+from tracker.evaluation import BENCHMARK_SPEC  # `teleop eval synthetic` alone
 
 log = logging.getLogger("teleop")
 
@@ -152,9 +153,6 @@ def cmd_mesh(args) -> int:
 
 
 # ----------------------------------------------------------------------------- track / eval
-#: `teleop eval synthetic` with no options: the synthetic Kinect benchmark (seeded: the same frames
-#: every run; gestures, then the real human motion; the hand leaves the view twice and comes back).
-BENCHMARK_SPEC = "synthetic:frames=330,seed=0,motion=mixed,exit_every=120,exit_frames=10"
 
 
 def _tracker_from_args(args):

@@ -6,6 +6,18 @@ from pathlib import Path
 import numpy as np
 
 
+def _save(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Lay out, write and close a figure."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def plot_eval(records, frames_states: dict, path: str | Path, title: str = "") -> Path:
     """Error over time (mean keypoint and fingertip error, status) and a keypoint overlay on the
     frame of median error (ground truth white, estimate red)."""
@@ -53,12 +65,7 @@ def plot_eval(records, frames_states: dict, path: str | Path, title: str = "") -
         e = errs.get(pick, np.nan)
         ax.set_title(f"frame {pick}: estimate (red) vs ground truth (white), {e:.1f} mm", fontsize=9)
     ax.axis("off")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_synergies(basis, postures, prefix: str | Path) -> list[Path]:
@@ -87,11 +94,7 @@ def plot_synergies(basis, postures, prefix: str | Path) -> list[Path]:
     ax.set_title(f"synergies of {basis.provenance.get('data', '?')} ({basis.provenance.get('samples', '?')} postures)", fontsize=9)
     ax.legend()
     ax.grid(alpha=0.3)
-    p = prefix.with_name(prefix.name + "_variance.png")
-    fig.tight_layout()
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    out.append(p)
+    out.append(_save(fig, prefix.with_name(prefix.name + "_variance.png")))
 
     errs = [np.degrees(basis.reconstruction_error(postures, l)) for l in k]
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -102,11 +105,7 @@ def plot_synergies(basis, postures, prefix: str | Path) -> list[Path]:
     ax.set_title("reconstruction error of a posture from l PCs", fontsize=9)
     ax.legend()
     ax.grid(alpha=0.3)
-    p = prefix.with_name(prefix.name + "_reconstruction.png")
-    fig.tight_layout()
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    out.append(p)
+    out.append(_save(fig, prefix.with_name(prefix.name + "_reconstruction.png")))
 
     model = HandModel()
     fig, axes = plt.subplots(2, 5, figsize=(14, 6))
@@ -126,9 +125,5 @@ def plot_synergies(basis, postures, prefix: str | Path) -> list[Path]:
             ax.axis("off")
             ax.set_title(f"PC{pc + 1} {s:+d}σ", fontsize=9)
     fig.suptitle("first two synergies on the hand (blue: side view, orange: palm view)", fontsize=10)
-    p = prefix.with_name(prefix.name + "_pcs.png")
-    fig.tight_layout()
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    out.append(p)
+    out.append(_save(fig, prefix.with_name(prefix.name + "_pcs.png"), dpi=100))
     return out

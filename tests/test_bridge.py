@@ -145,3 +145,21 @@ def test_killed_sender_is_noticed_and_a_restarted_one_is_accepted(bridge):
         assert st is not None and st.reason == "sender gone", st  # liveliness, not the silence timeout
         assert dt < 0.5
     assert sender.robot_info()["state"] == "stale"
+
+
+def test_bus_config_errors_name_the_file_and_field(tmp_path):
+    from tracker.errors import InputError
+
+    p = tmp_path / "bus.yaml"
+    p.write_text("mode: mesh\n")
+    with pytest.raises(InputError, match="field 'mode'"):
+        BusConfig.load(p)
+    p.write_text("listen: tcp/127.0.0.1:7447\n")
+    with pytest.raises(InputError, match="field 'listen'"):
+        BusConfig.load(p)
+    p.write_text("mode: peer\ncolour: red\n")
+    with pytest.raises(InputError, match=r"unknown key\(s\) \['colour'\]"):
+        BusConfig.load(p)
+    p.write_text("mode: client\nconnect: [tcp/10.0.0.2:7447]\nsession: lab\n")
+    cfg = BusConfig.load(p)
+    assert cfg.command_key("h") == "teleop/lab/robot/h/command"

@@ -60,3 +60,7 @@ def test_demo_json(tmp_path, capsys):
     assert s["frames"] >= 50 and s["tracking_fraction"] > 0.9
     assert s["commands_received"] == s["commands_sent"] and sum(s["commands_rejected"].values()) == 0
     assert s["e2e_ms"]["p50"] is not None and s["e2e_ms"]["p50"] > 0
+
+
+def test_run_without_bridge_needs_a_bus(capsys):
+    assert main(["run", "--source", "synthetic:frames=2", "--no-bridge"]) == 2

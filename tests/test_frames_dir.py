@@ -118,3 +118,8 @@ def test_groundtruth_jsonl_errors(tmp_path, frames):
     (tmp_path / "d" / "groundtruth.jsonl").write_text(json.dumps({"frame": 0, "keypoints_m": [[0, 0, 0]]}) + "\n")
     with pytest.raises(InputError, match="groundtruth.jsonl:1.*21 x 3"):
         FramesDirSource(tmp_path / "d")
+
+
+def test_synthetic_incomplete_option_is_checked():
+    with pytest.raises(InputError, match="incomplete must be one of"):
+        open_source("synthetic:frames=2,incomplete=missing_thumb")

@@ -152,3 +152,28 @@ def test_synergy_map_is_cached_and_invalidated_by_config_changes(tmp_path, monke
     assert len(list((tmp_path / "cache" / "synergy-teleop").glob("retarget-*.npz"))) == 2
     assert b.map.explained_variance[-1] == pytest.approx(1.0)
     assert a.map.fingertip_error_mm < 15.0
+
+
+def test_retarget_cli_bad_input_and_held_frames(tmp_path, capsys):
+    import json
+
+    from teleop.cli import main
+
+    assert main(["retarget", str(tmp_path / "none.jsonl"), "--out", str(tmp_path / "o.jsonl")]) == 2
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"frame": 0, "theta": [1, 2]}\n')
+    assert main(["retarget", str(bad), "--out", str(tmp_path / "o.jsonl")]) == 2
+    good = tmp_path / "s.jsonl"
+    theta = [0.0] * 28
+    nan_theta = list(theta)
+    nan_theta[10] = float("nan")
+    good.write_text("\n".join(json.dumps(r) for r in [
+        {"frame": 0, "t_ns": 0, "status": "init", "theta": theta},
+        {"frame": 1, "t_ns": 33_333_333, "status": "lost", "theta": None},
+        {"frame": 2, "t_ns": 66_666_666, "status": "tracking", "theta": nan_theta}]) + "\n")
+    capsys.readouterr()
+    assert main(["retarget", str(good), "--out", str(tmp_path / "q.jsonl")]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["frames"] == 3 and summary["held"] == 2
+    rows = [json.loads(x) for x in (tmp_path / "q.jsonl").read_text().splitlines()]
+    assert [r["status"] for r in rows] == ["ok", "held", "held"] and rows[1]["q"] == rows[0]["q"]

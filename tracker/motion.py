@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
 from .hand_model import FINGERS, N_PARAMS, N_POSE, POSTURE_NAMES, HandModel, posture_index
-from .paths import shared_path
+from .paths import cache_dir, shared_path
 from .rotations import exp_so3, log_so3, rot_x
 
 log = logging.getLogger(__name__)
@@ -114,11 +113,6 @@ def scripted_postures(n: int, rng: np.random.Generator, hold: int = 12, move: in
     return out
 
 
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "synergy-teleop"
-
-
 def real_postures(path: str | Path | None = None) -> np.ndarray:
     """(n, 22) postures fitted by IK to a real keypoint sequence (n, 21, 3), cached on disk.
 
@@ -131,7 +125,7 @@ def real_postures(path: str | Path | None = None) -> np.ndarray:
         raise FileNotFoundError(f"real hand motion file not found: {path}")
     blob = path.read_bytes()
     key = hashlib.sha1(blob + b"fit-v3").hexdigest()[:16]
-    cache = _cache_dir() / f"postures-{key}.npy"
+    cache = cache_dir() / f"postures-{key}.npy"
     if cache.is_file():
         try:
             return np.load(cache)

@@ -13,5 +13,12 @@ def shared_dir() -> Path:
     return Path(env) if env else (REPO_ROOT.parent / "shared").resolve()
 
 
+def cache_dir() -> Path:
+    """Where derived data is cached (fitted real postures, retargeting maps): $XDG_CACHE_HOME or
+    ~/.cache, under synergy-teleop/."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "synergy-teleop"
+
+
 def shared_path(*parts: str) -> Path:
     return shared_dir().joinpath(*parts)

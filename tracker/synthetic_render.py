@@ -103,6 +103,12 @@ class SyntheticKinect:
         self._arm_v[:, 0] -= 0.03  # start inside the hand mesh's forearm stub
         # The elbow lies further from the camera than the wrist (a reach towards the camera).
         self._arm_v = self._arm_v @ rot_y(np.radians(sc.forearm_tilt_deg)).T
+        # The moving part's faces and labels do not change: hand faces carry PART_BASE + their
+        # bone (so a render also tells which bone each pixel shows), the forearm LABEL_ARM.
+        hf = self.mesh.faces_oriented
+        arm_f = self._arm_f[:, ::-1] if self.model.side == "left" else self._arm_f
+        _, self._dyn_faces, self._dyn_labels = self._concat(
+            [(self.mesh.vertices_rest, hf, PART_BASE + self.mesh.bone[hf[:, 0]]), (self._arm_v, arm_f, LABEL_ARM)])
         self._colors = {LABEL_HAND: sc.skin_rgb, LABEL_ARM: sc.skin_rgb, LABEL_HEAD: sc.skin_rgb,
                         LABEL_BODY: sc.shirt_rgb, LABEL_WALL: sc.wall_rgb, **sc.colors}
 
@@ -112,7 +118,7 @@ class SyntheticKinect:
         for v, f, lab in parts:
             vs.append(v)
             fs.append(f + off)
-            ls.append(np.full(len(f), lab, dtype=np.int16))
+            ls.append(np.full(len(f), lab, dtype=np.int16) if np.isscalar(lab) else np.asarray(lab, dtype=np.int16))
             off += len(v)
         return np.concatenate(vs), np.concatenate(fs), np.concatenate(ls)
 
@@ -129,33 +135,17 @@ class SyntheticKinect:
     def dynamic_mesh(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The hand and forearm triangles at θ in the camera frame, with per-triangle labels."""
         pose = self.model.forward(theta)
-        hand_v = self.mesh.skinned(pose)
-        arm_v = self._arm_v @ pose.M.T + pose.t
-        arm_f = self._arm_f[:, ::-1] if self.model.side == "left" else self._arm_f
-        hf = self.mesh.faces_oriented
-        V = np.concatenate([hand_v, arm_v])
-        F = np.concatenate([hf, arm_f + len(hand_v)])
-        # hand faces carry PART_BASE + their bone, so a render also tells which bone each pixel shows
-        hand_l = (PART_BASE + self.mesh.bone[hf[:, 0]]).astype(np.int16)
-        L = np.concatenate([hand_l, np.full(len(arm_f), LABEL_ARM, dtype=np.int16)])
-        return V, F, L
+        V = np.concatenate([self.mesh.skinned(pose), self._arm_v @ pose.M.T + pose.t])
+        return V, self._dyn_faces, self._dyn_labels
 
     def scene_mesh(self, theta: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """All triangles of the scene in the camera frame, with per-triangle labels."""
-        parts = [(self._static_v, self._static_f, None)]
+        """All triangles of the scene in the camera frame, with per-triangle scene labels (to render
+        it from another viewpoint, e.g. a colour camera)."""
+        parts = [(self._static_v, self._static_f, self._static_l)]
         if theta is not None:
-            pose = self.model.forward(theta)
-            hand_v = self.mesh.skinned(pose)
-            arm_v = self._arm_v @ pose.M.T + pose.t
-            arm_f = self._arm_f[:, ::-1] if self.model.side == "left" else self._arm_f
-            parts += [(hand_v, self.mesh.faces_oriented, LABEL_HAND), (arm_v, arm_f, LABEL_ARM)]
-        vs, fs, ls, off = [], [], [], 0
-        for v, f, lab in parts:
-            vs.append(v)
-            fs.append(f + off)
-            ls.append(self._static_l if lab is None else np.full(len(f), lab, dtype=np.int16))
-            off += len(v)
-        return np.concatenate(vs), np.concatenate(fs), np.concatenate(ls)
+            V, F, L = self.dynamic_mesh(theta)
+            parts.append((V, F, np.where(L >= PART_BASE, LABEL_HAND, L).astype(np.int16)))
+        return self._concat(parts)
 
     def render(self, theta: np.ndarray | None, rng: np.random.Generator, occlude: tuple = (),
                merge: tuple = ()) -> RenderResult:

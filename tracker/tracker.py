@@ -239,7 +239,8 @@ class HandTracker:
                 status: str, check: np.ndarray | None = None) -> HandState:
         cfg = self.config
         t = time.perf_counter()
-        corr = data.corr if data.corr is not None else data.update(self.model.forward(theta))
+        pose = self.model.forward(theta)
+        corr = data.corr if data.corr is not None else data.update(pose)
         d = np.abs(np.where(corr.valid, corr.distance, cfg.outlier_mm / 1000 * 2))
         inl = d < cfg.outlier_mm / 1000
         residual = float(np.sqrt(np.mean(d[inl] ** 2))) * 1000 if inl.any() else float("inf")
@@ -247,7 +248,7 @@ class HandTracker:
         if check is not None and len(check):
             # Unexplained points among all candidates near the last estimate (the data points
             # were culled to those near the model, so they cannot tell that the hand moved away).
-            dc = self.capsules.distances(self.model.forward(theta), check)
+            dc = self.capsules.distances(pose, check)
             outliers = max(outliers, float(np.mean(dc > cfg.outlier_mm / 1000)))
         if cfg.calibrate_scale and self.frames_since_init < cfg.scale_frames:
             self._calibrate_scale(theta, data)
