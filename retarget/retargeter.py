@@ -250,6 +250,8 @@ class Retargeter:
         t0 = time.perf_counter()
         now = time.monotonic() if t is None else t
         if theta is None or not np.all(np.isfinite(theta)) or (alpha is not None and not np.all(np.isfinite(alpha))):
+            if self.t_last is not None:
+                self.t_last = now  # the robot holds q from now on: later steps are rate-limited from here
             return RetargetResult(self.q.copy(), None, "held", "human state missing or not finite",
                                   (time.perf_counter() - t0) * 1e6)
         q, ar = self.solve(np.asarray(theta, dtype=float), alpha)

@@ -402,6 +402,23 @@ def cmd_robot(args) -> int:
 
 
 # ----------------------------------------------------------------------------- demo
+def _received(info: dict) -> int:
+    return int(info.get("accepted", 0)) + int(sum(info.get("rejected", {}).values()))
+
+
+def _await_delivery(sender, sent: int, timeout_s: float = 3.0) -> dict:
+    """The robot's info once it has seen every command sent (or after ``timeout_s``: a lost command
+    is then reported as such, not waited for forever)."""
+    deadline = time.monotonic() + timeout_s
+    info: dict = {}
+    while time.monotonic() < deadline:
+        info = sender.robot_info() or info
+        if _received(info) >= sent:
+            break
+        time.sleep(0.05)
+    return info
+
+
 def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
     """The pipeline with a robot bridge process on loopback: shared by `teleop demo` and `teleop run`."""
     import signal
@@ -449,8 +466,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
                                                          f"{st.fps():4.1f} fps")
 
             stats = run_pipeline(frames, tracker, retargeter, sender, pacer, args.seconds, on_frame, stop)
-        time.sleep(0.3)  # let the last commands arrive
-        info = sender.robot_info() or {}
+        info = _await_delivery(sender, stats.commands_sent)
         sender.close()
     finally:
         signal.signal(signal.SIGINT, old)
@@ -460,7 +476,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
     summary = {"frames": stats.frames, "fps": round(stats.fps(), 1),
                "tracking_fraction": round(stats.tracking / max(stats.visible, 1), 4),
                "commands_sent": stats.commands_sent,
-               "commands_received": int(info.get("accepted", 0)) + int(sum(info.get("rejected", {}).values())),
+               "commands_received": _received(info),
                "commands_rejected": info.get("rejected", {}),
                "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "stages_ms": stats.stages(),
                "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1)}

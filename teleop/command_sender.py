@@ -32,12 +32,18 @@ class CommandSender:
         self.seq = 0
 
     def send(self, q, source_t_ns: int = 0, synergy=None, tracking_status: str = "tracking",
-             names: list[str] | None = None) -> int:
-        """Publish one command; returns its sequence number."""
+             names: list[str] | None = None, sample_t_ns: int = 0) -> int:
+        """Publish one command; returns its sequence number.
+
+        ``sample_t_ns``: the time the posture ``q`` refers to (the retargeter's clock, wall time in ns),
+        written as the JointStates timestamp; the robot checks joint velocity against these times, so a
+        stall between retargeting and sending does not make a smooth command look too fast.
+        """
         now = time.time_ns()
         cmd = JointCommand(seq=self.seq, source_t_ns=int(source_t_ns or now), sent_t_ns=now, hand=self.hand,
                            tracking_status=tracking_status)
-        cmd.joints.CopyFrom(joint_states(names or self.joint_names, np.asarray(q, dtype=float), now))
+        cmd.joints.CopyFrom(joint_states(names or self.joint_names, np.asarray(q, dtype=float),
+                                         int(sample_t_ns or now)))
         if synergy is not None:
             cmd.synergy.extend(float(x) for x in synergy)
         self.pub.put(cmd.SerializeToString())

@@ -89,9 +89,11 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
         hs = tracker.step(fr)
         b = time.perf_counter()
         theta = hs.theta if hs.status != "lost" else None
-        rr = retargeter.step(theta, hs.alpha)
+        t_sample = time.time_ns()  # one clock for the retargeter's rate limit and the robot's check
+        rr = retargeter.step(theta, hs.alpha, t=t_sample / 1e9)
         c = time.perf_counter()
-        sender.send(rr.q, source_t_ns=t_avail, synergy=rr.alpha_r, tracking_status=hs.status)
+        sender.send(rr.q, source_t_ns=t_avail, synergy=rr.alpha_r, tracking_status=hs.status,
+                    sample_t_ns=t_sample)
         d = time.perf_counter()
         st.commands_sent += 1
         st.frames += 1

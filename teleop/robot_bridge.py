@@ -42,6 +42,15 @@ def _percentiles(values) -> dict:
             "p99": round(float(np.percentile(a, 99)), 3), "max": round(float(a.max()), 3)}
 
 
+def command_time(cmd, now: float) -> float:
+    """The time (s, the sender's wall clock) that a command's posture refers to: its JointStates
+    timestamp, else its send time, else ``now``."""
+    ts = cmd.joints.timestamp
+    if ts.seconds or ts.nanos:
+        return ts.seconds + ts.nanos * 1e-9
+    return cmd.sent_t_ns / 1e9 if cmd.sent_t_ns else now
+
+
 class CommandValidator:
     def __init__(self, hand: RobotHand, max_velocity: float = 8.0, tolerance: float = 1e-6) -> None:
         self.hand = hand
@@ -68,15 +77,15 @@ class CommandValidator:
             return None, "old_sequence"
         if self.last_q is not None and self.last_t is not None:
             # the sender's clock, not the arrival times: network jitter must not fail a smooth command
-            t = cmd.sent_t_ns / 1e9 if cmd.sent_t_ns else now
+            t = command_time(cmd, now)
             dt = max(t - self.last_t, 1e-3)
             if np.max(np.abs(q - self.last_q)) / dt > self.max_velocity:
                 return None, "too_fast"
         return q, ""
 
-    def accept(self, q: np.ndarray, seq: int, now: float, sent_t_ns: int = 0) -> None:
-        self.last_q, self.last_seq = q, seq
-        self.last_t = sent_t_ns / 1e9 if sent_t_ns else now
+    def accept(self, q: np.ndarray, cmd, now: float) -> None:
+        self.last_q, self.last_seq = q, cmd.seq
+        self.last_t = command_time(cmd, now)
 
 
 class SimDriver:
@@ -137,7 +146,7 @@ class RobotBridge:
             if q is None:
                 self.rejected[reason] += 1
                 return
-            self.validator.accept(q, cmd.seq, now, cmd.sent_t_ns)
+            self.validator.accept(q, cmd, now)
             self.target = q
             self.accepted += 1
             self.last_cmd_time = now
