@@ -402,6 +402,38 @@ def cmd_robot(args) -> int:
 
 
 # ----------------------------------------------------------------------------- demo
+def _open_recorder(args, tracker, retargeter):
+    """The session recorder of ``--record FILE`` (and ``--foxglove``), with the session's metadata."""
+    if not getattr(args, "record", None) and not getattr(args, "foxglove", False):
+        return None
+    import hashlib
+    from dataclasses import asdict
+
+    from .recorder import LiveServer, Recorder, RecorderConfig, session_metadata
+
+    live = LiveServer(port=args.foxglove_port) if args.foxglove else None
+    cfg = RecorderConfig(compression=args.compression, rollover_mb=args.rollover_mb, rollover_s=args.rollover_s)
+    robot = retargeter.robot
+    hand_cfg = Path(args.hand)
+    urdf = Path(robot.config.urdf)
+    md = {"session": session_metadata(),
+          "tracker": {k: (v if isinstance(v, (int, float, str, bool, type(None), list, tuple)) else str(v))
+                      for k, v in asdict(tracker.config).items()},
+          "robot_hand": {"name": robot.name, "config": str(hand_cfg), "config_yaml": hand_cfg.read_text(),
+                         "urdf": str(urdf), "urdf_sha256": hashlib.sha256(urdf.read_bytes()).hexdigest(),
+                         "joints": list(robot.actuated), "filter_lag_ms": retargeter.lag_ms}}
+    if tracker.basis is not None:
+        b = tracker.basis
+        md["synergies"] = {"pcs": int(b.pcs), "eigenvalues": [float(x) for x in b.eigenvalues],
+                           "provenance": b.provenance, "file": str(tracker.config.synergies or "default")}
+    if not args.record:  # live view only: the MCAP goes nowhere
+        import tempfile
+
+        args.record = str(Path(tempfile.mkdtemp(prefix="teleop-live-")) / "live.mcap")
+    log.info("recording to %s", args.record)
+    return Recorder(args.record, cfg, md, live)
+
+
 def _received(info: dict) -> int:
     return int(info.get("accepted", 0)) + int(sum(info.get("rejected", {}).values()))
 
@@ -454,19 +486,26 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
             time.sleep(0.1)
         frames = SourceProcess(source_spec) if in_process_source is False else open_source(source_spec)
         pacer = Pacer(0 if getattr(args, "fast", False) else args.rate)
+        recorder = _open_recorder(args, tracker, retargeter)
         n_total = None if not args.seconds else int(args.seconds * args.rate)
         with _progress() as prog:
             task = prog.add_task("teleop", total=n_total)
 
             def on_frame(fr, hs, rr, st):
-                robot = sender.latest_status()
+                robot = sender.status
                 lat = f"{robot.last_latency_ms:5.1f} ms" if robot is not None else "   -    "
                 state = robot.state if robot is not None else "?"
                 prog.update(task, advance=1, description=f"{hs.status:8s} robot {state:5s} e2e {lat} "
                                                          f"{st.fps():4.1f} fps")
 
-            stats = run_pipeline(frames, tracker, retargeter, sender, pacer, args.seconds, on_frame, stop)
-        info = _await_delivery(sender, stats.commands_sent)
+            try:
+                stats = run_pipeline(frames, tracker, retargeter, sender, pacer, args.seconds, on_frame, stop,
+                                     recorder)
+            finally:
+                info = _await_delivery(sender, stats.commands_sent) if "stats" in locals() else {}
+                if recorder is not None:
+                    recorder.add_metadata("robot_info", info)
+                    rec_stats = recorder.close()
         sender.close()
     finally:
         signal.signal(signal.SIGINT, old)
@@ -480,6 +519,8 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
                "commands_rejected": info.get("rejected", {}),
                "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "stages_ms": stats.stages(),
                "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1)}
+    if recorder is not None:
+        summary["recording"] = rec_stats.to_json()
     _print_result(summary, args.json)
     return 0
 
@@ -512,6 +553,17 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
     p.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate "
                    "(default 10; 1 for recordings whose frames lie far apart in time)")
+
+
+def _add_record_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--record", metavar="FILE.mcap", help="record the session to an MCAP file (Foxglove schemas)")
+    p.add_argument("--compression", choices=("lz4", "zstd", "none"), default="lz4",
+                   help="chunk compression of the recording (default lz4: least CPU; zstd: smaller)")
+    p.add_argument("--rollover-mb", type=float, default=0.0, help="continue in FILE_001.mcap, ... after this many MB")
+    p.add_argument("--rollover-s", type=float, default=0.0, help="continue in a new file after this many seconds")
+    p.add_argument("--foxglove", action="store_true",
+                   help="serve the recorded channels live over the Foxglove WebSocket protocol on loopback")
+    p.add_argument("--foxglove-port", type=int, default=8765, help="port of the live Foxglove server (0: any)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -651,6 +703,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--fast", action="store_true", help="as fast as possible instead of the frame rate")
     d.add_argument("--hand", default=str(HANDS_DIR / "default.yaml"), help="robot hand config (YAML)")
     d.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    _add_record_args(d)
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("run", help="a frame source → tracker → retargeter → robot bridge over Zenoh",
@@ -664,6 +717,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-bridge", action="store_true",
                    help="do not start a bridge: send to the one the bus config connects to (another machine)")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    _add_record_args(r)
     r.set_defaults(func=cmd_run)
     return p
 

@@ -30,6 +30,8 @@ class CommandSender:
                                                   congestion_control=zenoh.CongestionControl.DROP, express=True)
         self.status_sub = self.session.declare_subscriber(bus.status_key(hand), zenoh.handlers.RingChannel(1))
         self.seq = 0
+        self.status = None
+        self.last_payload: bytes | None = None  # the last command as sent (for the recorder)
 
     def send(self, q, source_t_ns: int = 0, synergy=None, tracking_status: str = "tracking",
              names: list[str] | None = None, sample_t_ns: int = 0) -> int:
@@ -46,21 +48,31 @@ class CommandSender:
                                          int(sample_t_ns or now)))
         if synergy is not None:
             cmd.synergy.extend(float(x) for x in synergy)
-        self.pub.put(cmd.SerializeToString())
+        self.last_payload = cmd.SerializeToString()
+        self.pub.put(self.last_payload)
         self.seq += 1
         return self.seq - 1
 
     def send_raw(self, payload: bytes) -> None:
         self.pub.put(payload)
 
-    def latest_status(self):
+    def poll_status(self) -> bytes | None:
+        """The robot status that arrived since the last poll (serialized), or None; the decoded
+        latest one stays in ``status``."""
         s = self.status_sub.try_recv()
         if s is None:
             return None
+        payload = s.payload.to_bytes()
         try:
-            return decode(RobotStatus, s.payload.to_bytes())
+            self.status = decode(RobotStatus, payload)
         except InvalidMessage:
             return None
+        return payload
+
+    def latest_status(self):
+        """The latest robot status received (decoded), or None before the first."""
+        self.poll_status()
+        return self.status
 
     def robot_info(self, timeout: float = 2.0) -> dict | None:
         for reply in self.session.get(self.bus.info_key(self.hand), timeout=timeout):

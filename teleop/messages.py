@@ -59,6 +59,16 @@ def _build():
         ("alpha", _F.TYPE_DOUBLE, {"repeated": True}),
         ("residual_mm", _F.TYPE_DOUBLE, {}),
     ])
+    msg("StageTimings", [
+        ("frame", _F.TYPE_UINT64, {}),
+        ("source_t_ns", _F.TYPE_INT64, {}),  # the frame became available to the pipeline
+        ("track_ms", _F.TYPE_DOUBLE, {}),
+        ("retarget_ms", _F.TYPE_DOUBLE, {}),
+        ("publish_ms", _F.TYPE_DOUBLE, {}),
+        ("total_ms", _F.TYPE_DOUBLE, {}),  # frame available → command handed to Zenoh
+        ("status", _F.TYPE_STRING, {}),
+        ("seq", _F.TYPE_UINT64, {}),  # the command this frame produced
+    ])
     pool = descriptor_pool.Default()
     try:
         pool.Add(fdp)
@@ -66,10 +76,11 @@ def _build():
         pass
     get = message_factory.GetMessageClass
     return (get(pool.FindMessageTypeByName("teleop.JointCommand")), get(pool.FindMessageTypeByName("teleop.RobotStatus")),
-            get(pool.FindMessageTypeByName("teleop.HandState")), fdp)
+            get(pool.FindMessageTypeByName("teleop.HandState")), get(pool.FindMessageTypeByName("teleop.StageTimings")),
+            fdp)
 
 
-JointCommand, RobotStatus, HandState, FILE_DESCRIPTOR = _build()
+JointCommand, RobotStatus, HandState, StageTimings, FILE_DESCRIPTOR = _build()
 
 
 class InvalidMessage(ValueError):

@@ -75,8 +75,10 @@ class PipelineStats:
 
 
 def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None, seconds: float = 0.0,
-                 on_frame=None, stop=None) -> PipelineStats:
-    """Frames through the tracker and retargeter, each result sent as a joint command."""
+                 on_frame=None, stop=None, recorder=None) -> PipelineStats:
+    """Frames through the tracker and retargeter, each result sent as a joint command; with a
+    ``recorder`` (teleop.recorder.Recorder), the frame, results, command, robot status and stage
+    times are handed to its queue after the command is out."""
     st = PipelineStats()
     t0 = None
     for fr in frames:
@@ -101,6 +103,14 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
         st.visible += bool(fr.groundtruth is None or fr.groundtruth.visible)
         for k, v in (("track", b - a), ("retarget", c - b), ("publish", d - c), ("total", d - a)):
             st.stage_ms[k].append(v * 1000)
+        if recorder is not None:
+            recorder.frame(fr, hs, sender.last_payload,
+                           {"source_t_ns": t_avail, "seq": sender.seq - 1, "track_ms": (b - a) * 1000,
+                            "retarget_ms": (c - b) * 1000, "publish_ms": (d - c) * 1000, "total_ms": (d - a) * 1000},
+                           getattr(tracker, "last_points", None), getattr(tracker, "model", None))
+        status = sender.poll_status()  # the latest robot status stays in sender.status
+        if status is not None and recorder is not None:
+            recorder.status(status)
         now = time.monotonic()
         if t0 is None:
             # the session's clock starts once the first frame is through (start-up, first compiled

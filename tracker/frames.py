@@ -130,7 +130,8 @@ class SyntheticSource:
         r = self.renderer.render(th if vis else None, rng, occlude, merge)
         gt = GroundTruth(th.copy(), self.model.keypoints(th), vis)
         return Frame(i, r.depth, self.intrinsics, r.color, i * FRAME_PERIOD_NS, gt,
-                     {"segment": self.motion_data.segment[i], "raw": r.raw})
+                     {"segment": self.motion_data.segment[i], "raw": r.raw,
+                      "disparity_ab": (self.renderer.noise.a, self.renderer.noise.b)})
 
     def __iter__(self) -> Iterator[Frame]:
         for i in range(self.frames):
@@ -157,7 +158,8 @@ def parse_spec_options(spec: str, allowed: dict[str, type]) -> dict:
 
 
 def open_source(spec: str, **overrides) -> FrameSource:
-    """Open a frame source by spec: ``synthetic[:...]``, ``kinect[:...]`` or a frames directory path."""
+    """Open a frame source by spec: ``synthetic[:...]``, ``kinect[:...]``, a session recording
+    (``*.mcap``) or a frames directory path."""
     if spec == "synthetic" or spec.startswith("synthetic:"):
         allowed = {"frames": int, "seed": int, "motion": str, "side": str, "noise": bool,
                    "exit_every": int, "exit_frames": int, "shape": str, "incomplete": str}
@@ -170,6 +172,11 @@ def open_source(spec: str, **overrides) -> FrameSource:
         opts = parse_spec_options(spec, {"frames": int, "index": int, "timeout": float, "fakenect": str})
         opts.update(overrides)
         return KinectSource(**opts)
+    if spec.endswith(".mcap"):
+        # a session recording (written by teleop's recorder; read by its replay module)
+        from teleop.replay import McapSource
+
+        return McapSource(spec, **overrides)
     from .frames_dir import FramesDirSource
 
     return FramesDirSource(Path(spec), **overrides)
@@ -201,13 +208,32 @@ class Pacer:
         self.next = max(self.next + self.period, time.monotonic() - self.period)
 
 
-def _source_process_main(spec: str, shm_name: str, slots: int, shape: tuple, ready, free, stop) -> None:
+def _slot_arrays(shm, slots: int, H: int, W: int):
+    """The shared-memory ring's views: depth (float32 m), colour (uint8 RGB), raw sensor image (uint16)."""
+    depth = np.ndarray((slots, H, W), dtype=np.float32, buffer=shm.buf)
+    color = np.ndarray((slots, H, W, 3), dtype=np.uint8, buffer=shm.buf, offset=depth.nbytes)
+    raw = np.ndarray((slots, H, W), dtype=np.uint16, buffer=shm.buf, offset=depth.nbytes + color.nbytes)
+    return depth, color, raw
+
+
+def _source_process_main(spec: str, shm_name: str, slots: int, shape: tuple, ready, free, stop,
+                         parent_pid: int) -> None:
+    import os
+    import threading
     from multiprocessing import shared_memory
+
+    def watch_parent() -> None:
+        # a killed parent (SIGKILL: no clean-up ran) must not leave the camera process behind
+        while not stop.is_set():
+            if os.getppid() != parent_pid:
+                os._exit(0)
+            time.sleep(0.2)
+
+    threading.Thread(target=watch_parent, daemon=True).start()
 
     shm = shared_memory.SharedMemory(name=shm_name)
     H, W = shape
-    depth = np.ndarray((slots, H, W), dtype=np.float32, buffer=shm.buf)
-    color = np.ndarray((slots, H, W, 3), dtype=np.uint8, buffer=shm.buf, offset=depth.nbytes)
+    depth, color, raw = _slot_arrays(shm, slots, H, W)
     try:
         for fr in open_source(spec):
             slot = None
@@ -224,13 +250,16 @@ def _source_process_main(spec: str, shm_name: str, slots: int, shape: tuple, rea
             has_color = fr.color is not None
             if has_color:
                 color[slot] = fr.color
-            fr.meta.pop("raw", None)
-            ready.put((slot, fr.index, fr.intrinsics, has_color, fr.t_ns, fr.groundtruth, fr.meta))
+            r = fr.meta.pop("raw", None)  # the sensor's raw image travels through shared memory too
+            has_raw = r is not None and r.shape == (H, W)
+            if has_raw:
+                raw[slot] = r
+            ready.put((slot, fr.index, fr.intrinsics, (has_color, has_raw), fr.t_ns, fr.groundtruth, fr.meta))
         ready.put(None)
     except BaseException as e:  # noqa: BLE001 - reported to the consumer
         ready.put(InputError(f"frame source '{spec}' failed: {type(e).__name__}: {e}"))
     finally:
-        del depth, color
+        del depth, color, raw
         shm.close()
 
 
@@ -247,9 +276,8 @@ class SourceProcess:
         self.spec = spec
         self.shape = shape
         H, W = shape
-        self._shm = shared_memory.SharedMemory(create=True, size=slots * H * W * (4 + 3))
-        self._depth = np.ndarray((slots, H, W), dtype=np.float32, buffer=self._shm.buf)
-        self._color = np.ndarray((slots, H, W, 3), dtype=np.uint8, buffer=self._shm.buf, offset=self._depth.nbytes)
+        self._shm = shared_memory.SharedMemory(create=True, size=slots * H * W * (4 + 3 + 2))
+        self._depth, self._color, self._raw = _slot_arrays(self._shm, slots, H, W)
         ctx = mp.get_context("spawn")
         self._ready = ctx.Queue()
         self._free = ctx.Queue()
@@ -257,7 +285,8 @@ class SourceProcess:
             self._free.put(k)
         self._stop = ctx.Event()
         self._proc = ctx.Process(target=_source_process_main,
-                                 args=(spec, self._shm.name, slots, shape, self._ready, self._free, self._stop),
+                                 args=(spec, self._shm.name, slots, shape, self._ready, self._free, self._stop,
+                                       os.getpid()),
                                  daemon=True)
         # One BLAS/OpenMP thread in the camera process: it must not compete with the consumer's.
         saved = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS")}
@@ -284,9 +313,11 @@ class SourceProcess:
                     return
                 if isinstance(item, BaseException):
                     raise item
-                slot, index, intr, has_color, t_ns, gt, meta = item
+                slot, index, intr, (has_color, has_raw), t_ns, gt, meta = item
                 depth = self._depth[slot].copy()
                 color = self._color[slot].copy() if has_color else None
+                if has_raw:
+                    meta["raw"] = self._raw[slot].copy()
                 self._free.put(slot)
                 yield Frame(index, depth, intr, color, t_ns, gt, meta)
         finally:
@@ -294,6 +325,7 @@ class SourceProcess:
             self._proc.join(timeout=3.0)
             if self._proc.is_alive():
                 self._proc.kill()
+            del self._depth, self._color, self._raw  # views must go before the mapping closes
             self._shm.close()
             try:
                 self._shm.unlink()

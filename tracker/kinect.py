@@ -221,7 +221,8 @@ class KinectSource:
                 depth = self.sensor.raw_to_depth(raw).astype(np.float32)
                 if rgb is not None and not self.registered:
                     rgb = register_color_to_depth(depth, KINECT_V1, rgb, KINECT_V1_COLOR, KINECT_V1_DEPTH_TO_COLOR)
-                yield Frame(n, depth, self.intrinsics, rgb, int(ts) * 1000, None, {"raw": raw, "timestamp": ts})
+                yield Frame(n, depth, self.intrinsics, rgb, int(ts) * 1000, None, {"raw": raw, "timestamp": ts,
+                                                                     "disparity_ab": (self.sensor.a, self.sensor.b)})
                 n += 1
         finally:
             if proc.is_alive():

@@ -114,6 +114,8 @@ class HandTracker:
         self.tracking = False
         self.frames_since_init = 0
         self._frame_count = 0
+        #: the target points (N, 3), camera frame, metres, that the last step fitted (for logging)
+        self.last_points: np.ndarray | None = None
         self._pending_verify = None
 
     # ------------------------------------------------------------------ per frame
@@ -122,6 +124,7 @@ class HandTracker:
         t0 = time.perf_counter()
         if self.tracking and self.theta is not None:
             pts, sil, check = self._points_near_estimate(frame)
+            self.last_points = pts
             ms["segment"] = (time.perf_counter() - t0) * 1000
             if len(pts) >= self.config.min_points:
                 state = self._track(frame, pts, sil, check, ms)
@@ -148,6 +151,7 @@ class HandTracker:
             self.tracking = False
         t1 = time.perf_counter()
         seg = self.segmenter(frame)
+        self.last_points = seg.points
         ms["segment"] = ms.get("segment", 0.0) + (time.perf_counter() - t1) * 1000
         if seg.status != "hand" or len(seg.points) < self.config.min_points:
             return self._lost(frame, seg.reason or "too few hand points", ms)

@@ -1,0 +1,157 @@
+"""What a session recording holds: topics, their schemas, and the encoders for the big messages.
+
+Every channel is protobuf (``message_encoding="protobuf"``, schema = a FileDescriptorSet), Foxglove's
+own schemas where one fits so that Foxglove shows the topic as what it is:
+
+====================== ============================ ==========================================
+topic                  schema                       what
+====================== ============================ ==========================================
+/camera/disparity      foxglove.RawImage (16UC1)    Kinect 11-bit raw disparity (2047 = none);
+                                                    depth = 1 / (a·d + b), a, b in ``camera``
+/camera/depth          foxglove.RawImage (32FC1)    depth in metres (sources without raw data)
+/camera/color          foxglove.RawImage (rgb8)     colour registered to depth
+/camera/calibration    foxglove.CameraCalibration   pinhole intrinsics (every frame: tiny)
+/hand/points           foxglove.PointCloud          the segmented hand points the tracker fitted
+/hand/transforms       foxglove.FrameTransforms     the hand model's 17 bone frames
+/hand/state            teleop.HandState             the tracker's estimate
+/groundtruth/hand      teleop.HandState             ground truth (synthetic sources)
+/robot/command         teleop.JointCommand          the bytes sent over Zenoh
+/robot/status          teleop.RobotStatus           the robot bridge's status as received
+/pipeline/timing       teleop.StageTimings          per-frame stage times
+====================== ============================ ==========================================
+
+Each message's ``sequence`` is the frame index it belongs to (status: its receive count), and its
+log time the frame's capture time in ns (so a replay keeps the original timing).
+"""
+from __future__ import annotations
+
+import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+from .messages import HandState, JointCommand, RobotStatus, StageTimings, schema_set
+
+CAMERA_FRAME = "camera"
+
+TOPIC_CLASSES = {
+    "/camera/disparity": RawImage,
+    "/camera/depth": RawImage,
+    "/camera/color": RawImage,
+    "/camera/calibration": CameraCalibration,
+    "/hand/points": PointCloud,
+    "/hand/transforms": FrameTransforms,
+    "/hand/state": HandState,
+    "/groundtruth/hand": HandState,
+    "/robot/command": JointCommand,
+    "/robot/status": RobotStatus,
+    "/pipeline/timing": StageTimings,
+}
+
+#: metadata records: session (versions, command line), camera, tracker, robot_hand, synergies,
+#: and at the end robot_info (the bridge's own latency figures) and recorder (its statistics)
+METADATA_NAMES = ("session", "camera", "tracker", "robot_hand", "synergies", "robot_info", "recorder")
+
+
+def schema_of(topic: str) -> tuple[str, bytes]:
+    cls = TOPIC_CLASSES[topic]
+    return cls.DESCRIPTOR.full_name, schema_set(cls)
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def _stamp(msg, t_ns: int) -> None:
+    msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(t_ns), 1_000_000_000)
+
+
+def encode_raw_image(image: np.ndarray, encoding: str, t_ns: int, frame_id: str = CAMERA_FRAME) -> bytes:
+    """A serialized foxglove.RawImage with one copy of the pixels: the small fields go through
+    protobuf, the pixel bytes (field 6) are appended after them (protobuf allows any field order)."""
+    image = np.ascontiguousarray(image)
+    h, w = image.shape[:2]
+    head = RawImage(width=w, height=h, encoding=encoding, step=image.strides[0], frame_id=frame_id)
+    _stamp(head, t_ns)
+    data = memoryview(image).cast("B")
+    return b"".join((head.SerializeToString(), b"\x32", _varint(data.nbytes), data))
+
+
+RAW_ENCODINGS = {"16UC1": np.uint16, "32FC1": np.float32, "rgb8": np.uint8}
+
+
+def decode_raw_image(payload: bytes) -> tuple[np.ndarray, RawImage]:
+    """(pixels, message) of a serialized RawImage; the pixels are a copy the caller owns."""
+    msg = RawImage.FromString(payload)
+    dtype = RAW_ENCODINGS.get(msg.encoding)
+    if dtype is None:
+        raise ValueError(f"unsupported RawImage encoding '{msg.encoding}'")
+    channels = 3 if msg.encoding == "rgb8" else 1
+    itemsize = np.dtype(dtype).itemsize
+    if msg.step != msg.width * channels * itemsize or len(msg.data) != msg.step * msg.height:
+        raise ValueError(f"RawImage {msg.width}x{msg.height} {msg.encoding}: step {msg.step} and "
+                         f"{len(msg.data)} bytes do not match")
+    a = np.frombuffer(msg.data, dtype=dtype).reshape((msg.height, msg.width, channels) if channels > 1
+                                                       else (msg.height, msg.width)).copy()
+    return a, msg
+
+
+def calibration_message(intr, t_ns: int) -> CameraCalibration:
+    fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
+    m = CameraCalibration(frame_id=CAMERA_FRAME, width=intr.width, height=intr.height, distortion_model="plumb_bob",
+                          D=[0.0] * 5, K=[fx, 0, cx, 0, fy, cy, 0, 0, 1], R=[1, 0, 0, 0, 1, 0, 0, 0, 1],
+                          P=[fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0])
+    _stamp(m, t_ns)
+    return m
+
+
+_XYZ_FIELDS = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32) for i, n in enumerate("xyz")]
+
+
+def point_cloud_message(points: np.ndarray, t_ns: int) -> PointCloud:
+    """The hand's points (N, 3), camera frame, metres, as float32 x, y, z."""
+    m = PointCloud(frame_id=CAMERA_FRAME, point_stride=12, fields=_XYZ_FIELDS,
+                   data=np.ascontiguousarray(points, dtype=np.float32).tobytes())
+    m.pose.orientation.w = 1.0
+    _stamp(m, t_ns)
+    return m
+
+
+def transforms_message(frames: np.ndarray, names, t_ns: int) -> FrameTransforms:
+    """Bone frames (B, 4, 4) in the camera frame as Foxglove transforms ``camera`` → ``hand/<bone>``.
+    A mirrored (left) hand's frames have det = -1; their x axis is flipped to give a rotation."""
+    from tracker.rotations import quat_from_matrix
+
+    m = FrameTransforms()
+    for name, T in zip(names, frames):
+        R = T[:3, :3]
+        if np.linalg.det(R) < 0:
+            R = R * np.array([-1.0, 1.0, 1.0])
+        w, x, y, z = quat_from_matrix(R)
+        tf = m.transforms.add(parent_frame_id=CAMERA_FRAME, child_frame_id=f"hand/{name}")
+        _stamp(tf, t_ns)
+        tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in T[:3, 3])
+        tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z = float(w), float(x), float(y), float(z)
+    return m
+
+
+def hand_state_message(frame: int, t_ns: int, status: str, keypoints, theta, alpha=None,
+                       residual_mm: float | None = None) -> HandState:
+    m = HandState(frame=frame, t_ns=t_ns, status=status, residual_mm=float(residual_mm or 0.0))
+    if keypoints is not None:
+        m.keypoints_m.extend(np.asarray(keypoints, dtype=float).ravel().tolist())
+    if theta is not None:
+        m.theta.extend(np.asarray(theta, dtype=float).tolist())
+    if alpha is not None:
+        m.alpha.extend(np.asarray(alpha, dtype=float).tolist())
+    return m

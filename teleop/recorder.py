@@ -1,0 +1,368 @@
+"""The session recorder: MCAP written on a background thread fed by a bounded queue.
+
+The per-frame path only enqueues references (``frame``, ``result``, ``status``: a few µs); all
+encoding, compression and file I/O happen on the recorder's thread. When the queue is full (the
+disk cannot keep up) an item is dropped and counted, never waited for.
+
+Crash safety: each frame's messages are closed into their own chunk and handed to the OS at once
+(``Writer.flush``), and a queue that stays quiet for ``flush_s`` flushes what it holds; so a
+``kill -9`` loses at most the frame being written and about ``flush_s`` of the low-rate topics.
+``teleop recover`` gets the complete chunks back into a finished file.
+
+Rollover: with ``rollover_mb`` or ``rollover_s`` the recording continues in ``NAME_001.mcap``,
+``NAME_002.mcap``, ...; each file is complete on its own (schemas, metadata, calibration).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tracker.errors import InputError
+
+from .mcap_schema import (TOPIC_CLASSES, calibration_message, encode_raw_image, hand_state_message,
+                          point_cloud_message, schema_of, transforms_message)
+from .messages import StageTimings
+
+log = logging.getLogger(__name__)
+
+COMPRESSIONS = ("lz4", "zstd", "none")
+
+
+@dataclass
+class RecorderConfig:
+    """``compression``: lz4 (default: the least CPU at 30 Hz, see benchmarks/recorder.py), zstd
+    (smaller files, about twice the CPU) or none. ``chunk_size`` bytes (uncompressed) before a chunk
+    closes even within a frame. ``rollover_mb`` / ``rollover_s``: start a new file after this much
+    (0: never). ``queue_items``: frames the queue holds before it drops (3 s at 30 Hz).
+    ``flush_s``: a quiet queue flushes after this long. ``images``: record depth and colour."""
+
+    compression: str = "lz4"
+    chunk_size: int = 4 * 1024 * 1024
+    rollover_mb: float = 0.0
+    rollover_s: float = 0.0
+    queue_items: int = 90
+    flush_s: float = 0.5
+    images: bool = True
+
+    def __post_init__(self) -> None:
+        if self.compression not in COMPRESSIONS:
+            raise InputError(f"recorder: compression must be one of {', '.join(COMPRESSIONS)}, "
+                             f"got '{self.compression}'")
+
+
+@dataclass
+class RecorderStats:
+    frames: int = 0
+    messages: int = 0
+    dropped: dict = field(default_factory=dict)
+    bytes: int = 0
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
+    files: list = field(default_factory=list)
+    max_queue: int = 0
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["cpu_fraction_of_core"] = round(self.cpu_s / self.wall_s, 4) if self.wall_s > 0 else None
+        return d
+
+
+def rollover_path(path: Path, k: int) -> Path:
+    return path if k == 0 else path.with_name(f"{path.stem}_{k:03d}{path.suffix}")
+
+
+def _metadata_strings(data: dict) -> dict[str, str]:
+    # MCAP metadata holds strings only: nested values become JSON
+    return {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
+
+
+class _Sink:
+    """One open MCAP file (and, with --foxglove, the live server's channels)."""
+
+    def __init__(self, path: Path, config: RecorderConfig, live) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        comp = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}
+        try:
+            self.stream = open(path, "wb")
+        except OSError as e:
+            raise InputError(f"recorder: cannot write '{path}': {e.strerror}") from e
+        self.path = path
+        self.writer = Writer(self.stream, chunk_size=config.chunk_size, compression=comp[config.compression])
+        self.writer.start(profile="", library="teleop-recorder")
+        self.channels: dict[str, int] = {}
+        self.live = live
+        self.t_open = time.monotonic()
+
+    def channel(self, topic: str) -> int:
+        cid = self.channels.get(topic)
+        if cid is None:
+            name, data = schema_of(topic)
+            sid = self.writer.register_schema(name=name, encoding="protobuf", data=data)
+            cid = self.writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid)
+            self.channels[topic] = cid
+        return cid
+
+    def write(self, topic: str, payload: bytes, t_ns: int, seq: int) -> None:
+        self.writer.add_message(self.channel(topic), log_time=int(t_ns), data=payload, publish_time=int(t_ns),
+                                sequence=int(seq) & 0xFFFFFFFF)
+        if self.live is not None:
+            self.live.log(topic, payload, t_ns)
+
+    def size(self) -> int:
+        return self.stream.tell()
+
+    def close(self) -> None:
+        self.writer.finish()
+        self.stream.close()
+
+
+class LiveServer:
+    """The same channels served over the Foxglove WebSocket protocol on loopback (foxglove-sdk)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765) -> None:
+        import foxglove
+
+        self._fox = foxglove
+        self.context = foxglove.Context()
+        self.server = foxglove.start_server(name="teleop", host=host, port=port, context=self.context)
+        self.port = self.server.port
+        self.channels: dict = {}
+        log.info("Foxglove live view: ws://%s:%d", host, self.port)
+
+    def log(self, topic: str, payload: bytes, t_ns: int) -> None:
+        ch = self.channels.get(topic)
+        if ch is None:
+            name, data = schema_of(topic)
+            ch = self._fox.Channel(topic, schema=self._fox.Schema(name=name, encoding="protobuf", data=data),
+                                   message_encoding="protobuf", context=self.context)
+            self.channels[topic] = ch
+        ch.log(bytes(payload), log_time=int(t_ns))
+
+    def close(self) -> None:
+        self.server.stop()
+
+
+class Recorder:
+    """Records a session to ``path`` (see the module docstring); use as a context manager or call
+    ``close()``. ``metadata``: name → dict, written first in every file."""
+
+    def __init__(self, path: str | Path, config: RecorderConfig | None = None, metadata: dict | None = None,
+                 live: LiveServer | None = None) -> None:
+        self.path = Path(path)
+        self.config = config or RecorderConfig()
+        self.metadata = dict(metadata or {})
+        self.stats = RecorderStats()
+        self.live = live
+        self._queue: queue.Queue = queue.Queue(maxsize=self.config.queue_items)
+        self._sink: _Sink | None = None
+        self._file_index = 0
+        self._open_sink()  # fail here, in the caller, if the file cannot be written
+        self._error: BaseException | None = None
+        self._raw_checked: dict = {}
+        self._status_seq = 0
+        self._t0 = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ producer side (cheap)
+    def _put(self, kind: str, item) -> None:
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.stats.dropped[kind] = self.stats.dropped.get(kind, 0) + 1
+            if self.stats.dropped[kind] in (1, 10, 100, 1000):
+                log.warning("recorder: queue full, %d %s item(s) dropped so far", self.stats.dropped[kind], kind)
+
+    def frame(self, frame, hand_state=None, command: bytes | None = None, timings: dict | None = None,
+              points: np.ndarray | None = None, model=None) -> None:
+        """One frame and what the pipeline made of it. ``timings``: stage → ms plus ``source_t_ns``
+        and ``seq``; ``points``: the tracker's target points; ``model``: the hand model for the bone
+        transforms. Arrays are referenced, not copied: the caller must not change them afterwards."""
+        self._put("frame", ("F", frame, hand_state, command, timings, points, model))
+
+    def status(self, payload: bytes, t_ns: int | None = None) -> None:
+        """A robot status as received (serialized teleop.RobotStatus)."""
+        self._put("status", ("S", payload, int(t_ns or time.time_ns())))
+
+    def add_metadata(self, name: str, data: dict) -> None:
+        self.metadata[name] = data
+        self._put("metadata", ("M", name, data))
+
+    # ------------------------------------------------------------------ recorder thread
+    def _open_sink(self) -> None:
+        path = rollover_path(self.path, self._file_index)
+        self._sink = _Sink(path, self.config, self.live)
+        self.stats.files.append(str(path))
+        for name, data in self.metadata.items():
+            self._sink.writer.add_metadata(name, _metadata_strings(data))
+
+    def _roll_if_due(self) -> None:
+        c, s = self.config, self._sink
+        due = (c.rollover_mb > 0 and s.size() >= c.rollover_mb * 1e6) or \
+              (c.rollover_s > 0 and time.monotonic() - s.t_open >= c.rollover_s)
+        if due:
+            self.stats.bytes += s.size()
+            s.close()
+            self._file_index += 1
+            self._open_sink()
+            log.info("recorder: continuing in %s", self._sink.path)
+
+    def _run(self) -> None:
+        cpu0 = time.thread_time()
+        pending = False
+        try:
+            while True:
+                try:
+                    item = self._queue.get(timeout=self.config.flush_s)
+                except queue.Empty:
+                    if pending:
+                        self._sink.writer.flush()
+                        pending = False
+                    continue
+                self.stats.max_queue = max(self.stats.max_queue, self._queue.qsize() + 1)
+                if item is None:
+                    break
+                if item[0] == "F":
+                    self._write_frame(*item[1:])
+                    self._sink.writer.flush()  # the frame's chunk is complete and with the OS
+                    pending = False
+                    self._roll_if_due()
+                elif item[0] == "S":
+                    self._sink.write("/robot/status", item[1], item[2], self._status_seq)
+                    self._status_seq += 1
+                    self.stats.messages += 1
+                    pending = True
+                elif item[0] == "M":
+                    self._sink.writer.add_metadata(item[1], _metadata_strings(item[2]))
+                    pending = True
+        except BaseException as e:  # noqa: BLE001 - reported by close()
+            log.error("recorder stopped: %s: %s", type(e).__name__, e)
+            self._error = e
+        finally:
+            self.stats.cpu_s = time.thread_time() - cpu0
+
+    def _raw_is_exact(self, frame) -> bool:
+        """Whether depth is exactly the Kinect model of the frame's raw disparity (checked once per
+        model): then the 16-bit raw image is recorded, half the bytes of float depth."""
+        ab = frame.meta.get("disparity_ab")
+        raw = frame.meta.get("raw")
+        if ab is None or raw is None:
+            return False
+        ok = self._raw_checked.get(tuple(ab))
+        if ok is None:
+            from tracker.kinect_noise import KinectNoiseModel
+
+            ok = bool(np.array_equal(KinectNoiseModel(a=ab[0], b=ab[1]).raw_to_depth(raw).astype(np.float32),
+                                     frame.depth))
+            self._raw_checked[tuple(ab)] = ok
+            if not ok:
+                log.info("recorder: depth is not the disparity model of the raw image: recording float depth")
+        return ok
+
+    def _write_frame(self, fr, hs, command, timings, points, model) -> None:
+        if "camera" not in self.metadata:
+            # before the first image: a reader needs it to turn disparity into depth
+            intr = fr.intrinsics
+            cam = {"width": intr.width, "height": intr.height, "fx": intr.fx, "fy": intr.fy, "cx": intr.cx,
+                   "cy": intr.cy, "depth_unit": "m (32FC1) or Kinect 11-bit disparity (16UC1)"}
+            if fr.meta.get("disparity_ab") is not None:
+                cam["disparity_ab"] = list(fr.meta["disparity_ab"])
+            self.metadata["camera"] = cam
+            self._sink.writer.add_metadata("camera", _metadata_strings(cam))
+        s = self._sink
+        t = int(fr.t_ns)
+        i = fr.index
+        n = 0
+        if self.config.images:
+            if self._raw_is_exact(fr):
+                s.write("/camera/disparity", encode_raw_image(fr.meta["raw"], "16UC1", t), t, i)
+            else:
+                s.write("/camera/depth", encode_raw_image(fr.depth, "32FC1", t), t, i)
+            n += 1
+            if fr.color is not None:
+                s.write("/camera/color", encode_raw_image(fr.color, "rgb8", t), t, i)
+                n += 1
+        s.write("/camera/calibration", calibration_message(fr.intrinsics, t).SerializeToString(), t, i)
+        n += 1
+        gt = fr.groundtruth
+        if gt is not None:
+            s.write("/groundtruth/hand", hand_state_message(i, t, "tracking" if gt.visible else "lost",
+                                                            gt.keypoints_m, gt.theta).SerializeToString(), t, i)
+            n += 1
+        if hs is not None:
+            s.write("/hand/state", hand_state_message(i, t, hs.status, hs.keypoints_m, hs.theta, hs.alpha,
+                                                      hs.residual_mm).SerializeToString(), t, i)
+            n += 1
+            if points is not None and len(points):
+                s.write("/hand/points", point_cloud_message(points, t).SerializeToString(), t, i)
+                n += 1
+            if model is not None and hs.theta is not None and hs.status != "lost":
+                from tracker.hand_model import BONE_NAMES
+
+                frames = model.forward(hs.theta).frames
+                s.write("/hand/transforms", transforms_message(frames, BONE_NAMES, t).SerializeToString(), t, i)
+                n += 1
+        if command is not None:
+            s.write("/robot/command", command, t, i)
+            n += 1
+        if timings is not None:
+            m = StageTimings(frame=i, status=hs.status if hs is not None else "",
+                             **{k: v for k, v in timings.items() if k in StageTimings.DESCRIPTOR.fields_by_name})
+            s.write("/pipeline/timing", m.SerializeToString(), t, i)
+            n += 1
+        self.stats.frames += 1
+        self.stats.messages += n
+
+    # ------------------------------------------------------------------ end
+    def close(self) -> RecorderStats:
+        """Drain the queue, write the closing metadata, finish the file(s)."""
+        if self._sink is None:
+            return self.stats
+        self._queue.put(None)  # blocks only while the queue is full: the recorder is draining it
+        self._thread.join()
+        self.stats.wall_s = time.monotonic() - self._t0
+        s, self._sink = self._sink, None
+        try:
+            if self._error is None:
+                s.writer.add_metadata("recorder", _metadata_strings(self.stats.to_json()))
+            self.stats.bytes += s.size()
+            s.close()
+        finally:
+            if self.live is not None:
+                self.live.close()
+        if self._error is not None:
+            raise InputError(f"recorder: writing '{s.path}' failed: {self._error}") from self._error
+        log.info("recorder: %d frames, %d messages, %.1f MB in %s", self.stats.frames, self.stats.messages,
+                 self.stats.bytes / 1e6, ", ".join(self.stats.files))
+        return self.stats
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def session_metadata(argv: list[str] | None = None) -> dict:
+    """Versions and the command line, for the ``session`` metadata record."""
+    import platform
+    import sys
+    from importlib import metadata as md
+
+    versions = {}
+    for dist in ("synergy-teleop", "numpy", "pin", "eclipse-zenoh", "mcap", "protobuf", "foxglove-sdk", "numba"):
+        try:
+            versions[dist] = md.version(dist)
+        except md.PackageNotFoundError:
+            pass
+    return {"command": " ".join(argv if argv is not None else sys.argv), "python": platform.python_version(),
+            "platform": platform.platform(), "versions": versions,
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "topics": sorted(TOPIC_CLASSES)}
