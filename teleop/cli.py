@@ -434,23 +434,6 @@ def _open_recorder(args, tracker, retargeter):
     return Recorder(args.record, cfg, md, live)
 
 
-def _received(info: dict) -> int:
-    return int(info.get("accepted", 0)) + int(sum(info.get("rejected", {}).values()))
-
-
-def _await_delivery(sender, sent: int, timeout_s: float = 3.0) -> dict:
-    """The robot's info once it has seen every command sent (or after ``timeout_s``: a lost command
-    is then reported as such, not waited for forever)."""
-    deadline = time.monotonic() + timeout_s
-    info: dict = {}
-    while time.monotonic() < deadline:
-        info = sender.robot_info() or info
-        if _received(info) >= sent:
-            break
-        time.sleep(0.05)
-    return info
-
-
 def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
     """The pipeline with a robot bridge process on loopback: shared by `teleop demo` and `teleop run`."""
     import signal
@@ -462,7 +445,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
 
     from .bus import BusConfig
     from .command_sender import CommandSender
-    from .pipeline import BridgeProcess, run_pipeline
+    from .pipeline import BridgeProcess, await_delivery, commands_received, run_pipeline
 
     bus = _bus_from_args(args) if getattr(args, "bus", None) else BusConfig(session=f"demo{os.getpid()}")
     external = bool(getattr(args, "no_bridge", False))
@@ -501,11 +484,14 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
             try:
                 stats = run_pipeline(frames, tracker, retargeter, sender, pacer, args.seconds, on_frame, stop,
                                      recorder)
-            finally:
-                info = _await_delivery(sender, stats.commands_sent) if "stats" in locals() else {}
+            except BaseException:
                 if recorder is not None:
-                    recorder.add_metadata("robot_info", info)
-                    rec_stats = recorder.close()
+                    recorder.close()  # what was recorded so far stays readable
+                raise
+        info = await_delivery(sender, stats.commands_sent)
+        if recorder is not None:
+            recorder.add_metadata("robot_info", info)
+            rec_stats = recorder.close()
         sender.close()
     finally:
         signal.signal(signal.SIGINT, old)
@@ -515,7 +501,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
     summary = {"frames": stats.frames, "fps": round(stats.fps(), 1),
                "tracking_fraction": round(stats.tracking / max(stats.visible, 1), 4),
                "commands_sent": stats.commands_sent,
-               "commands_received": _received(info),
+               "commands_received": commands_received(info),
                "commands_rejected": info.get("rejected", {}),
                "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "stages_ms": stats.stages(),
                "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1)}
@@ -537,6 +523,90 @@ def cmd_demo(args) -> int:
 def cmd_run(args) -> int:
     """Any frame source through the pipeline to a robot bridge."""
     return _run_teleop(args, args.source, in_process_source=True)
+
+
+# ----------------------------------------------------------------------------- recordings
+def cmd_mcap_info(args) -> int:
+    """Topics, counts, duration and rates of a recording."""
+    from .mcap_read import recording_info
+
+    info = recording_info(args.file)
+    if args.json:
+        print(json.dumps(info))
+        return 0 if info["complete"] else 3
+    print(f"{', '.join(info['files'])}: {info['bytes'] / 1e6:.1f} MB, {info['messages']} messages in "
+          f"{info['chunks']} chunks, {info['duration_s']:.2f} s")
+    for topic, d in info["topics"].items():
+        rate = f"{d['rate_hz']:7.2f} Hz" if d["rate_hz"] else "       - "
+        print(f"  {topic:24s} {d['schema']:28s} {d['count']:7d} {rate}")
+    print(f"  metadata: {', '.join(info['metadata']) or '-'}")
+    for prob in info["problems"]:
+        print(f"  problem: {prob}")
+    return 0 if info["complete"] else 3
+
+
+def cmd_recover(args) -> int:
+    """Every complete chunk of a crashed recording into a finished file."""
+    from .mcap_read import recover
+
+    rep = recover(args.file, args.out, args.compression)
+    out = {"out": args.out, "messages": rep.messages, "chunks": rep.chunks, "topics": rep.counts,
+           "was_complete": rep.complete, "problem": rep.problem}
+    _print_result(out, args.json)
+    return 0
+
+
+def cmd_replay(args) -> int:
+    """A recording played at its timing: to Foxglove, through the current tracker, or to a robot."""
+    from .latency import play, republish, retrack
+
+    if args.retrack and args.republish:
+        raise InputError("--retrack and --republish are separate replays; choose one")
+    rate = 0.0 if args.fast else args.rate
+    with _progress() as prog:
+        task = prog.add_task("replay", total=None)
+
+        def tick():
+            prog.update(task, advance=1)
+
+        if args.retrack:
+            out = retrack(args.file, args.mode or "hierarchical", args.hand, rate, args.frames, tick)
+        elif args.republish:
+            bus = _bus_from_args(args) if args.bus else None
+            if bus is None and not args.hand:
+                raise InputError("--republish needs --hand CONFIG (a bridge is started) or --bus FILE")
+            out = republish(args.file, args.hand, bus, rate, tick)
+        else:
+            live = None
+            if args.foxglove:
+                from .recorder import LiveServer
+
+                live = LiveServer(port=args.foxglove_port)
+            try:
+                out = play(args.file, rate, live, tick)
+            finally:
+                if live is not None:
+                    live.close()
+    _print_result(out, args.json)
+    return 0
+
+
+def cmd_latency(args) -> int:
+    """Latency test on a recording: replayed through the whole pipeline to a robot bridge process."""
+    from .latency import latency_test
+
+    from .mcap_read import check_mcap
+
+    check_mcap(args.file)
+    modes = ("hierarchical", "pc", "full") if args.compare else (args.mode or "hierarchical",)
+    with _progress() as prog:
+        task = prog.add_task("latency", total=None)
+        out = latency_test(args.file, args.hand, modes, 0.0 if args.fast else args.rate, args.frames, args.plot,
+                           lambda: prog.update(task, advance=1))
+    if args.plot:
+        out["plot"] = args.plot
+    _print_result(out, args.json)
+    return 0
 
 
 # ----------------------------------------------------------------------------- parser
@@ -719,6 +789,59 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _add_record_args(r)
     r.set_defaults(func=cmd_run)
+
+    mc = sub.add_parser("mcap", help="inspect session recordings (MCAP)", description="Inspect MCAP recordings.")
+    msub = mc.add_subparsers(dest="mcap_command", required=True, metavar="SUBCOMMAND")
+    mi = msub.add_parser("info", help="topics, counts, duration, rates",
+                         description="Topics, schemas, message counts, duration and rates of a recording and "
+                                     "the files it rolled over into. Exit status 3 when the file is incomplete.")
+    mi.add_argument("file", help="recording (.mcap)")
+    mi.add_argument("--json", action="store_true", help="print one JSON object")
+    mi.set_defaults(func=cmd_mcap_info)
+
+    rc = sub.add_parser("recover", help="rescue a crashed recording's complete chunks",
+                        description="Read a recording whose writer was killed (no summary, maybe a torn last "
+                                    "chunk) and write every complete chunk into a finished file.")
+    rc.add_argument("file", help="the damaged recording")
+    rc.add_argument("--out", required=True, help="the recovered file to write")
+    rc.add_argument("--compression", choices=("lz4", "zstd", "none"), default="lz4")
+    rc.add_argument("--json", action="store_true", help="print one JSON object")
+    rc.set_defaults(func=cmd_recover)
+
+    rp = sub.add_parser("replay", help="play a recording: to Foxglove, through the tracker, or to a robot",
+                        description="Play a recording at its original timing (--rate X: X times faster, --fast: as "
+                                    "fast as possible). Plain: every message, to a live Foxglove server with "
+                                    "--foxglove. --retrack: the recorded frames through the current tracker and "
+                                    "retargeter, compared with what was recorded. --republish: the recorded "
+                                    "commands to a robot bridge over Zenoh.")
+    rp.add_argument("file", help="recording (.mcap)")
+    rp.add_argument("--rate", type=float, default=1.0, help="speed factor against the recorded timing")
+    rp.add_argument("--fast", action="store_true", help="as fast as possible")
+    rp.add_argument("--retrack", action="store_true", help="run the frames through the current tracker")
+    rp.add_argument("--mode", choices=("full", "pc", "hierarchical"), help="tracking space for --retrack")
+    rp.add_argument("--hand", help="robot hand config: retarget with --retrack, start a bridge with --republish")
+    rp.add_argument("--republish", action="store_true", help="send the recorded commands to a robot bridge")
+    rp.add_argument("--bus", help="bus config (YAML) of an external robot bridge for --republish")
+    rp.add_argument("--frames", type=int, help="only the first N frames (--retrack)")
+    rp.add_argument("--foxglove", action="store_true", help="serve the replay over the Foxglove WebSocket protocol")
+    rp.add_argument("--foxglove-port", type=int, default=8765)
+    rp.add_argument("--json", action="store_true", help="print one JSON object")
+    rp.set_defaults(func=cmd_replay)
+
+    la = sub.add_parser("latency", help="latency test on a recording (per stage and end to end)",
+                        description="Replay a recording's frames through tracker → retargeter → Zenoh → a robot "
+                                    "bridge process at the recorded timing; report p50/p95/p99/max per stage and end "
+                                    "to end next to the latencies recorded live.")
+    la.add_argument("file", help="recording (.mcap)")
+    la.add_argument("--hand", default=str(HANDS_DIR / "default.yaml"), help="robot hand config (YAML)")
+    la.add_argument("--rate", type=float, default=1.0, help="speed factor against the recorded timing")
+    la.add_argument("--fast", action="store_true", help="as fast as possible")
+    la.add_argument("--mode", choices=("full", "pc", "hierarchical"), help="tracking space (default hierarchical)")
+    la.add_argument("--compare", action="store_true", help="hierarchical, PC space and full DoF in one run")
+    la.add_argument("--frames", type=int, help="only the first N frames")
+    la.add_argument("--plot", metavar="FILE.png", help="histogram and time series of the end-to-end latency")
+    la.add_argument("--json", action="store_true", help="print one JSON object")
+    la.set_defaults(func=cmd_latency)
     return p
 
 

@@ -74,8 +74,10 @@ class CommandSender:
         self.poll_status()
         return self.status
 
-    def robot_info(self, timeout: float = 2.0) -> dict | None:
-        for reply in self.session.get(self.bus.info_key(self.hand), timeout=timeout):
+    def robot_info(self, timeout: float = 2.0, samples: bool = False) -> dict | None:
+        """The robot bridge's configuration and status (``samples``: with every latency sample)."""
+        key = self.bus.info_key(self.hand) + ("?samples" if samples else "")
+        for reply in self.session.get(key, timeout=timeout):
             if reply.ok is not None:
                 return json.loads(reply.ok.payload.to_bytes())
         return None

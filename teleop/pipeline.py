@@ -54,6 +54,23 @@ class BridgeProcess:
                 self.proc.kill()
 
 
+def commands_received(info: dict) -> int:
+    return int(info.get("accepted", 0)) + int(sum(info.get("rejected", {}).values()))
+
+
+def await_delivery(sender, sent: int, timeout_s: float = 3.0, samples: bool = False) -> dict:
+    """The robot's info once it has seen every command sent (or after ``timeout_s``: a lost command
+    is then reported as such, not waited for forever)."""
+    deadline = time.monotonic() + timeout_s
+    info: dict = {}
+    while time.monotonic() < deadline:
+        info = sender.robot_info(samples=samples) or info
+        if commands_received(info) >= sent:
+            break
+        time.sleep(0.05)
+    return info
+
+
 @dataclass
 class PipelineStats:
     frames: int = 0

@@ -127,3 +127,33 @@ def plot_synergies(basis, postures, prefix: str | Path) -> list[Path]:
     fig.suptitle("first two synergies on the hand (blue: side view, orange: palm view)", fontsize=10)
     out.append(_save(fig, prefix.with_name(prefix.name + "_pcs.png"), dpi=100))
     return out
+
+
+def plot_latency(runs: dict[str, list], recorded: list, path: str | Path) -> Path:
+    """End-to-end latency (frame available → command received by the robot bridge): a histogram
+    per replayed mode beside the live-recorded samples, and each mode's latency over the session."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
+    every = [np.asarray(v) for v in runs.values() if len(v)] + ([np.asarray(recorded)] if len(recorded) else [])
+    hi = max(float(np.percentile(v, 99.5)) for v in every) * 1.1 if every else 1.0
+    bins = np.linspace(0, hi, 60)
+    for mode, v in runs.items():
+        if len(v):
+            ax1.hist(np.clip(v, 0, hi), bins=bins, alpha=0.55, label=f"{mode} (p50 {np.median(v):.1f} ms)")
+            ax2.plot(np.arange(len(v)), v, lw=0.8, label=mode)
+    if len(recorded):
+        ax1.hist(np.clip(recorded, 0, hi), bins=bins, histtype="step", color="k", lw=1.4,
+                 label=f"recorded live (status samples, p50 {np.median(recorded):.1f} ms)")
+    ax1.set_xlabel("end-to-end latency, ms")
+    ax1.set_ylabel("commands")
+    ax1.legend(fontsize=8)
+    ax1.set_title("latency distribution (replayed vs recorded live)")
+    ax2.set_xlabel("command")
+    ax2.set_ylabel("ms")
+    ax2.set_title("latency over the replay")
+    ax2.legend(fontsize=8)
+    return _save(fig, path)

@@ -186,7 +186,7 @@ class Recorder:
         """One frame and what the pipeline made of it. ``timings``: stage → ms plus ``source_t_ns``
         and ``seq``; ``points``: the tracker's target points; ``model``: the hand model for the bone
         transforms. Arrays are referenced, not copied: the caller must not change them afterwards."""
-        self._put("frame", ("F", frame, hand_state, command, timings, points, model))
+        self._put("frame", ("F", frame, hand_state, command, timings, points, model, time.time_ns()))
 
     def status(self, payload: bytes, t_ns: int | None = None) -> None:
         """A robot status as received (serialized teleop.RobotStatus)."""
@@ -267,7 +267,9 @@ class Recorder:
                 log.info("recorder: depth is not the disparity model of the raw image: recording float depth")
         return ok
 
-    def _write_frame(self, fr, hs, command, timings, points, model) -> None:
+    def _write_frame(self, fr, hs, command, timings, points, model, t_log: int) -> None:
+        """One frame's messages; their log time is when the frame reached the pipeline (wall clock,
+        the clock of every topic), the messages' own timestamps the capture time."""
         if "camera" not in self.metadata:
             # before the first image: a reader needs it to turn disparity into depth
             intr = fr.intrinsics
@@ -279,44 +281,46 @@ class Recorder:
             self._sink.writer.add_metadata("camera", _metadata_strings(cam))
         s = self._sink
         t = int(fr.t_ns)
+        if timings is not None and timings.get("source_t_ns"):
+            t_log = int(timings["source_t_ns"])
         i = fr.index
         n = 0
         if self.config.images:
             if self._raw_is_exact(fr):
-                s.write("/camera/disparity", encode_raw_image(fr.meta["raw"], "16UC1", t), t, i)
+                s.write("/camera/disparity", encode_raw_image(fr.meta["raw"], "16UC1", t), t_log, i)
             else:
-                s.write("/camera/depth", encode_raw_image(fr.depth, "32FC1", t), t, i)
+                s.write("/camera/depth", encode_raw_image(fr.depth, "32FC1", t), t_log, i)
             n += 1
             if fr.color is not None:
-                s.write("/camera/color", encode_raw_image(fr.color, "rgb8", t), t, i)
+                s.write("/camera/color", encode_raw_image(fr.color, "rgb8", t), t_log, i)
                 n += 1
-        s.write("/camera/calibration", calibration_message(fr.intrinsics, t).SerializeToString(), t, i)
+        s.write("/camera/calibration", calibration_message(fr.intrinsics, t).SerializeToString(), t_log, i)
         n += 1
         gt = fr.groundtruth
         if gt is not None:
             s.write("/groundtruth/hand", hand_state_message(i, t, "tracking" if gt.visible else "lost",
-                                                            gt.keypoints_m, gt.theta).SerializeToString(), t, i)
+                                                            gt.keypoints_m, gt.theta).SerializeToString(), t_log, i)
             n += 1
         if hs is not None:
             s.write("/hand/state", hand_state_message(i, t, hs.status, hs.keypoints_m, hs.theta, hs.alpha,
-                                                      hs.residual_mm).SerializeToString(), t, i)
+                                                      hs.residual_mm).SerializeToString(), t_log, i)
             n += 1
             if points is not None and len(points):
-                s.write("/hand/points", point_cloud_message(points, t).SerializeToString(), t, i)
+                s.write("/hand/points", point_cloud_message(points, t).SerializeToString(), t_log, i)
                 n += 1
             if model is not None and hs.theta is not None and hs.status != "lost":
                 from tracker.hand_model import BONE_NAMES
 
                 frames = model.forward(hs.theta).frames
-                s.write("/hand/transforms", transforms_message(frames, BONE_NAMES, t).SerializeToString(), t, i)
+                s.write("/hand/transforms", transforms_message(frames, BONE_NAMES, t).SerializeToString(), t_log, i)
                 n += 1
         if command is not None:
-            s.write("/robot/command", command, t, i)
+            s.write("/robot/command", command, t_log, i)
             n += 1
         if timings is not None:
             m = StageTimings(frame=i, status=hs.status if hs is not None else "",
                              **{k: v for k, v in timings.items() if k in StageTimings.DESCRIPTOR.fields_by_name})
-            s.write("/pipeline/timing", m.SerializeToString(), t, i)
+            s.write("/pipeline/timing", m.SerializeToString(), t_log, i)
             n += 1
         self.stats.frames += 1
         self.stats.messages += n

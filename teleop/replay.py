@@ -25,11 +25,13 @@ log = logging.getLogger(__name__)
 FRAME_TOPICS = {"/camera/disparity", "/camera/depth", "/camera/color", "/camera/calibration", "/groundtruth/hand"}
 
 
-def _intrinsics(payload: bytes) -> Intrinsics:
+def _intrinsics(payload: bytes) -> tuple[Intrinsics, int]:
+    """The camera and the frame's capture time (ns) of a CameraCalibration message."""
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 
     c = CameraCalibration.FromString(payload)
-    return Intrinsics(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5])
+    t_ns = c.timestamp.seconds * 1_000_000_000 + c.timestamp.nanos
+    return Intrinsics(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5]), t_ns
 
 
 class McapSource:
@@ -80,7 +82,7 @@ class McapSource:
         cal = msgs.get("/camera/calibration")
         if cal is None or not ("/camera/disparity" in msgs or "/camera/depth" in msgs):
             return None  # a frame cut off by a crash, or a recording without images
-        intr = _intrinsics(cal.data)
+        intr, t_ns = _intrinsics(cal.data)
         meta: dict = {}
         if "/camera/disparity" in msgs:
             from tracker.kinect_noise import KinectNoiseModel
@@ -100,7 +102,7 @@ class McapSource:
             g = HandState.FromString(msgs["/groundtruth/hand"].data)
             gt = GroundTruth(np.array(g.theta), np.array(g.keypoints_m).reshape(21, 3), g.status != "lost")
         m = msgs["/camera/calibration"]
-        return Frame(int(m.sequence), depth, intr, color, int(m.log_time), gt, meta)
+        return Frame(int(m.sequence), depth, intr, color, t_ns, gt, meta)
 
 
 class RecordedCommand(NamedTuple):

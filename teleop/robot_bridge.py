@@ -130,6 +130,7 @@ class RobotBridge:
 
         self.latencies: deque = deque(maxlen=100000)  # ms, source frame → command received
         self.latencies_steady: deque = deque(maxlen=100000)  # the same after the first second
+        self.transport: deque = deque(maxlen=100000)  # ms, command sent → received (Zenoh alone)
 
     # ------------------------------------------------------------------ callbacks (Zenoh threads)
     def _on_command(self, sample) -> None:
@@ -156,6 +157,8 @@ class RobotBridge:
                 self.latencies.append(self.last_latency_ms)
                 if cmd.seq >= STEADY_AFTER:
                     self.latencies_steady.append(self.last_latency_ms)
+            if cmd.sent_t_ns:
+                self.transport.append((recv_ns - cmd.sent_t_ns) / 1e6)
 
     def _on_liveliness(self, sample) -> None:
         key = str(sample.key_expr)
@@ -173,18 +176,21 @@ class RobotBridge:
                     log.info("sender %s is gone", key)
 
     def _on_query(self, query) -> None:
-        info = self.info()
+        # ``?samples``: every latency sample too (latency tests plot them)
+        info = self.info(samples="samples" in str(query.parameters))
         query.reply(self.bus.info_key(self.hand.name), json.dumps(info).encode())
 
     # ------------------------------------------------------------------ loop
-    def info(self) -> dict:
+    def info(self, samples: bool = False) -> dict:
         with self.lock:
+            extra = {"latency_samples_ms": [round(x, 4) for x in self.latencies]} if samples else {}
             return {"hand": self.hand.name, "joints": self.hand.actuated,
                     "lower": self.hand.lower.tolist(), "upper": self.hand.upper.tolist(),
                     "state": self.state, "reason": self.reason, "accepted": self.accepted,
                     "rejected": dict(self.rejected), "timeout_ms": self.timeout * 1000, "safe": self.safe_mode,
                     "latency_ms": _percentiles(self.latencies),
-                    "latency_steady_ms": _percentiles(self.latencies_steady)}
+                    "latency_steady_ms": _percentiles(self.latencies_steady),
+                    "transport_ms": _percentiles(self.transport), **extra}
 
     def _status(self) -> bytes:
         with self.lock:
