@@ -175,7 +175,7 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
 
         retargeter = Retargeter(hand)
     kp_diff, q_diff, gt_new, gt_old, ms = [], [], [], [], []
-    n = tracking = agree = 0
+    n = tracking = agree = compared = 0
     src = McapSource(path)
     for fr in paced(islice(src, frames) if frames else src, rate):
         t = time.perf_counter()
@@ -187,6 +187,7 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
         tracking += hs.status == "tracking"
         old = old_states.get(fr.index)
         if old is not None:
+            compared += 1
             agree += old.status == hs.status
             if hs.keypoints_m is not None and len(old.keypoints_m) == 63:
                 kp_diff.append(np.linalg.norm(np.reshape(old.keypoints_m, (21, 3)) - hs.keypoints_m, axis=1).mean())
@@ -205,7 +206,7 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
             if v else None
 
     out = {"frames": n, "mode": mode, "tracking_fraction": round(tracking / max(n, 1), 4),
-           "status_agreement": round(agree / max(len(old_states), 1), 4) if old_states else None,
+           "status_agreement": round(agree / compared, 4) if compared else None,
            "keypoint_change_mm": stat(kp_diff, 1000), "command_change_rad_max": stat(q_diff),
            "ms_per_frame": {"median": round(float(np.median(ms)), 3), "p95": round(float(np.percentile(ms, 95)), 3)}
            if ms else None}

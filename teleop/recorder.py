@@ -233,6 +233,7 @@ class Recorder:
                 if item[0] == "F":
                     self._write_frame(*item[1:])
                     self._sink.writer.flush()  # the frame's chunk is complete and with the OS
+                    self.stats.frames += 1  # counted once it would survive a kill -9 of this process
                     pending = False
                     self._roll_if_due()
                 elif item[0] == "S":
@@ -322,7 +323,6 @@ class Recorder:
                              **{k: v for k, v in timings.items() if k in StageTimings.DESCRIPTOR.fields_by_name})
             s.write("/pipeline/timing", m.SerializeToString(), t_log, i)
             n += 1
-        self.stats.frames += 1
         self.stats.messages += n
 
     # ------------------------------------------------------------------ end

@@ -1,0 +1,285 @@
+"""Session recordings: round trip, the mcap library's own readers, crash recovery, broken files,
+rollover, latency tests on a recording, and a killed demo's child processes."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from teleop.mcap_read import Recording, recording_info, recover
+from teleop.messages import JointCommand, joint_states
+from teleop.recorder import Recorder, RecorderConfig
+from teleop.replay import McapSource, recorded_commands
+from tracker.camera import Intrinsics
+from tracker.errors import InputError
+from tracker.frames import Frame, open_source
+from tracker.paths import REPO_ROOT
+
+
+def _command(i: int) -> bytes:
+    c = JointCommand(seq=i, source_t_ns=1000 + i, sent_t_ns=2000 + i, hand="h", tracking_status="tracking")
+    c.joints.CopyFrom(joint_states(["a", "b"], np.array([0.1 * i, -0.2 * i]), 3000 + i))
+    return c.SerializeToString()
+
+
+def _record(path, frames, **cfg):
+    with Recorder(path, RecorderConfig(**cfg), {"session": {"test": True}}) as rec:
+        for fr in frames:
+            rec.frame(fr, None, _command(fr.index), {"source_t_ns": 10**18 + fr.index * 33_000_000,
+                                                     "track_ms": 1.5, "seq": fr.index})
+    return rec.stats
+
+
+def _assert_same_frame(a: Frame, b: Frame) -> None:
+    assert a.index == b.index and a.t_ns == b.t_ns and a.intrinsics == b.intrinsics
+    assert a.depth.dtype == b.depth.dtype and np.array_equal(a.depth, b.depth)
+    assert (a.color is None) == (b.color is None)
+    if a.color is not None:
+        assert np.array_equal(a.color, b.color)
+    if a.groundtruth is not None:
+        assert np.array_equal(a.groundtruth.theta, b.groundtruth.theta)
+        assert np.array_equal(a.groundtruth.keypoints_m, b.groundtruth.keypoints_m)
+
+
+@pytest.fixture(scope="module")
+def synthetic_frames():
+    return list(open_source("synthetic:frames=12,seed=3,motion=mixed"))
+
+
+def test_round_trip_is_exact_for_frames_and_commands(tmp_path, synthetic_frames):
+    path = tmp_path / "s.mcap"
+    st = _record(path, synthetic_frames)
+    assert st.frames == 12 and not st.dropped
+    back = list(McapSource(path))
+    assert len(back) == 12
+    for a, b in zip(synthetic_frames, back):
+        _assert_same_frame(a, b)
+    assert [c.payload for c in recorded_commands(path)] == [_command(i) for i in range(12)]
+    # Kinect-model frames travel as 16-bit raw disparity (half the bytes of float depth)
+    assert "/camera/disparity" in recording_info(path)["topics"]
+
+
+def test_round_trip_of_float_depth_without_raw_data(tmp_path):
+    rng = np.random.default_rng(0)
+    intr = Intrinsics(64, 48, 60.0, 60.0, 32.0, 24.0)
+    frames = [Frame(i, rng.uniform(0.4, 1.5, (48, 64)).astype(np.float32), intr,
+                    rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), 5_000 + i) for i in range(4)]
+    _record(tmp_path / "f.mcap", frames, compression="zstd")
+    back = list(McapSource(tmp_path / "f.mcap"))
+    for a, b in zip(frames, back):
+        _assert_same_frame(a, b)
+    assert "/camera/depth" in recording_info(tmp_path / "f.mcap")["topics"]
+
+
+def test_files_open_with_the_mcap_library_readers(tmp_path, synthetic_frames):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    path = tmp_path / "s.mcap"
+    _record(path, synthetic_frames[:5])
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        # disparity, colour, calibration, ground truth, command, timing
+        assert summary.statistics.message_count == 5 * 6
+        decoded = {}
+        for schema, channel, message, proto in reader.iter_decoded_messages():
+            decoded.setdefault(channel.topic, []).append(proto)
+        meta = {m.name for m in reader.iter_metadata()}
+    assert {"session", "camera", "recorder"} <= meta
+    assert len(decoded["/camera/color"]) == 5 and decoded["/camera/color"][0].encoding == "rgb8"
+    assert decoded["/camera/disparity"][0].encoding == "16UC1"
+    assert decoded["/robot/command"][3].seq == 3 and decoded["/pipeline/timing"][2].track_ms == 1.5
+
+
+def test_truncated_random_and_empty_files_give_clear_errors(tmp_path, synthetic_frames, capsys):
+    from teleop.cli import main
+
+    good = tmp_path / "good.mcap"
+    _record(good, synthetic_frames)
+    data = good.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    rec = Recording(cut)
+    msgs = rec.read_all()
+    assert "ends inside a record" in rec.report.problem and str(cut) in rec.report.problem
+    back = list(McapSource(cut))
+    assert 3 <= len(back) < 12  # what could be read, in order, exactly
+    for a, b in zip(synthetic_frames, back):
+        _assert_same_frame(a, b)
+    assert len(msgs) > 0
+    assert main(["mcap", "info", str(cut)]) == 3
+    assert "problem" in capsys.readouterr().out
+
+    noise = tmp_path / "noise.mcap"
+    noise.write_bytes(np.random.default_rng(1).integers(0, 256, 100_000, dtype=np.uint8).tobytes())
+    with pytest.raises(InputError, match="not an MCAP file"):
+        Recording(noise)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(InputError, match="empty"):
+        McapSource(empty)
+    with pytest.raises(InputError, match="no such recording"):
+        recording_info(tmp_path / "missing.mcap")
+    # a flipped byte inside a chunk fails its CRC: reading stops there with a message
+    bad = bytearray(data)
+    bad[len(data) // 2] ^= 0xFF
+    (tmp_path / "flip.mcap").write_bytes(bytes(bad))
+    rec = Recording(tmp_path / "flip.mcap")
+    rec.read_all()
+    assert rec.report.problem
+
+
+def test_rollover_continues_in_numbered_files(tmp_path, synthetic_frames):
+    path = tmp_path / "r.mcap"
+    st = _record(path, synthetic_frames, rollover_mb=2.0)
+    assert len(st.files) >= 3 and st.files[1].endswith("r_001.mcap")
+    for f in st.files:
+        assert recording_info(f)["complete"] if f == st.files[-1] else Recording(f).read_all() is not None
+    back = list(McapSource(path))
+    assert [f.index for f in back] == list(range(12))
+    for a, b in zip(synthetic_frames, back):
+        _assert_same_frame(a, b)
+
+
+CHILD = """
+import sys, time
+from tracker.frames import open_source
+from teleop.recorder import Recorder, RecorderConfig
+rec = Recorder(sys.argv[1], RecorderConfig())
+for fr in open_source("synthetic:frames=400,seed=3,motion=mixed"):
+    rec.frame(fr)
+    while rec.stats.frames < fr.index + 1:  # written and flushed to the OS by the recorder thread
+        time.sleep(0.001)
+    print(fr.index, flush=True)
+"""
+
+
+def test_sigkill_recording_is_recovered_up_to_its_last_complete_chunk(tmp_path):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "killed.mcap"
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, text=True,
+                             cwd=str(REPO_ROOT))
+    last = -1
+    while last < 15:
+        line = child.stdout.readline()
+        assert line, "the recording child died"
+        last = int(line)
+    os.kill(child.pid, signal.SIGKILL)
+    child.wait()
+    info = recording_info(path)
+    assert not info["complete"]
+    fixed = tmp_path / "fixed.mcap"
+    rep = recover(path, fixed)
+    assert rep.messages >= 3 * (last + 1)
+    with open(fixed, "rb") as f:  # any MCAP reader opens the recovered file, summary and all
+        summary = make_reader(f).get_summary()
+    assert summary.statistics.message_count == rep.messages
+    back = list(McapSource(fixed))
+    assert [f.index for f in back] == list(range(len(back))) and len(back) >= last + 1
+    src = open_source("synthetic:frames=400,seed=3,motion=mixed")  # the child's frames
+    for b in back:  # nothing before the last complete chunk is lost
+        _assert_same_frame(src.frame(b.index), b)
+
+
+@pytest.fixture(scope="module")
+def demo_recording(tmp_path_factory):
+    from teleop.cli import main
+
+    path = tmp_path_factory.mktemp("rec") / "demo.mcap"
+    assert main(["demo", "--seconds", "1.5", "--record", str(path), "--json"]) == 0
+    return path
+
+
+def test_demo_records_every_topic(demo_recording):
+    info = recording_info(demo_recording)
+    assert info["complete"] and not info["problems"]
+    for topic in ("/camera/disparity", "/camera/color", "/camera/calibration", "/hand/points", "/hand/transforms",
+                  "/hand/state", "/robot/command", "/robot/status", "/pipeline/timing", "/groundtruth/hand"):
+        assert topic in info["topics"], topic
+    assert {"session", "camera", "tracker", "robot_hand", "robot_info", "recorder"} <= set(info["metadata"])
+    n = info["topics"]["/camera/calibration"]["count"]
+    assert n >= 40 and info["topics"]["/robot/command"]["count"] == n
+
+
+def test_retrack_of_a_recording_reproduces_it(demo_recording, capsys):
+    from teleop.cli import main
+
+    assert main(["replay", str(demo_recording), "--retrack", "--fast", "--frames", "20", "--hand",
+                 str(REPO_ROOT / "configs/hands/default.yaml"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["frames"] == 20 and out["status_agreement"] == 1.0
+    assert out["keypoint_change_mm"]["p95"] < 1e-6 and out["command_change_rad_max"]["p95"] < 1e-9
+
+
+def test_latency_on_a_recording_reports_every_stage(demo_recording, tmp_path, capsys):
+    from teleop.cli import main
+
+    png = tmp_path / "lat.png"
+    assert main(["latency", str(demo_recording), "--json", "--frames", "25", "--plot", str(png)]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["frames"] == 25 and out["rate_hz"] > 0
+    for stage in ("track", "retarget", "publish", "total", "transport"):
+        assert set(out["stages"][stage]) == {"p50", "p95", "p99", "max"}
+        assert all(v is not None and v >= 0 for v in out["stages"][stage].values()), stage
+    e = out["e2e_ms"]
+    assert e["p50"] <= e["p95"] <= e["p99"] <= e["max"] and e["p50"] >= out["stages"]["transport"]["p50"]
+    assert out["commands_received"] == out["commands_sent"] == 25
+    assert out["recorded"]["stages"]["total"]["p50"] > 0 and out["recorded"]["e2e_ms"]["p50"] > 0
+    assert png.stat().st_size > 10_000
+
+
+def test_republish_sends_the_recorded_commands_to_a_bridge(demo_recording, capsys):
+    from teleop.cli import main
+
+    assert main(["replay", str(demo_recording), "--republish", "--rate", "4", "--hand",
+                 str(REPO_ROOT / "configs/hands/default.yaml"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["commands_received"] == out["commands_sent"] and out["accepted"] == out["commands_sent"]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+                if int(fields[1]) == pid:
+                    out.append(int(d))
+            except (OSError, IndexError):
+                pass
+    return out
+
+
+def test_a_killed_demo_leaves_no_bridge_or_camera_process(tmp_path):
+    demo = subprocess.Popen([sys.executable, "-m", "teleop.cli", "demo", "--seconds", "0", "--record",
+                             str(tmp_path / "k.mcap")], cwd=str(REPO_ROOT), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    kids: list[int] = []
+    while time.monotonic() < deadline:
+        kids = [k for k in _children(demo.pid) if "python" in open(f"/proc/{k}/cmdline", "rb").read().decode(errors="replace")]
+        if len(kids) >= 2 and (tmp_path / "k.mcap").exists() and (tmp_path / "k.mcap").stat().st_size > 2_000_000:
+            break
+        time.sleep(0.2)
+    assert len(kids) >= 2, "the demo did not start its bridge and camera processes"
+    os.kill(demo.pid, signal.SIGKILL)
+    demo.wait()
+    t0 = time.monotonic()
+    while any(os.path.exists(f"/proc/{k}") and open(f"/proc/{k}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+              for k in kids) and time.monotonic() - t0 < 10:
+        time.sleep(0.1)
+    alive = [k for k in kids if os.path.exists(f"/proc/{k}")
+             and open(f"/proc/{k}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]
+    gone_after = time.monotonic() - t0
+    for k in alive:
+        os.kill(k, signal.SIGKILL)
+    assert not alive and gone_after < 5.0, f"children {alive} outlived the killed demo"
+    fixed = tmp_path / "fixed.mcap"
+    assert recover(tmp_path / "k.mcap", fixed).messages > 0
