@@ -283,3 +283,30 @@ def test_a_killed_demo_leaves_no_bridge_or_camera_process(tmp_path):
     assert not alive and gone_after < 5.0, f"children {alive} outlived the killed demo"
     fixed = tmp_path / "fixed.mcap"
     assert recover(tmp_path / "k.mcap", fixed).messages > 0
+
+
+def test_foxglove_live_server_advertises_the_recorded_channels(tmp_path, synthetic_frames):
+    import base64
+    import socket
+
+    from teleop.recorder import LiveServer
+
+    live = LiveServer(port=0)
+    s = socket.create_connection(("127.0.0.1", live.port), timeout=5)
+    key = base64.b64encode(os.urandom(16)).decode()
+    s.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+               f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+               f"Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+    rec = Recorder(tmp_path / "live.mcap", RecorderConfig(), live=live)
+    for fr in synthetic_frames[:3]:
+        rec.frame(fr)
+    got = b""
+    deadline = time.monotonic() + 5
+    while b"/camera/color" not in got and time.monotonic() < deadline:
+        try:
+            got += s.recv(65536)
+        except socket.timeout:
+            break
+    rec.close()
+    assert got.startswith(b"HTTP/1.1 101") and b'"op":"advertise"' in got
+    assert b"/camera/color" in got and b"foxglove.RawImage" in got

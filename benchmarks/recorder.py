@@ -1,0 +1,103 @@
+"""Benchmark: the MCAP recorder at 30 Hz (640x480 depth + colour, hand state, cloud, bone transforms,
+command, timings), per compression: CPU of the recorder thread as a fraction of one core, frames
+dropped, file size per minute; then a replay as fast as possible of a one-minute recording through
+the whole pipeline (camera-like reader process → tracker → retargeter → Zenoh → robot bridge process).
+
+Run: .venv/bin/python benchmarks/recorder.py [--seconds S] [--replay-seconds S]
+Prints one JSON object per line.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# benchmarks/retarget.py would shadow the `retarget` package: keep this folder off the path
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+from teleop.latency import latency_run  # noqa: E402
+from teleop.messages import JointCommand, joint_states  # noqa: E402
+from teleop.recorder import Recorder, RecorderConfig  # noqa: E402
+from tracker.frames import Pacer, open_source  # noqa: E402
+from tracker.paths import REPO_ROOT  # noqa: E402
+from tracker.tracker import HandTracker, TrackerConfig  # noqa: E402
+
+HAND = REPO_ROOT / "configs" / "hands" / "default.yaml"
+
+
+def _material(n: int):
+    """n rendered frames with what the pipeline would have made of them."""
+    frames = list(open_source(f"synthetic:frames={n},seed=5,motion=mixed"))
+    tracker = HandTracker(config=TrackerConfig())
+    out = []
+    for fr in frames:
+        hs = tracker.step(fr)
+        cmd = JointCommand(seq=fr.index, source_t_ns=time.time_ns(), sent_t_ns=time.time_ns(), hand="default_hand")
+        cmd.joints.CopyFrom(joint_states([f"j{i}" for i in range(16)], [0.1] * 16, time.time_ns()))
+        out.append((fr, hs, cmd.SerializeToString(), tracker.last_points, tracker.model))
+    return out
+
+
+def overhead(material, compression: str, seconds: float, folder: Path) -> dict:
+    path = folder / f"bench_{compression}.mcap"
+    rec = Recorder(path, RecorderConfig(compression=compression))
+    pacer = Pacer(30.0)
+    n = int(seconds * 30)
+    t0 = time.monotonic()
+    for i in range(n):
+        fr, hs, cmd, pts, model = material[i % len(material)]
+        pacer.wait()
+        f = replace(fr, index=i, t_ns=i * 33_333_333, meta=dict(fr.meta))
+        rec.frame(f, hs, cmd, {"source_t_ns": time.time_ns(), "track_ms": 4.0, "seq": i}, pts, model)
+    wall = time.monotonic() - t0
+    st = rec.close()
+    size = sum(Path(p).stat().st_size for p in st.files)
+    path.unlink()
+    return {"benchmark": "recorder", "compression": compression, "frames": n, "frames_written": st.frames,
+            "dropped": sum(st.dropped.values()), "seconds": round(wall, 2),
+            "cpu_ms_per_frame": round(st.cpu_s / max(st.frames, 1) * 1000, 3),
+            "cpu_fraction_of_core": round(st.cpu_s / wall, 4),
+            "mb_per_frame": round(size / max(st.frames, 1) / 1e6, 3),
+            "gb_per_minute": round(size / max(st.frames, 1) * 1800 / 1e9, 3), "max_queue": st.max_queue}
+
+
+def replay_fast(seconds: float, folder: Path) -> dict:
+    """A recording of ``seconds`` at 30 Hz (frames, hand states, commands), replayed --fast through
+    the whole pipeline to a robot bridge process."""
+    n = int(seconds * 30)
+    path = folder / "replay.mcap"
+    with Recorder(path, RecorderConfig()) as rec:
+        for fr in open_source(f"synthetic:frames={n},seed=6,motion=mixed"):
+            rec.frame(fr)
+            while rec._queue.qsize() > 30:  # do not outrun the recorder (it would drop)
+                time.sleep(0.005)
+    t0 = time.monotonic()
+    r = latency_run(path, HAND, "hierarchical", rate=0.0)
+    wall = time.monotonic() - t0
+    size = path.stat().st_size
+    path.unlink()
+    return {"benchmark": "replay_fast", "recording_s": seconds, "frames": r["frames"],
+            "pipeline_fps": r["rate_hz"], "wall_s_with_startup": round(wall, 1),
+            "tracking_fraction": r["tracking_fraction"], "commands_received": r["commands_received"],
+            "e2e_ms": r["e2e_ms"], "recording_mb": round(size / 1e6, 1)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="recording length per compression")
+    ap.add_argument("--replay-seconds", type=float, default=60.0, help="length of the recording replayed --fast")
+    args = ap.parse_args()
+    material = _material(60)
+    with tempfile.TemporaryDirectory(prefix="recorder-bench-") as d:
+        for comp in ("lz4", "zstd", "none"):
+            print(json.dumps(overhead(material, comp, args.seconds, Path(d))), flush=True)
+        print(json.dumps(replay_fast(args.replay_seconds, Path(d))), flush=True)
+
+
+if __name__ == "__main__":
+    main()
