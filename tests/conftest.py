@@ -14,3 +14,12 @@ def shared_or_skip(*parts):
     if not p.exists():
         pytest.skip(f"shared data not present: {p}")
     return p
+
+
+def assert_delivered(sent: int, received: int) -> None:
+    """Commands go with CongestionControl.DROP (latest value wins: a late command is worth less
+    than the next one), so Zenoh may drop one when its send queue is starved of CPU, as on a loaded
+    2-core machine with three processes. Allowed: at most 1% (at least 1) lost; never more received
+    than sent. The bridge's rejections are checked separately and must be zero."""
+    assert received <= sent, (sent, received)
+    assert sent - received <= max(1, sent // 100), f"{sent - received} of {sent} commands lost"

@@ -6,6 +6,8 @@ import pytest
 
 from teleop.cli import build_parser, main
 
+from .conftest import assert_delivered
+
 
 def _subcommands(parser, prefix=()):
     import argparse
@@ -58,7 +60,8 @@ def test_demo_json(tmp_path, capsys):
     for key in ("frames", "fps", "tracking_fraction", "commands_sent", "commands_received", "e2e_ms"):
         assert key in s
     assert s["frames"] >= 50 and s["tracking_fraction"] > 0.9
-    assert s["commands_received"] == s["commands_sent"] and sum(s["commands_rejected"].values()) == 0
+    assert_delivered(s["commands_sent"], s["commands_received"])
+    assert sum(s["commands_rejected"].values()) == 0
     assert s["e2e_ms"]["p50"] is not None and s["e2e_ms"]["p50"] > 0
 
 

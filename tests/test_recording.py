@@ -19,6 +19,8 @@ from tracker.errors import InputError
 from tracker.frames import Frame, open_source
 from tracker.paths import REPO_ROOT
 
+from .conftest import assert_delivered
+
 
 def _command(i: int) -> bytes:
     c = JointCommand(seq=i, source_t_ns=1000 + i, sent_t_ns=2000 + i, hand="h", tracking_status="tracking")
@@ -229,7 +231,8 @@ def test_latency_on_a_recording_reports_every_stage(demo_recording, tmp_path, ca
         assert all(v is not None and v >= 0 for v in out["stages"][stage].values()), stage
     e = out["e2e_ms"]
     assert e["p50"] <= e["p95"] <= e["p99"] <= e["max"] and e["p50"] >= out["stages"]["transport"]["p50"]
-    assert out["commands_received"] == out["commands_sent"] == 25
+    assert out["commands_sent"] == 25 and not out["commands_rejected"]
+    assert_delivered(out["commands_sent"], out["commands_received"])
     assert out["recorded"]["stages"]["total"]["p50"] > 0 and out["recorded"]["e2e_ms"]["p50"] > 0
     assert png.stat().st_size > 10_000
 
@@ -240,7 +243,8 @@ def test_republish_sends_the_recorded_commands_to_a_bridge(demo_recording, capsy
     assert main(["replay", str(demo_recording), "--republish", "--rate", "4", "--hand",
                  str(REPO_ROOT / "configs/hands/default.yaml"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["commands_received"] == out["commands_sent"] and out["accepted"] == out["commands_sent"]
+    assert not out["rejected"] and out["accepted"] == out["commands_received"]
+    assert_delivered(out["commands_sent"], out["commands_received"])
 
 
 def _children(pid: int) -> list[int]:
