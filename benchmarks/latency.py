@@ -23,7 +23,7 @@ import time  # noqa: E402
 from retarget.retargeter import Retargeter  # noqa: E402
 from teleop.bus import BusConfig  # noqa: E402
 from teleop.command_sender import CommandSender  # noqa: E402
-from teleop.pipeline import BridgeProcess, run_pipeline  # noqa: E402
+from teleop.pipeline import BridgeProcess, await_delivery, run_pipeline, wait_for_robot  # noqa: E402
 from tracker.frames import Pacer, open_source  # noqa: E402
 from tracker.paths import REPO_ROOT  # noqa: E402
 from tracker.tracker import HandTracker, TrackerConfig  # noqa: E402
@@ -55,11 +55,9 @@ def main() -> None:
         tracker.step(frames[0])
         tracker.reset()
         sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated, name="bench")
-        while not sender.robot_alive():
-            time.sleep(0.1)
+        wait_for_robot(sender, bridge)
         stats = run_pipeline(frames, tracker, retargeter, sender, Pacer(30.0))
-        time.sleep(0.3)
-        info = sender.robot_info()
+        info = await_delivery(sender, stats.commands_sent)
         print(json.dumps({"bench": "latency.e2e", "frames": stats.frames, "rate_hz": round(stats.fps(), 2),
                           "e2e_ms": info["latency_ms"], "e2e_steady_ms": info["latency_steady_ms"],
                           "stages_ms": stats.stages(),

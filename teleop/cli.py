@@ -445,7 +445,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
 
     from .bus import BusConfig
     from .command_sender import CommandSender
-    from .pipeline import BridgeProcess, await_delivery, commands_received, run_pipeline
+    from .pipeline import BridgeProcess, await_delivery, commands_received, run_pipeline, wait_for_robot
 
     bus = _bus_from_args(args) if getattr(args, "bus", None) else BusConfig(session=f"demo{os.getpid()}")
     external = bool(getattr(args, "no_bridge", False))
@@ -460,13 +460,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
         retargeter = Retargeter(args.hand)
         sender = CommandSender(bus if bridge is None else bridge.client_bus(bus), retargeter.robot.name,
                                retargeter.robot.actuated, name="pipeline")
-        t0 = time.monotonic()
-        while not sender.robot_alive():
-            if bridge is not None and not bridge.alive():
-                raise InputError(f"the robot bridge did not start: {bridge.proc.stderr.read()[-500:]}")
-            if time.monotonic() - t0 > 30:
-                raise InputError("no robot bridge answered within 30 s")
-            time.sleep(0.1)
+        wait_for_robot(sender, bridge)
         frames = SourceProcess(source_spec) if in_process_source is False else open_source(source_spec)
         pacer = Pacer(0 if getattr(args, "fast", False) else args.rate)
         recorder = _open_recorder(args, tracker, retargeter)
@@ -503,6 +497,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
                "commands_sent": stats.commands_sent,
                "commands_received": commands_received(info),
                "commands_rejected": info.get("rejected", {}),
+               "commands_missed": info.get("missed", 0),  # sequence gaps seen by the robot
                "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "stages_ms": stats.stages(),
                "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1)}
     if recorder is not None:

@@ -82,6 +82,12 @@ class CommandSender:
                 return json.loads(reply.ok.payload.to_bytes())
         return None
 
+    def robot_ready(self) -> bool:
+        """The robot is alive and this publisher's commands reach its subscriber. (A liveliness
+        reply can arrive before the robot's subscriber is declared to this session: commands put in
+        between would go nowhere.)"""
+        return self.pub.matching_status.matching and self.robot_alive()
+
     def robot_alive(self) -> bool:
         replies = self.session.liveliness().get(self.bus.alive_key(f"robot/{self.hand}"), timeout=1.0)
         return any(r.ok is not None for r in replies)

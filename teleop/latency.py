@@ -18,7 +18,7 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from .bus import BusConfig
-from .pipeline import BridgeProcess, await_delivery, commands_received, run_pipeline
+from .pipeline import BridgeProcess, await_delivery, commands_received, run_pipeline, wait_for_robot
 from .robot_bridge import _percentiles
 
 log = logging.getLogger(__name__)
@@ -47,18 +47,6 @@ def paced(frames: Iterable, rate: float = 1.0) -> Iterator:
             while time.monotonic() < due:
                 pass
         yield fr
-
-
-def _wait_robot(sender, bridge, timeout: float = 30.0) -> None:
-    from tracker.errors import InputError
-
-    t0 = time.monotonic()
-    while not sender.robot_alive():
-        if bridge is not None and not bridge.alive():
-            raise InputError(f"the robot bridge did not start: {bridge.proc.stderr.read()[-500:]}")
-        if time.monotonic() - t0 > timeout:
-            raise InputError(f"no robot bridge answered within {timeout:.0f} s")
-        time.sleep(0.1)
 
 
 def recorded_latencies(path: str | Path) -> dict:
@@ -108,7 +96,7 @@ def latency_run(path: str | Path, hand: str | Path, mode: str = "hierarchical", 
         sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated,
                                name="latency")
         try:
-            _wait_robot(sender, bridge)
+            wait_for_robot(sender, bridge)
             src: Iterable = SourceProcess(str(path))
             if frames:
                 src = islice(src, frames)
@@ -125,7 +113,8 @@ def latency_run(path: str | Path, hand: str | Path, mode: str = "hierarchical", 
     return {"mode": mode, "frames": stats.frames, "rate_hz": round(stats.fps(), 2), "stages": stages,
             "e2e_ms": percentiles(samples), "tracking_fraction": round(stats.tracking / max(stats.visible, 1), 4),
             "commands_sent": stats.commands_sent, "commands_received": commands_received(info),
-            "commands_rejected": info.get("rejected", {}), "samples": samples}
+            "commands_rejected": info.get("rejected", {}), "commands_missed": info.get("missed", 0),
+            "samples": samples}
 
 
 def latency_test(path: str | Path, hand: str | Path, modes=("hierarchical",), rate: float = 1.0,
@@ -217,15 +206,16 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
     return out
 
 
-def _shift_times(payload: bytes, offset_ns: int) -> bytes:
-    """A recorded command with its times moved by ``offset_ns`` (relative timing kept)."""
+def _shift_times(payload: bytes, offset_ns: int, sample_offset_ns: int) -> bytes:
+    """A recorded command with its source and send times moved by ``offset_ns`` and its posture's
+    sample time (the JointStates timestamp) by ``sample_offset_ns``."""
     from .messages import JointCommand
 
     c = JointCommand.FromString(payload)
     c.source_t_ns += offset_ns
     c.sent_t_ns += offset_ns
     ts = c.joints.timestamp
-    t = ts.seconds * 1_000_000_000 + ts.nanos + offset_ns
+    t = ts.seconds * 1_000_000_000 + ts.nanos + sample_offset_ns
     ts.seconds, ts.nanos = divmod(t, 1_000_000_000)
     return c.SerializeToString()
 
@@ -257,18 +247,19 @@ def republish(path: str | Path, hand: str | Path | None, bus: BusConfig | None =
         bus = bridge.client_bus(bus)
     sender = CommandSender(bus, first.hand, names, name="republish")
     try:
-        _wait_robot(sender, bridge)
+        wait_for_robot(sender, bridge)
         t0_wall = time.monotonic()
-        offset = time.time_ns() - first.sent_t_ns  # recorded send times → now, relative timing kept
+        # sample times keep their recorded spacing: the robot checks joint velocity on the motion as
+        # it was recorded, whatever the replay's rate or its sleep jitter
+        sample_offset = time.time_ns() - first.sent_t_ns
         for c in cmds:
             sent = JointCommand.FromString(c.payload).sent_t_ns
-            if rate > 0:  # each command at its original send time
+            if rate > 0:  # each command at its original send time (sped up by ``rate``)
                 delay = t0_wall + (sent - first.sent_t_ns) / 1e9 / rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            else:  # as fast as possible: each command as if sent now
-                offset = time.time_ns() - sent
-            sender.send_raw(_shift_times(c.payload, offset))
+            # its times moved to now: the robot then sees the original pipeline delay + transport
+            sender.send_raw(_shift_times(c.payload, time.time_ns() - sent, sample_offset))
             if progress:
                 progress()
         info = await_delivery(sender, len(cmds))

@@ -54,6 +54,20 @@ class BridgeProcess:
                 self.proc.kill()
 
 
+def wait_for_robot(sender: CommandSender, bridge: "BridgeProcess | None" = None, timeout: float = 30.0) -> None:
+    """Until the robot bridge is alive and subscribed to our commands; an InputError when the
+    bridge process died or nothing answered within ``timeout`` s."""
+    from tracker.errors import InputError
+
+    t0 = time.monotonic()
+    while not sender.robot_ready():
+        if bridge is not None and not bridge.alive():
+            raise InputError(f"the robot bridge did not start: {bridge.proc.stderr.read()[-500:]}")
+        if time.monotonic() - t0 > timeout:
+            raise InputError(f"no robot bridge answered within {timeout:.0f} s")
+        time.sleep(0.05)
+
+
 def commands_received(info: dict) -> int:
     return int(info.get("accepted", 0)) + int(sum(info.get("rejected", {}).values()))
 

@@ -120,6 +120,8 @@ class RobotBridge:
         self.target = self.hand.safe.copy()
         self.rejected: Counter = Counter()
         self.accepted = 0
+        self.missed = 0  # commands lost on the way, from gaps in the sequence numbers
+        self.last_seen_seq = -1
         self.state = "idle"
         self.reason = "no command yet"
         self.last_cmd_time: float | None = None
@@ -143,6 +145,10 @@ class RobotBridge:
                 self.rejected["garbled"] += 1
             return
         with self.lock:
+            if cmd.seq > self.last_seen_seq:
+                # sequence gaps: commands the sender sent that never arrived (dropped on the way)
+                self.missed += cmd.seq - self.last_seen_seq - 1
+                self.last_seen_seq = cmd.seq
             q, reason = self.validator.check(cmd, now)
             if q is None:
                 self.rejected[reason] += 1
@@ -166,6 +172,8 @@ class RobotBridge:
             if str(sample.kind).endswith("PUT"):
                 if key not in self.senders or self.sender_gone:
                     # a (re)started sender numbers its commands afresh
+                    if self.sender_gone:  # not on a first token that came after its first commands
+                        self.last_seen_seq = -1
                     self.validator.last_seq = -1
                     self.validator.last_q = None
                 self.senders.add(key)
@@ -186,7 +194,7 @@ class RobotBridge:
             extra = {"latency_samples_ms": [round(x, 4) for x in self.latencies]} if samples else {}
             return {"hand": self.hand.name, "joints": self.hand.actuated,
                     "lower": self.hand.lower.tolist(), "upper": self.hand.upper.tolist(),
-                    "state": self.state, "reason": self.reason, "accepted": self.accepted,
+                    "state": self.state, "reason": self.reason, "accepted": self.accepted, "missed": self.missed,
                     "rejected": dict(self.rejected), "timeout_ms": self.timeout * 1000, "safe": self.safe_mode,
                     "latency_ms": _percentiles(self.latencies),
                     "latency_steady_ms": _percentiles(self.latencies_steady),

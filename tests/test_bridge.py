@@ -38,7 +38,7 @@ def bridge():
     # the tests' own sender holds no liveliness token, so that a killed child sender is the only one
     sender = CommandSender(bus, hand.name, hand.actuated, name="tests", liveliness=False)
     t0 = time.monotonic()
-    while not sender.robot_alive():
+    while not sender.robot_ready():
         assert proc.poll() is None, proc.stderr.read()
         assert time.monotonic() - t0 < 30, "the bridge did not come up"
         time.sleep(0.2)

@@ -206,7 +206,11 @@ def test_demo_records_every_topic(demo_recording):
         assert topic in info["topics"], topic
     assert {"session", "camera", "tracker", "robot_hand", "robot_info", "recorder"} <= set(info["metadata"])
     n = info["topics"]["/camera/calibration"]["count"]
-    assert n >= 40 and info["topics"]["/robot/command"]["count"] == n
+    # every frame the pipeline handled is in the file (the rate itself is the demo test's business)
+    md = Recording(demo_recording)
+    md.read_all()
+    assert n >= 20 and md.metadata["recorder"]["frames"] == n and not md.metadata["recorder"]["dropped"]
+    assert info["topics"]["/robot/command"]["count"] == n and info["topics"]["/pipeline/timing"]["count"] == n
 
 
 def test_retrack_of_a_recording_reproduces_it(demo_recording, capsys):
