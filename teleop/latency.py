@@ -268,7 +268,8 @@ def republish(path: str | Path, hand: str | Path | None, bus: BusConfig | None =
         if bridge is not None:
             bridge.stop()
     return {"commands_sent": len(cmds), "commands_received": commands_received(info),
-            "accepted": info.get("accepted"), "rejected": info.get("rejected", {}),
+            "accepted": info.get("accepted"), "rejected": info.get("rejected", {}), "missed": info.get("missed", 0),
+            "first_seq": first.seq,
             "e2e_ms": {k: info.get("latency_ms", {}).get(k) for k in ("p50", "p95", "p99", "max")},
             "robot_state": info.get("state")}
 

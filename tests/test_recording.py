@@ -247,8 +247,8 @@ def test_republish_sends_the_recorded_commands_to_a_bridge(demo_recording, capsy
     assert main(["replay", str(demo_recording), "--republish", "--rate", "4", "--hand",
                  str(REPO_ROOT / "configs/hands/default.yaml"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert not out["rejected"] and out["accepted"] == out["commands_received"]
-    assert_delivered(out["commands_sent"], out["commands_received"])
+    assert not out["rejected"] and out["accepted"] == out["commands_received"], out
+    assert_delivered(out["commands_sent"], out["commands_received"]), out
 
 
 def _children(pid: int) -> list[int]:
