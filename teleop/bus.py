@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 
 from tracker.errors import InputError, load_yaml_mapping
 
-BUS_KEYS = {"mode", "listen", "connect", "prefix", "session", "scouting", "tls", "lease_ms"}
+BUS_KEYS = {"mode", "listen", "connect", "prefix", "session", "scouting", "tls", "lease_ms", "realtime_queue",
+            "drop_wait_us"}
 
 
 @dataclass
@@ -24,6 +25,12 @@ class BusConfig:
     scouting: bool = False
     tls: dict = field(default_factory=dict)
     lease_ms: int | None = None  # how soon a hung peer counts as gone (Zenoh's default: 10 s)
+    # Commands go at REAL_TIME priority with CongestionControl.DROP. Zenoh's defaults (a queue of one
+    # batch, 1 ms before a drop) lost 55 of a burst of 200 commands (and 5 of 49 in a replay) when
+    # the tx thread was starved of CPU. Four batches and 5 ms (well under a 33 ms frame period) carry
+    # a burst whole; a truly stuck link still drops instead of stalling the pipeline.
+    realtime_queue: int = 4  # batches
+    drop_wait_us: int = 5000
 
     @staticmethod
     def load(path) -> "BusConfig":
@@ -51,6 +58,9 @@ class BusConfig:
             c.insert_json5("transport/link/tls", json.dumps(self.tls))
         if self.lease_ms:
             c.insert_json5("transport/link/tx/lease", json.dumps(int(self.lease_ms)))
+        c.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(int(self.realtime_queue)))
+        c.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                       json.dumps(int(self.drop_wait_us)))
         return c
 
     def open(self):

@@ -40,7 +40,8 @@ class BridgeProcess:
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
     def client_bus(self, bus: BusConfig) -> BusConfig:
-        return BusConfig(mode="peer", connect=[self.endpoint], prefix=bus.prefix, session=bus.session)
+        return BusConfig(mode="peer", connect=[self.endpoint], prefix=bus.prefix, session=bus.session,
+                         realtime_queue=bus.realtime_queue, drop_wait_us=bus.drop_wait_us)
 
     def alive(self) -> bool:
         return self.proc.poll() is None

@@ -18,8 +18,9 @@ def shared_or_skip(*parts):
 
 def assert_delivered(sent: int, received: int) -> None:
     """Commands go with CongestionControl.DROP (latest value wins: a late command is worth less
-    than the next one), so Zenoh may drop one when its send queue is starved of CPU, as on a loaded
-    2-core machine with three processes. Allowed: at most 1% (at least 1) lost; never more received
-    than sent. The bridge's rejections are checked separately and must be zero."""
+    than the next one). The bus config's REAL_TIME queue (4 batches, 5 ms before a drop) carries
+    bursts whole (tests/test_bridge.py checks a burst of 100), but a link starved of CPU for longer
+    may still drop one. Allowed: at most 1% (at least 1) lost; never more received than sent. The
+    bridge's rejections are checked separately and must be zero."""
     assert received <= sent, (sent, received)
     assert sent - received <= max(1, sent // 100), f"{sent - received} of {sent} commands lost"

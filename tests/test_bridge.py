@@ -75,6 +75,21 @@ def test_good_commands_arrive_in_order(bridge):
     assert info["accepted"] - before == 20  # all of them, none out of order
 
 
+def test_a_burst_of_commands_is_not_dropped(bridge):
+    """After the tracker's first-frame initialisation the queued frames go out back to back. With
+    Zenoh's defaults for REAL_TIME + DROP (one batch, 1 ms) a burst of 200 lost 55; the bus config's
+    queue of 4 batches and 5 ms wait must carry a burst of 100 whole."""
+    _, _, hand, sender, _ = bridge
+    before = sender.robot_info()
+    for _ in range(100):
+        sender.send(hand.safe)  # the same posture: the velocity check has nothing to object to
+    from teleop.pipeline import await_delivery
+
+    info = await_delivery(sender, before["accepted"] + sum(before["rejected"].values()) + 100)
+    assert info["accepted"] - before["accepted"] == 100 and info["rejected"] == before["rejected"]
+    assert info["missed"] == before["missed"]
+
+
 def test_bad_commands_are_rejected_and_counted(bridge):
     _, _, hand, sender, _ = bridge
     before = sender.robot_info()
