@@ -43,9 +43,9 @@ def _material(n: int):
     return out
 
 
-def overhead(material, compression: str, seconds: float, folder: Path) -> dict:
+def overhead(material, compression: str, color: str, seconds: float, folder: Path) -> dict:
     path = folder / f"bench_{compression}.mcap"
-    rec = Recorder(path, RecorderConfig(compression=compression))
+    rec = Recorder(path, RecorderConfig(compression=compression, color_compression=color))
     pacer = Pacer(30.0)
     n = int(seconds * 30)
     t0 = time.monotonic()
@@ -58,7 +58,7 @@ def overhead(material, compression: str, seconds: float, folder: Path) -> dict:
     st = rec.close()
     size = sum(Path(p).stat().st_size for p in st.files)
     path.unlink()
-    return {"benchmark": "recorder", "compression": compression, "frames": n, "frames_written": st.frames,
+    return {"benchmark": "recorder", "compression": compression, "color_compression": color, "frames": n, "frames_written": st.frames,
             "dropped": sum(st.dropped.values()), "seconds": round(wall, 2),
             "cpu_ms_per_frame": round(st.cpu_s / max(st.frames, 1) * 1000, 3),
             "cpu_fraction_of_core": round(st.cpu_s / wall, 4),
@@ -94,8 +94,8 @@ def main() -> None:
     args = ap.parse_args()
     material = _material(60)
     with tempfile.TemporaryDirectory(prefix="recorder-bench-") as d:
-        for comp in ("lz4", "zstd", "none"):
-            print(json.dumps(overhead(material, comp, args.seconds, Path(d))), flush=True)
+        for comp, color in (("lz4", "none"), ("lz4", "lz4"), ("zstd", "none"), ("zstd", "zstd"), ("none", "none")):
+            print(json.dumps(overhead(material, comp, color, args.seconds, Path(d))), flush=True)
         print(json.dumps(replay_fast(args.replay_seconds, Path(d))), flush=True)
 
 

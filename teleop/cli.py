@@ -412,7 +412,8 @@ def _open_recorder(args, tracker, retargeter):
     from .recorder import LiveServer, Recorder, RecorderConfig, session_metadata
 
     live = LiveServer(port=args.foxglove_port) if args.foxglove else None
-    cfg = RecorderConfig(compression=args.compression, rollover_mb=args.rollover_mb, rollover_s=args.rollover_s)
+    cfg = RecorderConfig(compression=args.compression, color_compression=args.color_compression,
+                         rollover_mb=args.rollover_mb, rollover_s=args.rollover_s)
     robot = retargeter.robot
     hand_cfg = Path(args.hand)
     urdf = Path(robot.config.urdf)
@@ -624,6 +625,8 @@ def _add_record_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", metavar="FILE.mcap", help="record the session to an MCAP file (Foxglove schemas)")
     p.add_argument("--compression", choices=("lz4", "zstd", "none"), default="lz4",
                    help="chunk compression of the recording (default lz4: least CPU; zstd: smaller)")
+    p.add_argument("--color-compression", choices=("lz4", "zstd", "none"), default="none",
+                   help="compression of the colour images' own chunks (default none: colour gains little)")
     p.add_argument("--rollover-mb", type=float, default=0.0, help="continue in FILE_001.mcap, ... after this many MB")
     p.add_argument("--rollover-s", type=float, default=0.0, help="continue in a new file after this many seconds")
     p.add_argument("--foxglove", action="store_true",

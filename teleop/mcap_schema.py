@@ -130,18 +130,19 @@ def point_cloud_message(points: np.ndarray, t_ns: int) -> PointCloud:
 def transforms_message(frames: np.ndarray, names, t_ns: int) -> FrameTransforms:
     """Bone frames (B, 4, 4) in the camera frame as Foxglove transforms ``camera`` → ``hand/<bone>``.
     A mirrored (left) hand's frames have det = -1; their x axis is flipped to give a rotation."""
-    from tracker.rotations import quat_from_matrix
+    from tracker.rotations import quats_from_matrices
 
+    R = frames[:, :3, :3].copy()
+    R[np.linalg.det(R) < 0, :, 0] *= -1.0
+    quats = quats_from_matrices(R).tolist()
+    trans = frames[:, :3, 3].tolist()
     m = FrameTransforms()
-    for name, T in zip(names, frames):
-        R = T[:3, :3]
-        if np.linalg.det(R) < 0:
-            R = R * np.array([-1.0, 1.0, 1.0])
-        w, x, y, z = quat_from_matrix(R)
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    for name, (x, y, z), (qw, qx, qy, qz) in zip(names, trans, quats):
         tf = m.transforms.add(parent_frame_id=CAMERA_FRAME, child_frame_id=f"hand/{name}")
-        _stamp(tf, t_ns)
-        tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in T[:3, 3])
-        tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z = float(w), float(x), float(y), float(z)
+        tf.timestamp.seconds, tf.timestamp.nanos = sec, nsec
+        tf.translation.x, tf.translation.y, tf.translation.z = x, y, z
+        tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z = qw, qx, qy, qz
     return m
 
 

@@ -38,12 +38,14 @@ COMPRESSIONS = ("lz4", "zstd", "none")
 @dataclass
 class RecorderConfig:
     """``compression``: lz4 (default: the least CPU at 30 Hz, see benchmarks/recorder.py), zstd
-    (smaller files, about twice the CPU) or none. ``chunk_size`` bytes (uncompressed) before a chunk
+    (smaller files, about twice the CPU) or none. ``color_compression``: the colour images' own
+    chunks (default none: camera colour compresses only 1.5x with lz4, for 2.8 ms a frame). ``chunk_size`` bytes (uncompressed) before a chunk
     closes even within a frame. ``rollover_mb`` / ``rollover_s``: start a new file after this much
     (0: never). ``queue_items``: frames the queue holds before it drops (3 s at 30 Hz).
     ``flush_s``: a quiet queue flushes after this long. ``images``: record depth and colour."""
 
     compression: str = "lz4"
+    color_compression: str = "none"
     chunk_size: int = 4 * 1024 * 1024
     rollover_mb: float = 0.0
     rollover_s: float = 0.0
@@ -52,9 +54,10 @@ class RecorderConfig:
     images: bool = True
 
     def __post_init__(self) -> None:
-        if self.compression not in COMPRESSIONS:
-            raise InputError(f"recorder: compression must be one of {', '.join(COMPRESSIONS)}, "
-                             f"got '{self.compression}'")
+        for name in ("compression", "color_compression"):
+            if getattr(self, name) not in COMPRESSIONS:
+                raise InputError(f"recorder: {name} must be one of {', '.join(COMPRESSIONS)}, "
+                                 f"got '{getattr(self, name)}'")
 
 
 @dataclass
@@ -90,6 +93,7 @@ class _Sink:
         from mcap.writer import CompressionType, Writer
 
         comp = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}
+        self._compressions = comp
         try:
             self.stream = open(path, "wb")
         except OSError as e:
@@ -115,6 +119,21 @@ class _Sink:
                                 sequence=int(seq) & 0xFFFFFFFF)
         if self.live is not None:
             self.live.log(topic, payload, t_ns)
+
+    def flush_chunk(self, compression: str) -> None:
+        """Close the chunk in progress with ``compression`` instead of the file's default. (The
+        mcap writer reads its compression when it closes a chunk; it has no public setter, so this
+        sets that attribute for one chunk; tests/test_recording.py checks the chunks' compression.)"""
+        attr = "_Writer__compression"
+        default = getattr(self.writer, attr, None)
+        if default is None:
+            self.writer.flush()
+            return
+        setattr(self.writer, attr, self._compressions[compression])
+        try:
+            self.writer.flush()
+        finally:
+            setattr(self.writer, attr, default)
 
     def size(self) -> int:
         return self.stream.tell()
@@ -292,9 +311,6 @@ class Recorder:
             else:
                 s.write("/camera/depth", encode_raw_image(fr.depth, "32FC1", t), t_log, i)
             n += 1
-            if fr.color is not None:
-                s.write("/camera/color", encode_raw_image(fr.color, "rgb8", t), t_log, i)
-                n += 1
         s.write("/camera/calibration", calibration_message(fr.intrinsics, t).SerializeToString(), t_log, i)
         n += 1
         gt = fr.groundtruth
@@ -322,6 +338,13 @@ class Recorder:
             m = StageTimings(frame=i, status=hs.status if hs is not None else "",
                              **{k: v for k, v in timings.items() if k in StageTimings.DESCRIPTOR.fields_by_name})
             s.write("/pipeline/timing", m.SerializeToString(), t_log, i)
+            n += 1
+        if self.config.images and fr.color is not None:
+            # the colour image last, in a chunk of its own with its own compression
+            if self.config.color_compression != self.config.compression:
+                s.writer.flush()
+            s.write("/camera/color", encode_raw_image(fr.color, "rgb8", t), t_log, i)
+            s.flush_chunk(self.config.color_compression)
             n += 1
         self.stats.messages += n
 

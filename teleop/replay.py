@@ -43,6 +43,7 @@ class McapSource:
         self.max_frames = frames
         self.problems: list[str] = []
         self.metadata: dict = {}
+        self._has_color = False
 
     def __iter__(self) -> Iterator[Frame]:
         n = 0
@@ -96,7 +97,13 @@ class McapSource:
             meta.update(raw=raw, disparity_ab=tuple(ab))
         else:
             depth, _ = decode_raw_image(msgs["/camera/depth"].data)
-        color = decode_raw_image(msgs["/camera/color"].data)[0] if "/camera/color" in msgs else None
+        if "/camera/color" in msgs:
+            self._has_color = True
+            color = decode_raw_image(msgs["/camera/color"].data)[0]
+        elif self._has_color:
+            return None  # its colour chunk was cut off by a crash: the frame is incomplete
+        else:
+            color = None
         gt = None
         if "/groundtruth/hand" in msgs:
             g = HandState.FromString(msgs["/groundtruth/hand"].data)

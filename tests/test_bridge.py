@@ -121,15 +121,26 @@ def test_bad_commands_are_rejected_and_counted(bridge):
 
 
 def test_watchdog_fires_on_silence(bridge):
+    """Commands stop → stale within timeout + 20 ms by the bridge's own clock (its status reason
+    says how long the silence was), and the stale status reaches us within timeout + 100 ms. Three
+    trials, judged by their median: one stall of this 2-core machine (seen once in four suite runs:
+    320 ms) is the machine's, not the watchdog's; every trial must still go stale for silence."""
+    import re
+
     _, _, hand, sender, _ = bridge
-    sender.send(hand.safe)
-    t_last = time.monotonic()  # silence starts with the last command sent
-    st, _ = _wait_status(sender, lambda s: s.state == "ok")
-    assert st is not None
-    st, _ = _wait_status(sender, lambda s: s.state == "stale", timeout=2.0)
-    elapsed = time.monotonic() - t_last
-    assert st is not None and "no command" in st.reason
-    assert 0.2 <= elapsed < 0.2 + 0.1  # timeout + status period + scheduling
+    own, observed = [], []
+    for k in range(3):
+        sender.send(hand.clamp(hand.safe + 0.001 * k))
+        t_last = time.monotonic()  # silence starts with the last command sent
+        st, _ = _wait_status(sender, lambda s: s.state == "ok")
+        assert st is not None
+        st, _ = _wait_status(sender, lambda s: s.state == "stale", timeout=2.0)
+        observed.append(time.monotonic() - t_last)
+        assert st is not None and "no command" in st.reason, st
+        own.append(float(re.search(r"no command for (\d+) ms", st.reason).group(1)) / 1000)
+    assert all(t >= 0.2 for t in own + observed)
+    assert np.median(own) <= 0.2 + 0.02, own
+    assert np.median(observed) < 0.2 + 0.1, observed
     sender.send(hand.clamp(hand.safe + 0.01))  # a good command resumes
     st, _ = _wait_status(sender, lambda s: s.state == "ok")
     assert st is not None

@@ -93,6 +93,9 @@ def test_files_open_with_the_mcap_library_readers(tmp_path, synthetic_frames):
             decoded.setdefault(channel.topic, []).append(proto)
         meta = {m.name for m in reader.iter_metadata()}
     assert {"session", "camera", "recorder"} <= meta
+    # colour in chunks of its own, uncompressed; everything else lz4
+    comps = {ci.compression for ci in summary.chunk_indexes}
+    assert comps == {"lz4", ""} and len(summary.chunk_indexes) == 10
     assert len(decoded["/camera/color"]) == 5 and decoded["/camera/color"][0].encoding == "rgb8"
     assert decoded["/camera/disparity"][0].encoding == "16UC1"
     assert decoded["/robot/command"][3].seq == 3 and decoded["/pipeline/timing"][2].track_ms == 1.5
@@ -318,3 +321,29 @@ def test_foxglove_live_server_advertises_the_recorded_channels(tmp_path, synthet
     rec.close()
     assert got.startswith(b"HTTP/1.1 101") and b'"op":"advertise"' in got
     assert b"/camera/color" in got and b"foxglove.RawImage" in got
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_bone_transforms_are_the_model_frames(side):
+    from teleop.mcap_schema import transforms_message
+    from tracker.hand_model import BONE_NAMES, HandModel
+    from tracker.motion import GESTURES
+    from tracker.rotations import quat_to_matrix, quats_from_matrices
+
+    rng = np.random.default_rng(4)
+    Rs = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(200)])
+    Rs[np.linalg.det(Rs) < 0] *= -1
+    q = quats_from_matrices(Rs)
+    assert np.allclose([quat_to_matrix(x) for x in q], Rs, atol=1e-12) and (q[:, 0] >= 0).all()
+    model = HandModel(side=side)
+    posture = GESTURES["fist"]
+    theta = np.concatenate([[0.01, -0.02, 0.5, 0.3, -0.2, 0.1], posture[-22:]])
+    frames = model.forward(theta).frames
+    msg = transforms_message(frames, BONE_NAMES, 123)
+    assert len(msg.transforms) == len(BONE_NAMES) == len(frames)
+    for tf, T in zip(msg.transforms, frames):
+        r = tf.rotation
+        R = quat_to_matrix(np.array([r.w, r.x, r.y, r.z]))
+        expect = T[:3, :3] * (np.array([-1.0, 1, 1]) if np.linalg.det(T[:3, :3]) < 0 else 1.0)
+        assert np.allclose(R, expect, atol=1e-9)
+        assert np.allclose([tf.translation.x, tf.translation.y, tf.translation.z], T[:3, 3])

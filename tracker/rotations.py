@@ -88,3 +88,25 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
         q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
     q /= np.linalg.norm(q)
     return q if q[0] >= 0 else -q
+
+
+def quats_from_matrices(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) as (w, x, y, z), w >= 0, of rotation matrices (N, 3, 3): Shepperd's
+    method for all at once (each row takes the best-conditioned of its four formulas)."""
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    # 4·q_i² for i = w, x, y, z
+    diag = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=1)
+    k = np.argmax(diag, axis=1)
+    s = 2.0 * np.sqrt(np.maximum(diag[np.arange(len(R)), k], 1e-300))
+    d21, d02, d10 = R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]
+    s01, s02, s12 = R[:, 0, 1] + R[:, 1, 0], R[:, 0, 2] + R[:, 2, 0], R[:, 1, 2] + R[:, 2, 1]
+    cand = np.stack([
+        np.stack([0.25 * s, d21 / s, d02 / s, d10 / s], axis=1),
+        np.stack([d21 / s, 0.25 * s, s01 / s, s02 / s], axis=1),
+        np.stack([d02 / s, s01 / s, 0.25 * s, s12 / s], axis=1),
+        np.stack([d10 / s, s02 / s, s12 / s, 0.25 * s], axis=1),
+    ], axis=1)  # (N, 4 formulas, 4)
+    q = cand[np.arange(len(R)), k]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return np.where(q[:, :1] < 0, -q, q)
