@@ -1,7 +1,9 @@
 """Benchmark: the MCAP recorder at 30 Hz (640x480 depth + colour, hand state, cloud, bone transforms,
 command, timings), per compression: CPU of the recorder thread as a fraction of one core, frames
-dropped, file size per minute; then a replay as fast as possible of a one-minute recording through
-the whole pipeline (camera-like reader process → tracker → retargeter → Zenoh → robot bridge process).
+dropped, file size per minute, first alone (paced frames, nothing else running) and then inside the
+product (`teleop demo` with and without `--record`); then a replay as fast as possible of a
+one-minute recording through the whole pipeline (camera-like reader process → tracker →
+retargeter → Zenoh → robot bridge process).
 
 Run: .venv/bin/python benchmarks/recorder.py [--seconds S] [--replay-seconds S]
 Prints one JSON object per line.
@@ -87,15 +89,49 @@ def replay_fast(seconds: float, folder: Path) -> dict:
             "e2e_ms": r["e2e_ms"], "recording_mb": round(size / 1e6, 1)}
 
 
+def in_pipeline(seconds: float, folder: Path) -> list[dict]:
+    """The recorder inside the product: `teleop demo` (camera process, tracker, retargeter, Zenoh,
+    robot bridge process) with and without `--record`, for the recorder's CPU per frame and what it
+    costs the pipeline's latency."""
+    import contextlib
+    import io
+
+    from teleop.cli import main as teleop
+
+    out = []
+    for record in (False, True):
+        args = ["demo", "--seconds", str(seconds), "--json"]
+        if record:
+            args += ["--record", str(folder / "demo.mcap")]
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            teleop(args)
+        d = json.loads(buf.getvalue().strip().splitlines()[-1])
+        row = {"benchmark": "recorder_in_pipeline", "record": record, "frames": d["frames"], "fps": d["fps"],
+               "e2e_ms": d["e2e_ms"], "stages_ms": d["stages_ms"]}
+        if record:
+            r = d["recording"]
+            row.update(cpu_ms_per_frame=round(r["cpu_s"] / max(r["frames"], 1) * 1000, 3),
+                       cpu_fraction_of_core_at_30hz=round(r["cpu_s"] / max(r["frames"], 1) * 30, 4),
+                       frames_written=r["frames"], dropped=sum(r["dropped"].values()),
+                       mb_per_frame=round(r["bytes"] / max(r["frames"], 1) / 1e6, 3))
+            (folder / "demo.mcap").unlink()
+        out.append(row)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="recording length per compression")
     ap.add_argument("--replay-seconds", type=float, default=60.0, help="length of the recording replayed --fast")
+    ap.add_argument("--pipeline-seconds", type=float, default=20.0, help="length of the demo runs")
     args = ap.parse_args()
     material = _material(60)
     with tempfile.TemporaryDirectory(prefix="recorder-bench-") as d:
         for comp, color in (("lz4", "none"), ("lz4", "lz4"), ("zstd", "none"), ("zstd", "zstd"), ("none", "none")):
             print(json.dumps(overhead(material, comp, color, args.seconds, Path(d))), flush=True)
+        for row in in_pipeline(args.pipeline_seconds, Path(d)):
+            print(json.dumps(row), flush=True)
         print(json.dumps(replay_fast(args.replay_seconds, Path(d))), flush=True)
 
 
