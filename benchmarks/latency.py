@@ -1,6 +1,7 @@
 """Benchmark: end-to-end latency at 30 Hz, frame available → command received in the robot bridge
-process over Zenoh on loopback, per stage; and the robot side's reactions (commands stop → stale;
-sender killed → noticed through liveliness).
+process over Zenoh on loopback, per stage; the robot side's reactions (commands stop → stale;
+sender killed → noticed through liveliness); and first, a control for the machine's own jitter
+(fixed work paced at 30 Hz), against which the pipeline's tail can be judged.
 
 Frames are rendered before the clock starts (a recording's frames), so the renderer does not share
 the two cores with the pipeline. Run: .venv/bin/python benchmarks/latency.py [--seconds S]
@@ -41,10 +42,38 @@ def _wait(sender, pred, timeout):
     return None
 
 
+def machine_jitter(seconds: float) -> dict:
+    """A control: fixed numpy work of about the tracker's median (25 small matrix products), paced
+    at 30 Hz in one thread with nothing else running. Its tail is the machine's, not ours: on the
+    2-core sandbox this shows p99 3-4x its median, the same shape as the pipeline's tail."""
+    import numpy as np
+
+    A = np.random.default_rng(0).random((200, 200))
+
+    def work() -> float:
+        x = 0.0
+        for _ in range(25):
+            x += float((A @ A).sum())
+        return x
+
+    for _ in range(5):
+        work()
+    pacer, ms = Pacer(30.0), []
+    for _ in range(int(seconds * 30)):
+        pacer.wait()
+        t = time.perf_counter()
+        work()
+        ms.append((time.perf_counter() - t) * 1000)
+    p = np.percentile(ms, [50, 95, 99, 100])
+    return {"bench": "latency.machine_jitter", "runs": len(ms), "ms": {"p50": round(p[0], 3), "p95": round(p[1], 3),
+            "p99": round(p[2], 3), "max": round(p[3], 3)}, "p99_over_p50": round(p[2] / p[0], 2)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
+    print(json.dumps(machine_jitter(args.seconds)), flush=True)
     n = int(args.seconds * 30)
     frames = list(open_source(f"synthetic:frames={n},seed=0,motion=mixed"))
     bus = BusConfig(session=f"bench{os.getpid()}")
