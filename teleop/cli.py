@@ -460,7 +460,8 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
                                                    defer_verify=True))
         retargeter = Retargeter(args.hand)
         sender = CommandSender(bus if bridge is None else bridge.client_bus(bus), retargeter.robot.name,
-                               retargeter.robot.actuated, name="pipeline")
+                               retargeter.robot.actuated, name="pipeline", ros2_topic=getattr(args, "ros2_topic", None),
+                               ros2_domain=getattr(args, "ros2_domain", 0))
         wait_for_robot(sender, bridge)
         frames = SourceProcess(source_spec) if in_process_source is False else open_source(source_spec)
         pacer = Pacer(0 if getattr(args, "fast", False) else args.rate)
@@ -621,6 +622,13 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
                    "(default 10; 1 for recordings whose frames lie far apart in time)")
 
 
+def _add_ros2_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ros2-topic", metavar="TOPIC",
+                   help="also publish the commands as ROS 2 sensor_msgs/JointState on TOPIC, as rmw_zenoh does "
+                        "(a ROS 2 driver reaches it through the bus config's router or endpoints)")
+    p.add_argument("--ros2-domain", type=int, default=0, help="ROS_DOMAIN_ID for --ros2-topic")
+
+
 def _add_record_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", metavar="FILE.mcap", help="record the session to an MCAP file (Foxglove schemas)")
     p.add_argument("--compression", choices=("lz4", "zstd", "none"), default="lz4",
@@ -772,6 +780,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--hand", default=str(HANDS_DIR / "default.yaml"), help="robot hand config (YAML)")
     d.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _add_record_args(d)
+    _add_ros2_args(d)
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("run", help="a frame source → tracker → retargeter → robot bridge over Zenoh",
@@ -786,6 +795,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not start a bridge: send to the one the bus config connects to (another machine)")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _add_record_args(r)
+    _add_ros2_args(r)
     r.set_defaults(func=cmd_run)
 
     mc = sub.add_parser("mcap", help="inspect session recordings (MCAP)", description="Inspect MCAP recordings.")

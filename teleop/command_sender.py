@@ -14,7 +14,9 @@ from .messages import InvalidMessage, JointCommand, RobotStatus, decode, joint_s
 
 class CommandSender:
     def __init__(self, bus: BusConfig, hand: str, joint_names: list[str], session=None, name: str | None = None,
-                 liveliness: bool = True) -> None:
+                 liveliness: bool = True, ros2_topic: str | None = None, ros2_domain: int = 0) -> None:
+        """``ros2_topic``: also publish every command as a ROS 2 sensor_msgs/JointState on that
+        topic, the way rmw_zenoh does (teleop/ros2.py), for a ROS 2 hand driver."""
         import zenoh
 
         self.bus = bus
@@ -29,6 +31,11 @@ class CommandSender:
         self.pub = self.session.declare_publisher(bus.command_key(hand), priority=zenoh.Priority.REAL_TIME,
                                                   congestion_control=zenoh.CongestionControl.DROP, express=True)
         self.status_sub = self.session.declare_subscriber(bus.status_key(hand), zenoh.handlers.RingChannel(1))
+        self.ros2 = None
+        if ros2_topic:
+            from .ros2 import Ros2JointStatePublisher
+
+            self.ros2 = Ros2JointStatePublisher(self.session, ros2_topic, ros2_domain, node=f"teleop_{hand}")
         self.seq = 0
         self.status = None
         self.last_payload: bytes | None = None  # the last command as sent (for the recorder)
@@ -50,6 +57,8 @@ class CommandSender:
             cmd.synergy.extend(float(x) for x in synergy)
         self.last_payload = cmd.SerializeToString()
         self.pub.put(self.last_payload)
+        if self.ros2 is not None:
+            self.ros2.publish(names or self.joint_names, q, int(sample_t_ns or now))
         self.seq += 1
         return self.seq - 1
 
@@ -93,6 +102,8 @@ class CommandSender:
         return any(r.ok is not None for r in replies)
 
     def close(self) -> None:
+        if self.ros2 is not None:
+            self.ros2.close()
         if self.token is not None:
             self.token.undeclare()
         if self._own:

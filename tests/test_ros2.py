@@ -1,0 +1,101 @@
+"""ROS 2 sensor_msgs/JointState the way rmw_zenoh publishes it, checked against the rosbags library
+(an independent CDR serializer and REP-2011 type hashes) and over a real Zenoh session."""
+import time
+
+import numpy as np
+import pytest
+
+from teleop.bus import BusConfig
+from teleop.pipeline import free_port
+from teleop.ros2 import JOINT_STATE_HASH, Ros2JointStatePublisher, joint_state_cdr, topic_key
+
+rosbags = pytest.importorskip("rosbags.typesys", reason="rosbags (the test oracle) is not installed")
+
+
+@pytest.fixture(scope="module")
+def typestore():
+    return rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
+
+
+def test_type_hash_is_the_ros2_one(typestore):
+    assert typestore.hash_rihs01("sensor_msgs/msg/JointState") == JOINT_STATE_HASH
+
+
+@pytest.mark.parametrize("n", [0, 1, 3, 16])
+def test_cdr_matches_an_independent_serializer(typestore, n):
+    rng = np.random.default_rng(n)
+    names = [f"joint_{'x' * int(k)}{i}" for i, k in enumerate(rng.integers(0, 7, n))]  # odd lengths: padding
+    pos, vel = rng.normal(size=n), rng.normal(size=n)
+    T = typestore.types
+    msg = T["sensor_msgs/msg/JointState"](
+        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1_700_000_000, nanosec=123_456_789),
+                                        frame_id="palm_link"),
+        name=names, position=pos, velocity=vel, effort=np.array([], dtype=float))
+    ref = bytes(typestore.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+    ours = joint_state_cdr(names, pos, 1_700_000_000_123_456_789, vel, None, "palm_link")
+    assert ours == ref
+
+
+def test_published_over_zenoh_with_rmw_zenoh_key_attachment_and_tokens(typestore):
+    from zenoh.ext import Int64, z_deserialize
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    a = BusConfig(listen=[endpoint]).open()
+    b = BusConfig(connect=[endpoint]).open()
+    try:
+        got = []
+        sub = b.declare_subscriber("0/**", lambda s: got.append((str(s.key_expr), s.payload.to_bytes(),
+                                                                 s.attachment.to_bytes() if s.attachment else None)))
+        pub = Ros2JointStatePublisher(a, "/hand/joint_command", domain=0, node="teleop_test")
+        time.sleep(0.5)
+        names = ["j0", "j1", "j2"]
+        for k in range(3):
+            pub.publish(names, [0.1 * k, 0.2, -0.3], stamp_ns=10**18 + k)
+        deadline = time.monotonic() + 3
+        while len(got) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert len(got) == 3
+        key, payload, att = got[-1]
+        assert key == topic_key("/hand/joint_command") == \
+            f"0/hand/joint_command/sensor_msgs::msg::dds_::JointState_/{JOINT_STATE_HASH}"
+        m = typestore.deserialize_cdr(payload, "sensor_msgs/msg/JointState")
+        assert m.name == names and np.allclose(m.position, [0.2, 0.2, -0.3])
+        assert m.header.stamp.sec == 1_000_000_000 and m.header.stamp.nanosec == 2
+        k1, seq, k2, ts, k3, gid = z_deserialize(tuple[str, Int64, str, Int64, str, bytes],
+                                                 __import__("zenoh").ZBytes(att))
+        assert (k1, k2, k3) == ("sequence_number", "source_timestamp", "source_gid")
+        assert seq == 3 and abs(ts - time.time_ns()) < 5e9 and len(gid) == 16
+        tokens = {str(r.ok.key_expr) for r in b.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok is not None}
+        zid = str(a.info.zid())
+        assert f"@ros2_lv/0/{zid}/0/0/NN/%/%/teleop_test" in tokens
+        assert any(t.startswith(f"@ros2_lv/0/{zid}/0/1/MP/%/%/teleop_test/%hand%joint_command/"
+                                f"sensor_msgs::msg::dds_::JointState_/{JOINT_STATE_HASH}/") for t in tokens)
+        pub.close()
+        sub.undeclare()
+    finally:
+        b.close()
+        a.close()
+
+
+def test_command_sender_mirrors_each_command_as_a_joint_state(typestore):
+    from teleop.command_sender import CommandSender
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    b = BusConfig(listen=[endpoint]).open()
+    got = []
+    sub = b.declare_subscriber(topic_key("/robot/joint_command"), lambda s: got.append(s.payload.to_bytes()))
+    sender = CommandSender(BusConfig(connect=[endpoint]), "hand", ["a", "b"], liveliness=False,
+                           ros2_topic="/robot/joint_command")
+    try:
+        time.sleep(0.5)
+        sender.send(np.array([0.25, -0.5]), sample_t_ns=5_000_000_007)
+        deadline = time.monotonic() + 3
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.02)
+        m = typestore.deserialize_cdr(got[0], "sensor_msgs/msg/JointState")
+        assert m.name == ["a", "b"] and np.allclose(m.position, [0.25, -0.5])
+        assert (m.header.stamp.sec, m.header.stamp.nanosec) == (5, 7)  # the retargeter's sample time
+    finally:
+        sender.close()
+        sub.undeclare()
+        b.close()
