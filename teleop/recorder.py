@@ -188,6 +188,7 @@ class Recorder:
         self._raw_checked: dict = {}
         self._status_seq = 0
         self._t0 = time.monotonic()
+        self._t_first: float | None = None  # the first frame: the CPU fraction counts from here
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._thread.start()
 
@@ -205,6 +206,8 @@ class Recorder:
         """One frame and what the pipeline made of it. ``timings``: stage → ms plus ``source_t_ns``
         and ``seq``; ``points``: the tracker's target points; ``model``: the hand model for the bone
         transforms. Arrays are referenced, not copied: the caller must not change them afterwards."""
+        if self._t_first is None:
+            self._t_first = time.monotonic()
         self._put("frame", ("F", frame, hand_state, command, timings, points, model, time.time_ns()))
 
     def status(self, payload: bytes, t_ns: int | None = None) -> None:
@@ -355,7 +358,7 @@ class Recorder:
             return self.stats
         self._queue.put(None)  # blocks only while the queue is full: the recorder is draining it
         self._thread.join()
-        self.stats.wall_s = time.monotonic() - self._t0
+        self.stats.wall_s = time.monotonic() - (self._t_first or self._t0)
         s, self._sink = self._sink, None
         try:
             if self._error is None:
