@@ -25,6 +25,8 @@ log time the frame's capture time in ns (so a replay keeps the original timing).
 """
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -127,23 +129,46 @@ def point_cloud_message(points: np.ndarray, t_ns: int) -> PointCloud:
     return m
 
 
-def transforms_message(frames: np.ndarray, names, t_ns: int) -> FrameTransforms:
-    """Bone frames (B, 4, 4) in the camera frame as Foxglove transforms ``camera`` → ``hand/<bone>``.
-    A mirrored (left) hand's frames have det = -1; their x axis is flipped to give a rotation."""
+def _len_prefixed(tag: int, body: bytes) -> bytes:
+    return bytes([tag]) + _varint(len(body)) + body
+
+
+_VEC3 = struct.Struct("<BdBdBd")  # foxglove.Vector3: x, y, z as fields 1-3 (double)
+_QUAT = struct.Struct("<BdBdBdBd")  # foxglove.Quaternion: x, y, z, w as fields 1-4 (double)
+
+
+def _bone_prefix(name: str) -> bytes:
+    # FrameTransform fields 2 (parent_frame_id) and 3 (child_frame_id): the same every frame
+    return _len_prefixed(0x12, CAMERA_FRAME.encode()) + _len_prefixed(0x1A, f"hand/{name}".encode())
+
+
+def transforms_message(frames: np.ndarray, names, t_ns: int) -> bytes:
+    """A serialized foxglove.FrameTransforms of the bone frames (B, 4, 4) in the camera frame, as
+    transforms ``camera`` → ``hand/<bone>``. A mirrored (left) hand's frames have det = -1; their x
+    axis is flipped to give a rotation. Encoded directly (17 bones per frame, on the recorder's
+    thread): field by field through the protobuf classes took 0.6 ms a frame; the tests decode the
+    result with those classes."""
     from tracker.rotations import quats_from_matrices
 
     R = frames[:, :3, :3].copy()
-    R[np.linalg.det(R) < 0, :, 0] *= -1.0
-    quats = quats_from_matrices(R).tolist()
+    det = np.einsum("ij,ij->i", np.cross(R[:, :, 0], R[:, :, 1]), R[:, :, 2])  # column triple product
+    R[det < 0, :, 0] *= -1.0
+    quats = quats_from_matrices(R).tolist()  # (w, x, y, z)
     trans = frames[:, :3, 3].tolist()
-    m = FrameTransforms()
     sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    stamp = _len_prefixed(0x0A, b"\x08" + _varint(sec) + b"\x10" + _varint(nsec))
+    out = []
     for name, (x, y, z), (qw, qx, qy, qz) in zip(names, trans, quats):
-        tf = m.transforms.add(parent_frame_id=CAMERA_FRAME, child_frame_id=f"hand/{name}")
-        tf.timestamp.seconds, tf.timestamp.nanos = sec, nsec
-        tf.translation.x, tf.translation.y, tf.translation.z = x, y, z
-        tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z = qw, qx, qy, qz
-    return m
+        prefix = _BONE_PREFIXES.get(name)
+        if prefix is None:
+            prefix = _BONE_PREFIXES[name] = _bone_prefix(name)
+        body = b"".join((stamp, prefix, b"\x22\x1b", _VEC3.pack(0x09, x, 0x11, y, 0x19, z),
+                         b"\x2a\x24", _QUAT.pack(0x09, qx, 0x11, qy, 0x19, qz, 0x21, qw)))
+        out.append(_len_prefixed(0x0A, body))  # FrameTransforms field 1 (repeated)
+    return b"".join(out)
+
+
+_BONE_PREFIXES: dict[str, bytes] = {}
 
 
 def hand_state_message(frame: int, t_ns: int, status: str, keypoints, theta, alpha=None,

@@ -332,7 +332,7 @@ class Recorder:
                 from tracker.hand_model import BONE_NAMES
 
                 frames = model.forward(hs.theta).frames
-                s.write("/hand/transforms", transforms_message(frames, BONE_NAMES, t).SerializeToString(), t_log, i)
+                s.write("/hand/transforms", transforms_message(frames, BONE_NAMES, t), t_log, i)
                 n += 1
         if command is not None:
             s.write("/robot/command", command, t_log, i)

@@ -214,6 +214,12 @@ def test_demo_records_every_topic(demo_recording):
     md.read_all()
     assert n >= 20 and md.metadata["recorder"]["frames"] == n and not md.metadata["recorder"]["dropped"]
     assert info["topics"]["/robot/command"]["count"] == n and info["topics"]["/pipeline/timing"]["count"] == n
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    tfs = [FrameTransforms.FromString(m.data) for m in Recording(demo_recording).messages({"/hand/transforms"})]
+    assert tfs and all(len(t.transforms) == 17 for t in tfs)
+    q = tfs[-1].transforms[5].rotation
+    assert abs(q.w ** 2 + q.x ** 2 + q.y ** 2 + q.z ** 2 - 1) < 1e-9
 
 
 def test_retrack_of_a_recording_reproduces_it(demo_recording, capsys):
@@ -339,7 +345,9 @@ def test_bone_transforms_are_the_model_frames(side):
     posture = GESTURES["fist"]
     theta = np.concatenate([[0.01, -0.02, 0.5, 0.3, -0.2, 0.1], posture[-22:]])
     frames = model.forward(theta).frames
-    msg = transforms_message(frames, BONE_NAMES, 123)
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    msg = FrameTransforms.FromString(transforms_message(frames, BONE_NAMES, 5_000_000_123))
     assert len(msg.transforms) == len(BONE_NAMES) == len(frames)
     for tf, T in zip(msg.transforms, frames):
         r = tf.rotation
@@ -347,3 +355,6 @@ def test_bone_transforms_are_the_model_frames(side):
         expect = T[:3, :3] * (np.array([-1.0, 1, 1]) if np.linalg.det(T[:3, :3]) < 0 else 1.0)
         assert np.allclose(R, expect, atol=1e-9)
         assert np.allclose([tf.translation.x, tf.translation.y, tf.translation.z], T[:3, 3])
+        assert (tf.timestamp.seconds, tf.timestamp.nanos) == (5, 123)
+        assert tf.parent_frame_id == "camera" and tf.child_frame_id.startswith("hand/")
+    assert [tf.child_frame_id for tf in msg.transforms] == [f"hand/{n}" for n in BONE_NAMES]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 _EPS = 1e-9
 
@@ -92,21 +93,34 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
 
 def quats_from_matrices(R: np.ndarray) -> np.ndarray:
     """Unit quaternions (N, 4) as (w, x, y, z), w >= 0, of rotation matrices (N, 3, 3): Shepperd's
-    method for all at once (each row takes the best-conditioned of its four formulas)."""
-    R = np.asarray(R, dtype=float)
-    m00, m11, m22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
-    # 4·q_i² for i = w, x, y, z
-    diag = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=1)
-    k = np.argmax(diag, axis=1)
-    s = 2.0 * np.sqrt(np.maximum(diag[np.arange(len(R)), k], 1e-300))
-    d21, d02, d10 = R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]
-    s01, s02, s12 = R[:, 0, 1] + R[:, 1, 0], R[:, 0, 2] + R[:, 2, 0], R[:, 1, 2] + R[:, 2, 1]
-    cand = np.stack([
-        np.stack([0.25 * s, d21 / s, d02 / s, d10 / s], axis=1),
-        np.stack([d21 / s, 0.25 * s, s01 / s, s02 / s], axis=1),
-        np.stack([d02 / s, s01 / s, 0.25 * s, s12 / s], axis=1),
-        np.stack([d10 / s, s02 / s, s12 / s, 0.25 * s], axis=1),
-    ], axis=1)  # (N, 4 formulas, 4)
-    q = cand[np.arange(len(R)), k]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return np.where(q[:, :1] < 0, -q, q)
+    method (each row takes the best-conditioned of its four formulas), compiled: the recorder
+    converts the 17 bone frames of every frame, where numpy's per-call overhead dominated."""
+    R = np.ascontiguousarray(R, dtype=np.float64)
+    out = np.empty((len(R), 4))
+    _quats_kernel(R, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _quats_kernel(R, out):
+    for i in range(R.shape[0]):
+        m = R[i]
+        t = (1.0 + m[0, 0] + m[1, 1] + m[2, 2], 1.0 + m[0, 0] - m[1, 1] - m[2, 2],
+             1.0 - m[0, 0] + m[1, 1] - m[2, 2], 1.0 - m[0, 0] - m[1, 1] + m[2, 2])
+        k = 0
+        for j in range(1, 4):
+            if t[j] > t[k]:
+                k = j
+        s = 2.0 * np.sqrt(max(t[k], 1e-300))
+        if k == 0:
+            w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+        elif k == 1:
+            w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+        elif k == 2:
+            w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+        else:
+            w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+        n = np.sqrt(w * w + x * x + y * y + z * z)
+        if w < 0:
+            n = -n
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = w / n, x / n, y / n, z / n
