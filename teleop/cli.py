@@ -555,7 +555,7 @@ def cmd_recover(args) -> int:
 
 def cmd_replay(args) -> int:
     """A recording played at its timing: to Foxglove, through the current tracker, or to a robot."""
-    from .latency import play, republish, retrack
+    from .replay import play, republish, retrack
 
     if args.retrack and args.republish:
         raise InputError("--retrack and --republish are separate replays; choose one")
