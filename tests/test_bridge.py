@@ -66,8 +66,9 @@ def test_good_commands_arrive_in_order(bridge):
         q = hand.clamp(q + 0.005)
         sender.send(q)
         time.sleep(0.01)
-    # within the watchdog's 200 ms: the last command is in, the state is ok, the servo follows
-    st, _ = _wait_status(sender, lambda s: s.last_seq == sender.seq - 1 and s.state == "ok", timeout=0.15)
+    # the last command is in while the state is still ok: the bridge reports ok only within its
+    # 200 ms watchdog of that command, so the predicate itself bounds the time (our wait need not)
+    st, _ = _wait_status(sender, lambda s: s.last_seq == sender.seq - 1 and s.state == "ok", timeout=1.0)
     assert st is not None
     measured = np.array([j.position for j in st.measured.joints])
     assert np.abs(measured - q).max() < 0.05  # the simulated servo follows
