@@ -1,12 +1,15 @@
 """The session recorder: MCAP written on a background thread fed by a bounded queue.
 
-The per-frame path only enqueues references (``frame``, ``result``, ``status``: a few µs); all
-encoding, compression and file I/O happen on the recorder's thread. When the queue is full (the
+The per-frame path only enqueues references (``frame``, ``status``, ``add_metadata``) after the
+command is out; all encoding, compression and file I/O happen on the recorder's thread, which wakes
+at once and so works between frames (the hand-off measured 0.1 ms median: the woken thread takes the
+GIL for its first Python steps). When the queue is full (the
 disk cannot keep up) an item is dropped and counted, never waited for.
 
-Crash safety: each frame's messages are closed into their own chunk and handed to the OS at once
-(``Writer.flush``), and a queue that stays quiet for ``flush_s`` flushes what it holds; so a
-``kill -9`` loses at most the frame being written and about ``flush_s`` of the low-rate topics.
+Crash safety: each frame's messages are closed into chunks of their own (the colour image in a
+second one, with its own compression) and handed to the OS at once (``Writer.flush``), and a queue
+that stays quiet for ``flush_s`` flushes what it holds; so a ``kill -9`` loses at most the frame
+being written and about ``flush_s`` of the low-rate topics.
 ``teleop recover`` gets the complete chunks back into a finished file.
 
 Rollover: with ``rollover_mb`` or ``rollover_s`` the recording continues in ``NAME_001.mcap``,
