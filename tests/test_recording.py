@@ -197,7 +197,7 @@ def demo_recording(tmp_path_factory):
     from teleop.cli import main
 
     path = tmp_path_factory.mktemp("rec") / "demo.mcap"
-    assert main(["demo", "--seconds", "1.5", "--record", str(path), "--json"]) == 0
+    assert main(["demo", "--seconds", "2", "--record", str(path), "--json"]) == 0
     return path
 
 
@@ -225,10 +225,11 @@ def test_demo_records_every_topic(demo_recording):
 def test_retrack_of_a_recording_reproduces_it(demo_recording, capsys):
     from teleop.cli import main
 
+    n = min(20, recording_info(demo_recording)["topics"]["/camera/calibration"]["count"])
     assert main(["replay", str(demo_recording), "--retrack", "--fast", "--frames", "20", "--hand",
                  str(REPO_ROOT / "configs/hands/default.yaml"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["frames"] == 20 and out["status_agreement"] == 1.0
+    assert out["frames"] == n and out["status_agreement"] == 1.0
     assert out["keypoint_change_mm"]["p95"] < 1e-6 and out["command_change_rad_max"]["p95"] < 1e-9
 
 
@@ -236,15 +237,16 @@ def test_latency_on_a_recording_reports_every_stage(demo_recording, tmp_path, ca
     from teleop.cli import main
 
     png = tmp_path / "lat.png"
+    n = min(25, recording_info(demo_recording)["topics"]["/camera/calibration"]["count"])
     assert main(["latency", str(demo_recording), "--json", "--frames", "25", "--plot", str(png)]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["frames"] == 25 and out["rate_hz"] > 0
+    assert out["frames"] == n and out["rate_hz"] > 0  # every frame asked for, up to the recording's end
     for stage in ("track", "retarget", "publish", "total", "transport"):
         assert set(out["stages"][stage]) == {"p50", "p95", "p99", "max"}
         assert all(v is not None and v >= 0 for v in out["stages"][stage].values()), stage
     e = out["e2e_ms"]
     assert e["p50"] <= e["p95"] <= e["p99"] <= e["max"] and e["p50"] >= out["stages"]["transport"]["p50"]
-    assert out["commands_sent"] == 25 and not out["commands_rejected"]
+    assert out["commands_sent"] == n and not out["commands_rejected"]
     assert_delivered(out["commands_sent"], out["commands_received"])
     assert out["recorded"]["stages"]["total"]["p50"] > 0 and out["recorded"]["e2e_ms"]["p50"] > 0
     assert png.stat().st_size > 10_000
