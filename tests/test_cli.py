@@ -59,7 +59,10 @@ def test_demo_json(tmp_path, capsys):
     s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("frames", "fps", "tracking_fraction", "commands_sent", "commands_received", "e2e_ms"):
         assert key in s
-    assert s["frames"] >= 50 and s["tracking_fraction"] > 0.9
+    # it ran for the 2 s asked (the frame rate itself is the benchmarks' business: a loaded CI
+    # machine has run it at half speed) and tracked the hand
+    assert s["frames"] >= 20 and s["frames"] == s["commands_sent"] and s["tracking_fraction"] > 0.9
+    assert 1.9 <= (s["frames"] - 1) / s["fps"] <= 2.6
     assert_delivered(s["commands_sent"], s["commands_received"])
     assert sum(s["commands_rejected"].values()) == 0
     assert s["e2e_ms"]["p50"] is not None and s["e2e_ms"]["p50"] > 0
