@@ -22,6 +22,8 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from teleop.latency import latency_run  # noqa: E402
 from teleop.messages import JointCommand, joint_states  # noqa: E402
 from teleop.recorder import Recorder, RecorderConfig  # noqa: E402
@@ -51,11 +53,14 @@ def overhead(material, compression: str, color: str, seconds: float, folder: Pat
     pacer = Pacer(30.0)
     n = int(seconds * 30)
     t0 = time.monotonic()
+    handoff_ms = []  # what the per-frame path pays: the enqueue (and the GIL hand-off to the woken thread)
     for i in range(n):
         fr, hs, cmd, pts, model = material[i % len(material)]
         pacer.wait()
         f = replace(fr, index=i, t_ns=i * 33_333_333, meta=dict(fr.meta))
+        t = time.perf_counter()
         rec.frame(f, hs, cmd, {"source_t_ns": time.time_ns(), "track_ms": 4.0, "seq": i}, pts, model)
+        handoff_ms.append((time.perf_counter() - t) * 1000)
     wall = time.monotonic() - t0
     st = rec.close()
     size = sum(Path(p).stat().st_size for p in st.files)
@@ -65,7 +70,9 @@ def overhead(material, compression: str, color: str, seconds: float, folder: Pat
             "cpu_ms_per_frame": round(st.cpu_s / max(st.frames, 1) * 1000, 3),
             "cpu_fraction_of_core": round(st.cpu_s / wall, 4),
             "mb_per_frame": round(size / max(st.frames, 1) / 1e6, 3),
-            "gb_per_minute": round(size / max(st.frames, 1) * 1800 / 1e9, 3), "max_queue": st.max_queue}
+            "gb_per_minute": round(size / max(st.frames, 1) * 1800 / 1e9, 3), "max_queue": st.max_queue,
+            "handoff_ms": {"median": round(float(np.median(handoff_ms)), 4),
+                           "p99": round(float(np.percentile(handoff_ms, 99)), 4)}}
 
 
 def replay_fast(seconds: float, folder: Path) -> dict:
@@ -76,7 +83,7 @@ def replay_fast(seconds: float, folder: Path) -> dict:
     with Recorder(path, RecorderConfig()) as rec:
         for fr in open_source(f"synthetic:frames={n},seed=6,motion=mixed"):
             rec.frame(fr)
-            while rec._queue.qsize() > 30:  # do not outrun the recorder (it would drop)
+            while rec.queued > 30:  # do not outrun the recorder (it would drop)
                 time.sleep(0.005)
     t0 = time.monotonic()
     r = latency_run(path, HAND, "hierarchical", rate=0.0)
@@ -120,6 +127,66 @@ def in_pipeline(seconds: float, folder: Path) -> list[dict]:
     return out
 
 
+def writer_gil_share(material, seconds: float, folder: Path) -> list[dict]:
+    """Why the recorder uses the Python mcap writer: how fast a pure-Python thread runs while each
+    writer compresses frames' images (1.0 = as fast as beside a sleeping thread). foxglove-sdk's Rust
+    writer holds the GIL while it compresses; python-lz4 releases it."""
+    import threading
+
+    import foxglove
+    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+    from mcap.writer import Writer
+
+    from teleop.mcap_schema import compression_type, encode_raw_image, schema_of
+
+    payloads = [(encode_raw_image(fr.meta["raw"], "16UC1", 0), encode_raw_image(fr.color, "rgb8", 0))
+                for fr, *_ in material[:30]] * 3
+    name, data = schema_of("/camera/color")
+
+    def spin_rate(work) -> float:
+        stop, count = threading.Event(), [0]
+
+        def spin():
+            while not stop.is_set():
+                count[0] += 1
+
+        th = threading.Thread(target=spin)
+        th.start()
+        t = time.perf_counter()
+        work()
+        dt = time.perf_counter() - t
+        stop.set()
+        th.join()
+        return count[0] / dt
+
+    def python_mcap():
+        with open(folder / "gil_py.mcap", "wb") as f:
+            w = Writer(f, compression=compression_type("lz4"))
+            w.start()
+            cid = w.register_channel("/img", "protobuf", w.register_schema(name, "protobuf", data))
+            for i, (d, c) in enumerate(payloads):
+                w.add_message(cid, i, d, i)
+                w.add_message(cid, i, c, i)
+                w.flush()
+            w.finish()
+
+    def rust_mcap():
+        ctx = foxglove.Context()
+        w = foxglove.open_mcap(str(folder / "gil_rs.mcap"), allow_overwrite=True, context=ctx,
+                               writer_options=MCAPWriteOptions(compression=MCAPCompression.Lz4))
+        ch = foxglove.Channel("/img", schema=foxglove.Schema(name=name, encoding="protobuf", data=data),
+                              message_encoding="protobuf", context=ctx)
+        for i, (d, c) in enumerate(payloads):
+            ch.log(d, log_time=i + 1)
+            ch.log(c, log_time=i + 1)
+            w.flush()
+        w.close()
+
+    idle = spin_rate(lambda: time.sleep(seconds))
+    return [{"benchmark": "writer_gil_share", "writer": label, "python_thread_speed": round(spin_rate(fn) / idle, 3)}
+            for label, fn in (("mcap (python, lz4)", python_mcap), ("foxglove-sdk (rust, lz4)", rust_mcap))]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="recording length per compression")
@@ -128,6 +195,8 @@ def main() -> None:
     args = ap.parse_args()
     material = _material(60)
     with tempfile.TemporaryDirectory(prefix="recorder-bench-") as d:
+        for row in writer_gil_share(material, 0.5, Path(d)):
+            print(json.dumps(row), flush=True)
         for comp, color in (("lz4", "none"), ("lz4", "lz4"), ("zstd", "none"), ("zstd", "zstd"), ("none", "none")):
             print(json.dumps(overhead(material, comp, color, args.seconds, Path(d))), flush=True)
         for row in in_pipeline(args.pipeline_seconds, Path(d)):

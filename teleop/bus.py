@@ -42,6 +42,10 @@ class BusConfig:
             v = getattr(cfg, k)
             if not isinstance(v, list) or not all(isinstance(e, str) for e in v):
                 raise InputError(f"{path}: field '{k}' must be a list of endpoints like tcp/127.0.0.1:7447")
+        for k in ("realtime_queue", "drop_wait_us", "lease_ms"):
+            v = getattr(cfg, k)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v <= 0):
+                raise InputError(f"{path}: field '{k}' must be a positive integer, got {v!r}")
         return cfg
 
     def zenoh_config(self):

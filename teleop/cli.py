@@ -446,7 +446,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
 
     from .bus import BusConfig
     from .command_sender import CommandSender
-    from .pipeline import BridgeProcess, await_delivery, commands_received, run_pipeline, wait_for_robot
+    from .pipeline import BridgeProcess, await_delivery, delivery, run_pipeline, wait_for_robot
 
     bus = _bus_from_args(args) if getattr(args, "bus", None) else BusConfig(session=f"demo{os.getpid()}")
     external = bool(getattr(args, "no_bridge", False))
@@ -495,11 +495,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
             bridge.stop()
     lat = info.get("latency_ms", {})
     summary = {"frames": stats.frames, "fps": round(stats.fps(), 1),
-               "tracking_fraction": round(stats.tracking / max(stats.visible, 1), 4),
-               "commands_sent": stats.commands_sent,
-               "commands_received": commands_received(info),
-               "commands_rejected": info.get("rejected", {}),
-               "commands_missed": info.get("missed", 0),  # sequence gaps seen by the robot
+               "tracking_fraction": stats.tracking_fraction(), **delivery(stats.commands_sent, info),
                "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "stages_ms": stats.stages(),
                "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1)}
     if recorder is not None:

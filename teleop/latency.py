@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Iterable
 
 from .bus import BusConfig
-from .pipeline import BridgeProcess, await_delivery, commands_received, run_pipeline, wait_for_robot
+from .pipeline import BridgeProcess, await_delivery, delivery, run_pipeline, wait_for_robot
 from .replay import paced
-from .robot_bridge import _percentiles
+from .robot_bridge import percentile_summary
 
 log = logging.getLogger(__name__)
 
@@ -23,7 +23,7 @@ STAGES = ("track", "retarget", "publish", "total")
 
 def percentiles(values) -> dict:
     """{"p50", "p95", "p99", "max"} in the values' unit (empty: all None)."""
-    p = _percentiles(list(values))
+    p = percentile_summary(list(values))
     return {k: p.get(k) for k in ("p50", "p95", "p99", "max")}
 
 
@@ -32,9 +32,10 @@ def recorded_latencies(path: str | Path) -> dict:
     /pipeline/timing, the robot's end-to-end figures (metadata ``robot_info``) and the per-status
     samples of /robot/status."""
     from .messages import RobotStatus, StageTimings
-    from .replay import recorded_messages, recorded_metadata
+    from .replay import read_recording
 
-    msgs = recorded_messages(path, {"/pipeline/timing", "/robot/status"})
+    contents = read_recording(path, {"/pipeline/timing", "/robot/status"})  # one pass: messages and metadata
+    msgs = contents.messages
     stages: dict[str, list] = {k: [] for k in STAGES}
     status_lat = []
     for m in msgs:
@@ -46,7 +47,7 @@ def recorded_latencies(path: str | Path) -> dict:
             st = RobotStatus.FromString(m.data)
             if st.last_latency_ms > 0:
                 status_lat.append(st.last_latency_ms)
-    robot = recorded_metadata(path).get("robot_info", {})
+    robot = contents.metadata.get("robot_info", {})
     lat = robot.get("latency_ms", {}) if isinstance(robot, dict) else {}
     return {"frames": len(stages["total"]),
             "stages": {k: percentiles(v) for k, v in stages.items() if v},
@@ -89,10 +90,8 @@ def latency_run(path: str | Path, hand: str | Path, mode: str = "hierarchical", 
     stages = {k: percentiles(v) for k, v in stats.stage_ms.items()}
     stages["transport"] = {k: info.get("transport_ms", {}).get(k) for k in ("p50", "p95", "p99", "max")}
     return {"mode": mode, "frames": stats.frames, "rate_hz": round(stats.fps(), 2), "stages": stages,
-            "e2e_ms": percentiles(samples), "tracking_fraction": round(stats.tracking / max(stats.visible, 1), 4),
-            "commands_sent": stats.commands_sent, "commands_received": commands_received(info),
-            "commands_rejected": info.get("rejected", {}), "commands_missed": info.get("missed", 0),
-            "samples": samples}
+            "e2e_ms": percentiles(samples), "tracking_fraction": stats.tracking_fraction(),
+            **delivery(stats.commands_sent, info), "samples": samples}
 
 
 def latency_test(path: str | Path, hand: str | Path, modes=("hierarchical",), rate: float = 1.0,

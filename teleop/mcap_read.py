@@ -180,19 +180,20 @@ def recover(src: str | Path, out: str | Path, compression: str = "lz4") -> ReadR
     """Every complete chunk of ``src`` (schemas, channels, messages, metadata) into a finished file
     ``out`` that any MCAP reader opens."""
     from mcap.records import Attachment, Channel, Message, Metadata, Schema
-    from mcap.writer import CompressionType, Writer
+    from mcap.writer import Writer
+
+    from .mcap_schema import compression_type
 
     src = check_mcap(src)
     out = Path(out)
     if out.resolve() == src.resolve():
         raise InputError(f"{out}: recover writes a new file; give another --out")
     rec = Recording(src)
-    comp = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
     pending_channels: dict[int, Channel] = {}
     with open(out, "wb") as f:
-        w = Writer(f, compression=comp)
+        w = Writer(f, compression=compression_type(compression))
         w.start(profile="", library="teleop-recover")
         for r in rec.records():
             if isinstance(r, Schema):

@@ -57,6 +57,17 @@ TOPIC_CLASSES = {
 METADATA_NAMES = ("session", "camera", "tracker", "robot_hand", "synergies", "robot_info", "recorder")
 
 
+#: chunk compressions a recording can use, by their command-line names
+COMPRESSIONS = ("lz4", "zstd", "none")
+
+
+def compression_type(name: str):
+    """The mcap writer's CompressionType for ``lz4``, ``zstd`` or ``none``."""
+    from mcap.writer import CompressionType
+
+    return {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[name]
+
+
 def schema_of(topic: str) -> tuple[str, bytes]:
     cls = TOPIC_CLASSES[topic]
     return cls.DESCRIPTOR.full_name, schema_set(cls)

@@ -73,6 +73,13 @@ def commands_received(info: dict) -> int:
     return int(info.get("accepted", 0)) + int(sum(info.get("rejected", {}).values()))
 
 
+def delivery(sent: int, info: dict) -> dict:
+    """The commands' fate by the robot bridge's info: sent, received, rejected by reason, missed
+    (gaps in the sequence numbers)."""
+    return {"commands_sent": sent, "commands_received": commands_received(info),
+            "commands_rejected": info.get("rejected", {}), "commands_missed": info.get("missed", 0)}
+
+
 def await_delivery(sender, sent: int, timeout_s: float = 3.0, samples: bool = False) -> dict:
     """The robot's info once it has seen every command sent (or after ``timeout_s``: a lost command
     is then reported as such, not waited for forever)."""
@@ -95,6 +102,10 @@ class PipelineStats:
     stage_ms: dict = field(default_factory=lambda: {"track": [], "retarget": [], "publish": [], "total": []})
     t_first: float | None = None
     t_last: float | None = None
+
+    def tracking_fraction(self) -> float:
+        """Frames tracked over frames with the hand in view (all frames without ground truth)."""
+        return round(self.tracking / max(self.visible, 1), 4)
 
     def fps(self) -> float:
         if self.t_first is None or self.t_last is None or self.frames < 2:

@@ -2,9 +2,9 @@
 
 The per-frame path only enqueues references (``frame``, ``status``, ``add_metadata``) after the
 command is out; all encoding, compression and file I/O happen on the recorder's thread, which wakes
-at once and so works between frames (the hand-off measured 0.1 ms median: the woken thread takes the
-GIL for its first Python steps). When the queue is full (the
-disk cannot keep up) an item is dropped and counted, never waited for.
+at once and so works between frames (its cost to the caller: ``handoff_ms`` in
+benchmarks/recorder.py). When the queue is full (the disk cannot keep up) an item is dropped and
+counted, never waited for.
 
 Crash safety: each frame's messages are closed into chunks of their own (the colour image in a
 second one, with its own compression) and handed to the OS at once (``Writer.flush``), and a queue
@@ -28,14 +28,13 @@ from pathlib import Path
 import numpy as np
 
 from tracker.errors import InputError
+from tracker.hand_model import BONE_NAMES
 
-from .mcap_schema import (TOPIC_CLASSES, calibration_message, encode_raw_image, hand_state_message,
-                          point_cloud_message, schema_of, transforms_message)
+from .mcap_schema import (COMPRESSIONS, TOPIC_CLASSES, calibration_message, compression_type, encode_raw_image,
+                          hand_state_message, point_cloud_message, schema_of, transforms_message)
 from .messages import StageTimings
 
 log = logging.getLogger(__name__)
-
-COMPRESSIONS = ("lz4", "zstd", "none")
 
 
 @dataclass
@@ -93,16 +92,15 @@ class _Sink:
     """One open MCAP file (and, with --foxglove, the live server's channels)."""
 
     def __init__(self, path: Path, config: RecorderConfig, live) -> None:
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import Writer
 
-        comp = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}
-        self._compressions = comp
         try:
             self.stream = open(path, "wb")
         except OSError as e:
             raise InputError(f"recorder: cannot write '{path}': {e.strerror}") from e
         self.path = path
-        self.writer = Writer(self.stream, chunk_size=config.chunk_size, compression=comp[config.compression])
+        self.writer = Writer(self.stream, chunk_size=config.chunk_size,
+                             compression=compression_type(config.compression))
         self.writer.start(profile="", library="teleop-recorder")
         self.channels: dict[str, int] = {}
         self.live = live
@@ -132,7 +130,7 @@ class _Sink:
         if default is None:
             self.writer.flush()
             return
-        setattr(self.writer, attr, self._compressions[compression])
+        setattr(self.writer, attr, compression_type(compression))
         try:
             self.writer.flush()
         finally:
@@ -216,6 +214,11 @@ class Recorder:
     def status(self, payload: bytes, t_ns: int | None = None) -> None:
         """A robot status as received (serialized teleop.RobotStatus)."""
         self._put("status", ("S", payload, int(t_ns or time.time_ns())))
+
+    @property
+    def queued(self) -> int:
+        """Items waiting for the recorder thread (a producer that must not outrun it can wait on this)."""
+        return self._queue.qsize()
 
     def add_metadata(self, name: str, data: dict) -> None:
         self.metadata[name] = data
@@ -332,8 +335,6 @@ class Recorder:
                 s.write("/hand/points", point_cloud_message(points, t).SerializeToString(), t_log, i)
                 n += 1
             if model is not None and hs.theta is not None and hs.status != "lost":
-                from tracker.hand_model import BONE_NAMES
-
                 frames = model.forward(hs.theta).frames
                 s.write("/hand/transforms", transforms_message(frames, BONE_NAMES, t), t_log, i)
                 n += 1

@@ -121,32 +121,39 @@ class RecordedCommand(NamedTuple):
     payload: bytes
 
 
-def recorded_commands(path: str | Path) -> list[RecordedCommand]:
-    out = []
+class RecordingContents(NamedTuple):
+    """What one pass over a recording (and its rolled-over files) gives."""
+
+    messages: list  # RecordedMessage of the topics asked for, in file order
+    metadata: dict  # name → dict (the last value of each name over the files)
+    problems: list  # where a file stopped early, and why
+
+
+def read_recording(path: str | Path, topics: set[str]) -> RecordingContents:
+    """The messages of ``topics`` and every metadata record, in one pass over the files."""
+    messages: list = []
+    metadata: dict = {}
+    problems: list = []
     for p in continuation_files(check_mcap(path)):
-        out += [RecordedCommand(m.log_time, m.data) for m in Recording(p).messages({"/robot/command"})]
-    return out
+        rec = Recording(p)
+        messages += rec.read_all(topics)
+        metadata.update(rec.metadata)
+        if rec.report.problem:
+            problems.append(rec.report.problem)
+    return RecordingContents(messages, metadata, problems)
+
+
+def recorded_commands(path: str | Path) -> list[RecordedCommand]:
+    return [RecordedCommand(m.log_time, m.data) for m in read_recording(path, {"/robot/command"}).messages]
 
 
 def recorded_messages(path: str | Path, topics: set[str]) -> list:
-    out = []
-    for p in continuation_files(check_mcap(path)):
-        out += Recording(p).read_all(topics)
-    return out
+    return read_recording(path, topics).messages
 
 
 def recorded_metadata(path: str | Path) -> dict:
     """The metadata records of a recording (the last value of each name over its files)."""
-    from mcap.records import Metadata
-
-    from .mcap_read import decode_metadata
-
-    md: dict = {}
-    for p in continuation_files(check_mcap(path)):
-        for r in Recording(p).records():
-            if isinstance(r, Metadata):
-                md[r.name] = decode_metadata(r.metadata)
-    return md
+    return read_recording(path, set()).metadata
 
 
 def paced(frames: Iterable, rate: float = 1.0) -> Iterator:
@@ -218,9 +225,10 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
         if progress:
             progress()
 
+    from tracker.evaluation import mean_p95
+
     def stat(v, scale=1.0):
-        return {"mean": round(float(np.mean(v)) * scale, 3), "p95": round(float(np.percentile(v, 95)) * scale, 3)} \
-            if v else None
+        return mean_p95(np.multiply(v, scale)) if v else None
 
     out = {"frames": n, "mode": mode, "tracking_fraction": round(tracking / max(n, 1), 4),
            "status_agreement": round(agree / compared, 4) if compared else None,

@@ -34,7 +34,8 @@ log = logging.getLogger(__name__)
 STEADY_AFTER = 30
 
 
-def _percentiles(values) -> dict:
+def percentile_summary(values) -> dict:
+    """{"n", "p50", "p95", "p99", "max"} of latency samples in ms ({"n": 0} when empty)."""
     if not values:
         return {"n": 0}
     a = np.asarray(values)
@@ -196,9 +197,9 @@ class RobotBridge:
                     "lower": self.hand.lower.tolist(), "upper": self.hand.upper.tolist(),
                     "state": self.state, "reason": self.reason, "accepted": self.accepted, "missed": self.missed,
                     "rejected": dict(self.rejected), "timeout_ms": self.timeout * 1000, "safe": self.safe_mode,
-                    "latency_ms": _percentiles(self.latencies),
-                    "latency_steady_ms": _percentiles(self.latencies_steady),
-                    "transport_ms": _percentiles(self.transport), **extra}
+                    "latency_ms": percentile_summary(self.latencies),
+                    "latency_steady_ms": percentile_summary(self.latencies_steady),
+                    "transport_ms": percentile_summary(self.transport), **extra}
 
     def _status(self) -> bytes:
         with self.lock:

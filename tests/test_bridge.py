@@ -178,15 +178,14 @@ def test_bus_config_errors_name_the_file_and_field(tmp_path):
     from tracker.errors import InputError
 
     p = tmp_path / "bus.yaml"
-    p.write_text("mode: mesh\n")
-    with pytest.raises(InputError, match="field 'mode'"):
-        BusConfig.load(p)
-    p.write_text("listen: tcp/127.0.0.1:7447\n")
-    with pytest.raises(InputError, match="field 'listen'"):
-        BusConfig.load(p)
-    p.write_text("mode: peer\ncolour: red\n")
-    with pytest.raises(InputError, match=r"unknown key\(s\) \['colour'\]"):
-        BusConfig.load(p)
+    for text, match in (("mode: mesh\n", "field 'mode'"),
+                        ("listen: tcp/127.0.0.1:7447\n", "field 'listen'"),
+                        ("mode: peer\ncolour: red\n", r"unknown key\(s\) \['colour'\]"),
+                        ("mode: peer\nrealtime_queue: four\n", "field 'realtime_queue' must be a positive integer"),
+                        ("mode: peer\ndrop_wait_us: -5\n", "field 'drop_wait_us'")):
+        p.write_text(text)
+        with pytest.raises(InputError, match=match):
+            BusConfig.load(p)
     p.write_text("mode: client\nconnect: [tcp/10.0.0.2:7447]\nsession: lab\n")
     cfg = BusConfig.load(p)
     assert cfg.command_key("h") == "teleop/lab/robot/h/command"

@@ -360,3 +360,42 @@ def test_bone_transforms_are_the_model_frames(side):
         assert (tf.timestamp.seconds, tf.timestamp.nanos) == (5, 123)
         assert tf.parent_frame_id == "camera" and tf.child_frame_id.startswith("hand/")
     assert [tf.child_frame_id for tf in msg.transforms] == [f"hand/{n}" for n in BONE_NAMES]
+
+
+def test_recorder_and_replay_input_errors_name_the_file_and_field(tmp_path, synthetic_frames, caplog):
+    from mcap.writer import Writer
+
+    from teleop.cli import main
+    from teleop.mcap_schema import calibration_message, encode_raw_image, schema_of
+
+    with pytest.raises(InputError, match="color_compression must be one of lz4, zstd, none, got 'gzip'"):
+        RecorderConfig(color_compression="gzip")
+    with pytest.raises(InputError, match=r"cannot write '.*no_such_dir/x.mcap'"):
+        Recorder(tmp_path / "no_such_dir" / "x.mcap")
+    # a recording without images: a frame source has nothing to give
+    with Recorder(tmp_path / "status.mcap") as rec:
+        rec.status(b"")
+    with pytest.raises(InputError, match="holds no camera frames"):
+        list(McapSource(tmp_path / "status.mcap"))
+    # raw disparity without the disparity model in the 'camera' metadata
+    fr = synthetic_frames[0]
+    path = tmp_path / "nomodel.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        ids = {}
+        for topic in ("/camera/disparity", "/camera/calibration"):
+            name, data = schema_of(topic)
+            ids[topic] = w.register_channel(topic, "protobuf", w.register_schema(name, "protobuf", data))
+        w.add_message(ids["/camera/calibration"], 1, calibration_message(fr.intrinsics, 1).SerializeToString(), 1, 0)
+        w.add_message(ids["/camera/disparity"], 1, encode_raw_image(fr.meta["raw"], "16UC1", 1), 1, 0)
+        w.finish()
+    with pytest.raises(InputError, match=r"nomodel.mcap: metadata 'camera' lacks 'disparity_ab'"):
+        list(McapSource(path))
+    # replay options that do not go together, or lack what they need
+    for argv, message in ((["replay", str(path), "--retrack", "--republish"], "choose one"),
+                          (["replay", str(path), "--republish"], "--republish needs --hand CONFIG"),
+                          (["latency", str(tmp_path / "missing.mcap")], "missing.mcap: no such recording")):
+        caplog.clear()
+        assert main(argv) == 2
+        assert message in caplog.text, (argv, caplog.text)

@@ -29,7 +29,8 @@ class EvalRecord:
     residual_mm: float | None = None
 
 
-def _stats(a) -> dict:
+def mean_p95(a) -> dict:
+    """{"mean", "p95"} of a sample, rounded to 3 decimals (both None when empty)."""
     a = np.asarray(a, dtype=float)
     if a.size == 0:
         return {"mean": None, "p95": None}
@@ -74,8 +75,8 @@ def summarize(records: list[EvalRecord]) -> dict:
     ms = np.array([r.ms for r in records]) if records else np.zeros(0)
     out = {
         "frames": len(records),
-        "keypoint_error_mm": _stats(kp),
-        "fingertip_error_mm": _stats(tips),
+        "keypoint_error_mm": mean_p95(kp),
+        "fingertip_error_mm": mean_p95(tips),
         "joint_angle_error_deg": {"mean": round(float(np.mean(np.concatenate(joints))), 3) if joints else None},
         "tracking_fraction": round(sum(r.status == "tracking" for r in visible) / max(len(visible), 1), 4),
         "ms_per_frame": {"median": round(float(np.median(ms)), 3) if ms.size else None,
