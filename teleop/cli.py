@@ -427,12 +427,9 @@ def _open_recorder(args, tracker, retargeter):
         b = tracker.basis
         md["synergies"] = {"pcs": int(b.pcs), "eigenvalues": [float(x) for x in b.eigenvalues],
                            "provenance": b.provenance, "file": str(tracker.config.synergies or "default")}
-    if not args.record:  # live view only: the MCAP goes nowhere
-        import tempfile
-
-        args.record = str(Path(tempfile.mkdtemp(prefix="teleop-live-")) / "live.mcap")
-    log.info("recording to %s", args.record)
-    return Recorder(args.record, cfg, md, live)
+    if args.record:
+        log.info("recording to %s", args.record)
+    return Recorder(args.record or None, cfg, md, live)  # no --record: the live view only, no file
 
 
 def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:

@@ -88,23 +88,49 @@ def _metadata_strings(data: dict) -> dict[str, str]:
     return {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
 
 
-class _Sink:
-    """One open MCAP file (and, with --foxglove, the live server's channels)."""
+class _NoFile:
+    """The writer of a live-only session (``--foxglove`` without ``--record``): nothing is written."""
 
-    def __init__(self, path: Path, config: RecorderConfig, live) -> None:
+    def register_schema(self, **_) -> int:
+        return 0
+
+    def register_channel(self, **_) -> int:
+        return 0
+
+    def add_message(self, *_, **__) -> None:
+        pass
+
+    def add_metadata(self, *_) -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def finish(self) -> None:
+        pass
+
+
+class _Sink:
+    """One open MCAP file (and, with --foxglove, the live server's channels); ``path`` None: the
+    live server's channels only."""
+
+    def __init__(self, path: Path | None, config: RecorderConfig, live) -> None:
         from mcap.writer import Writer
 
+        self.path = path
+        self.channels: dict[str, int] = {}
+        self.live = live
+        self.t_open = time.monotonic()
+        if path is None:
+            self.stream, self.writer = None, _NoFile()
+            return
         try:
             self.stream = open(path, "wb")
         except OSError as e:
             raise InputError(f"recorder: cannot write '{path}': {e.strerror}") from e
-        self.path = path
         self.writer = Writer(self.stream, chunk_size=config.chunk_size,
                              compression=compression_type(config.compression))
         self.writer.start(profile="", library="teleop-recorder")
-        self.channels: dict[str, int] = {}
-        self.live = live
-        self.t_open = time.monotonic()
 
     def channel(self, topic: str) -> int:
         cid = self.channels.get(topic)
@@ -137,11 +163,12 @@ class _Sink:
             setattr(self.writer, attr, default)
 
     def size(self) -> int:
-        return self.stream.tell()
+        return self.stream.tell() if self.stream is not None else 0
 
     def close(self) -> None:
         self.writer.finish()
-        self.stream.close()
+        if self.stream is not None:
+            self.stream.close()
 
 
 class LiveServer:
@@ -174,9 +201,11 @@ class Recorder:
     """Records a session to ``path`` (see the module docstring); use as a context manager or call
     ``close()``. ``metadata``: name → dict, written first in every file."""
 
-    def __init__(self, path: str | Path, config: RecorderConfig | None = None, metadata: dict | None = None,
+    def __init__(self, path: str | Path | None, config: RecorderConfig | None = None, metadata: dict | None = None,
                  live: LiveServer | None = None) -> None:
-        self.path = Path(path)
+        if path is None and live is None:
+            raise InputError("recorder: give a file to record to, a live server, or both")
+        self.path = Path(path) if path is not None else None
         self.config = config or RecorderConfig()
         self.metadata = dict(metadata or {})
         self.stats = RecorderStats()
@@ -226,13 +255,16 @@ class Recorder:
 
     # ------------------------------------------------------------------ recorder thread
     def _open_sink(self) -> None:
-        path = rollover_path(self.path, self._file_index)
+        path = rollover_path(self.path, self._file_index) if self.path is not None else None
         self._sink = _Sink(path, self.config, self.live)
-        self.stats.files.append(str(path))
+        if path is not None:
+            self.stats.files.append(str(path))
         for name, data in self.metadata.items():
             self._sink.writer.add_metadata(name, _metadata_strings(data))
 
     def _roll_if_due(self) -> None:
+        if self.path is None:
+            return
         c, s = self.config, self._sink
         due = (c.rollover_mb > 0 and s.size() >= c.rollover_mb * 1e6) or \
               (c.rollover_s > 0 and time.monotonic() - s.t_open >= c.rollover_s)

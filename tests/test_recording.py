@@ -399,3 +399,17 @@ def test_recorder_and_replay_input_errors_name_the_file_and_field(tmp_path, synt
         caplog.clear()
         assert main(argv) == 2
         assert message in caplog.text, (argv, caplog.text)
+
+
+def test_live_view_alone_writes_no_file(tmp_path, synthetic_frames, monkeypatch):
+    from teleop.recorder import LiveServer
+
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # where a stray temporary recording would land
+    with pytest.raises(InputError, match="a file to record to, a live server, or both"):
+        Recorder(None)
+    rec = Recorder(None, RecorderConfig(rollover_s=0.01), live=LiveServer(port=0))
+    for fr in synthetic_frames[:4]:
+        rec.frame(fr)
+    st = rec.close()
+    assert st.frames == 4 and st.files == [] and st.bytes == 0
+    assert list(tmp_path.rglob("*.mcap")) == []
