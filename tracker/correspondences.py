@@ -19,7 +19,8 @@ from .hand_model import HandModel, HandPose
 
 
 @njit(cache=True, fastmath=True)
-def _closest_round_cones(P, A, B, r0, r1, o, front_only, surf, nrm, dist, idx):
+def _closest_round_cones(P, A, B, r0, r1, o, front_only, surf, nrm, dist, idx,
+                         capbone, root, M, t0, local):
     n, C = P.shape[0], A.shape[0]
     # Per round cone, once: unit axis, length, slope terms.
     U = np.empty((C, 3))
@@ -90,6 +91,14 @@ def _closest_round_cones(P, A, B, r0, r1, o, front_only, surf, nrm, dist, idx):
         if bj < 0:
             surf[i, 0], surf[i, 1], surf[i, 2] = P[i, 0], P[i, 1], P[i, 2]
             nrm[i, 0], nrm[i, 1], nrm[i, 2] = 0.0, 0.0, -1.0
+        # the match in its bone's frame: F_b⁻¹ Mᵀ (s - t) (the inverse of HandModel.points)
+        b = capbone[max(bj, 0)]
+        e0, e1, e2 = surf[i, 0] - t0[0], surf[i, 1] - t0[1], surf[i, 2] - t0[2]
+        q0 = M[0, 0] * e0 + M[1, 0] * e1 + M[2, 0] * e2 - root[b, 0, 3]
+        q1 = M[0, 1] * e0 + M[1, 1] * e1 + M[2, 1] * e2 - root[b, 1, 3]
+        q2 = M[0, 2] * e0 + M[1, 2] * e1 + M[2, 2] * e2 - root[b, 2, 3]
+        for k in range(3):
+            local[i, k] = root[b, 0, k] * q0 + root[b, 1, k] * q1 + root[b, 2, k] * q2
 
 
 class Correspondences(NamedTuple):
@@ -116,11 +125,33 @@ class CapsuleSet:
         self.p1 = np.array([c.p1 for c in caps])
         self.r0 = np.array([c.r0 for c in caps])
         self.r1 = np.array([c.r1 for c in caps])
+        self._bone2 = np.concatenate([self.bone, self.bone])
+        self._p01 = np.concatenate([self.p0, self.p1])
+        self._posed: tuple = (None, None, None)  # the last pose's end points: several terms ask per pose
+        self._axis_samples: dict = {}
+
+    def axis_samples(self, samples: tuple = (0.0, 0.5, 1.0), skip_bone: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Points along every round cone's axis at the fractions ``samples`` (bones (K,), bone-frame
+        points (K, 3)), leaving out the cones of ``skip_bone``; computed once per set."""
+        key = (tuple(samples), skip_bone)
+        if key not in self._axis_samples:
+            t = np.asarray(samples, dtype=float)
+            bones = np.repeat(self.bone, len(t))
+            local = (self.p0[:, None, :] * (1 - t)[None, :, None] + self.p1[:, None, :] * t[None, :, None]).reshape(-1, 3)
+            keep = bones != skip_bone
+            self._axis_samples[key] = (bones[keep], local[keep])
+        return self._axis_samples[key]
 
     def posed(self, pose: HandPose) -> tuple[np.ndarray, np.ndarray]:
-        """Camera-frame end points (C, 3), (C, 3) of every round cone."""
-        a = self.model.points(pose, self.bone, self.p0)
-        b = self.model.points(pose, self.bone, self.p1)
+        """Camera-frame end points (C, 3), (C, 3) of every round cone (read-only: shared between
+        the callers at one pose)."""
+        last, a, b = self._posed
+        if last is pose:
+            return a, b
+        ab = self.model.points(pose, self._bone2, self._p01)
+        a, b = ab[:len(self.bone)], ab[len(self.bone):]
+        a.flags.writeable = b.flags.writeable = False
+        self._posed = (pose, a, b)
         return a, b
 
     def closest(self, pose: HandPose, points: np.ndarray, front_only: bool = True,
@@ -139,10 +170,11 @@ class CapsuleSet:
         nrm = np.empty((n, 3))
         dist = np.empty(n)
         idx = np.empty(n, dtype=np.int64)
-        _closest_round_cones(P, A, B, self.r0, self.r1, o, bool(front_only), surf, nrm, dist, idx)
+        local = np.empty((n, 3))
+        _closest_round_cones(P, A, B, self.r0, self.r1, o, bool(front_only), surf, nrm, dist, idx,
+                             self.bone, pose.root_frames, pose.M, pose.t, local)
         valid = idx >= 0
         bones = self.bone[np.maximum(idx, 0)]
-        local = self.model.to_local(pose, bones, surf)
         return Correspondences(surf, nrm, bones, local, dist, valid)
 
     def distances(self, pose: HandPose, points: np.ndarray) -> np.ndarray:

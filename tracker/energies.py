@@ -35,6 +35,16 @@ class NormalEquations:
         self.b += Jw.T @ e
         self.energy += float(np.sum(w * e * e))
 
+    def add_diagonal(self, w: np.ndarray, g: np.ndarray, energy: float) -> None:
+        """``add_quadratic`` for a diagonal P = diag(w) (28,), without forming it."""
+        if self.basis is None:
+            self.A[np.diag_indices_from(self.A)] += w
+            self.b += g
+        else:
+            self.A += (self.basis.T * w) @ self.basis
+            self.b += self.basis.T @ g
+        self.energy += energy
+
     def add_quadratic(self, P: np.ndarray, g: np.ndarray, energy: float) -> None:
         """A quadratic term with Hessian-like P (28 x 28) and right-hand side g (28,)."""
         if self.basis is None:
@@ -115,7 +125,8 @@ class PostureTerm:
 
     def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
         e = self.reference - theta
-        ne.add_quadratic(np.diag(self.weights), self.weights * e, float(np.sum(self.weights * e * e)))
+        we = self.weights * e
+        ne.add_diagonal(self.weights, we, float(we @ e))
 
 
 def posture_weights(weight: float, pose_weight: float = 0.0) -> np.ndarray:
@@ -124,44 +135,65 @@ def posture_weights(weight: float, pose_weight: float = 0.0) -> np.ndarray:
     return w
 
 
+@njit(cache=True)
+def _boundary_pixels(mask, u0, v0):
+    """(K, 2) full-image (u, v) of the mask's pixels that have a 4-neighbour outside it (or on the
+    window's edge)."""
+    h, w = mask.shape
+    out = np.empty((h * w, 2))
+    k = 0
+    for v in range(h):
+        for u in range(w):
+            if not mask[v, u]:
+                continue
+            if (v == 0 or v == h - 1 or u == 0 or u == w - 1 or not mask[v - 1, u] or not mask[v + 1, u]
+                    or not mask[v, u - 1] or not mask[v, u + 1]):
+                out[k, 0], out[k, 1] = u + u0, v + v0
+                k += 1
+    return out[:k].copy()
+
+
+@njit(cache=True)
+def _silhouette_residuals(p, fx, fy, cx, cy, mask, u0, v0, pix, z, eu, ev, out):
+    """Project camera-frame points p (N, 3); one that falls off the mask gets the offset to its
+    nearest boundary pixel (a brute-force search: tens of queries against hundreds of pixels cost
+    less than building a k-d tree), scaled to metres at its depth."""
+    h, w = mask.shape
+    for i in range(p.shape[0]):
+        zi = max(p[i, 2], 1e-3)
+        z[i] = zi
+        u = fx * p[i, 0] / zi + cx
+        v = fy * p[i, 1] / zi + cy
+        ui = int(np.rint(u)) - u0
+        vi = int(np.rint(v)) - v0
+        eu[i] = 0.0
+        ev[i] = 0.0
+        out[i] = False
+        if pix.shape[0] == 0 or (0 <= ui < w and 0 <= vi < h and mask[vi, ui]):
+            continue
+        out[i] = True
+        best, bk = np.inf, 0
+        for k in range(pix.shape[0]):
+            du, dv = pix[k, 0] - u, pix[k, 1] - v
+            d2 = du * du + dv * dv
+            if d2 < best:
+                best, bk = d2, k
+        eu[i] = (pix[bk, 0] - u) * zi / fx
+        ev[i] = (pix[bk, 1] - v) * zi / fy
+
+
 class Silhouette:
-    """The hand's silhouette: a mask inside an image window at pixel offset ``u0, v0``, and the
-    nearest silhouette pixel of any pixel outside it (a k-d tree over the silhouette's boundary
-    pixels: the nearest pixel of an outside point always lies on the boundary)."""
+    """The hand's silhouette: a mask inside an image window at pixel offset ``u0, v0``, and its
+    boundary pixels (the nearest silhouette pixel of a point outside always lies on them)."""
 
     def __init__(self, mask: np.ndarray, u0: int = 0, v0: int = 0) -> None:
-        from scipy.spatial import cKDTree
-
-        self.mask = np.asarray(mask, dtype=bool)
+        self.mask = np.ascontiguousarray(mask, dtype=bool)
         self.u0, self.v0 = int(u0), int(v0)
-        m = self.mask
-        interior = m.copy()
-        interior[1:, :] &= m[:-1, :]
-        interior[:-1, :] &= m[1:, :]
-        interior[:, 1:] &= m[:, :-1]
-        interior[:, :-1] &= m[:, 1:]
-        vs, us = np.nonzero(m & ~interior)
-        self.pix = np.stack([us + self.u0, vs + self.v0], axis=1).astype(np.float64)
-        self.tree = cKDTree(self.pix) if len(self.pix) else None
+        self.pix = _boundary_pixels(self.mask, self.u0, self.v0)
 
     @property
     def empty(self) -> bool:
         return len(self.pix) == 0
-
-    def inside(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Whether pixel positions (full-image coordinates) fall on the silhouette."""
-        h, w = self.mask.shape
-        ui = np.rint(u).astype(np.int64) - self.u0
-        vi = np.rint(v).astype(np.int64) - self.v0
-        ok = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
-        out = np.zeros(len(u), dtype=bool)
-        out[ok] = self.mask[vi[ok], ui[ok]]
-        return out
-
-    def nearest(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """(K, 2) nearest silhouette pixel (u, v) of each query position."""
-        _, idx = self.tree.query(np.stack([u, v], axis=1))
-        return self.pix[idx]
 
 
 class SilhouetteTerm:
@@ -176,32 +208,18 @@ class SilhouetteTerm:
         self.sil = silhouette
         self.capsules = capsules
         self.intr = intr
-        t = np.asarray(samples)
-        C = len(capsules.bone)
-        self.bones = np.repeat(capsules.bone, len(t))
-        self.local = (capsules.p0[:, None, :] * (1 - t)[None, :, None] + capsules.p1[:, None, :] * t[None, :, None]).reshape(-1, 3)
-        # the forearm stub is cut off in the data (the segmentation keeps only its start)
-        keep = self.bones != 0
-        self.bones, self.local = self.bones[keep], self.local[keep]
+        # the forearm stub (bone 0) is cut off in the data (the segmentation keeps only its start)
+        self.bones, self.local = capsules.axis_samples(samples, skip_bone=0)
         self.weight = weight / max(len(self.bones), 1)
         self._lin = None
-        _ = C
 
     def _residuals(self, model: HandModel, pose: HandPose):
         p = model.points(pose, self.bones, self.local)
-        z = np.maximum(p[:, 2], 1e-3)
-        u = self.intr.fx * p[:, 0] / z + self.intr.cx
-        v = self.intr.fy * p[:, 1] / z + self.intr.cy
-        sil = self.sil
-        eu = np.zeros(len(p))
-        ev = np.zeros(len(p))
-        if sil.empty:
-            return p, z, eu, ev, np.zeros(len(p), dtype=bool)
-        out = ~sil.inside(u, v)
-        if out.any():
-            t = sil.nearest(u[out], v[out])
-            eu[out] = (t[:, 0] - u[out]) * z[out] / self.intr.fx
-            ev[out] = (t[:, 1] - v[out]) * z[out] / self.intr.fy
+        n = len(p)
+        z, eu, ev, out = np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=bool)
+        sil, intr = self.sil, self.intr
+        _silhouette_residuals(p, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), sil.mask,
+                              sil.u0, sil.v0, sil.pix, z, eu, ev, out)
         return p, z, eu, ev, out
 
     def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:
@@ -214,29 +232,32 @@ class SilhouetteTerm:
         if not out.any():
             return
         b, loc, pp, zz = self.bones[out], self.local[out], p[out], z[out]
-        one, zero = np.ones(len(b)), np.zeros(len(b))
+        k = len(b)
         # d(u)·z/f = (1, 0, -x/z)·dp and d(v)·z/f = (0, 1, -y/z)·dp
-        du = np.stack([one, zero, -pp[:, 0] / zz], axis=1)
-        dv = np.stack([zero, one, -pp[:, 1] / zz], axis=1)
-        J = model.jacobian_along(pose, np.concatenate([b, b]), np.concatenate([loc, loc]), np.concatenate([du, dv]))
-        e = np.concatenate([eu[out], ev[out]])
-        ne.add(J, e, np.full(len(e), self.weight))
+        d = np.zeros((2 * k, 3))
+        d[:k, 0] = 1.0
+        d[k:, 1] = 1.0
+        d[:k, 2] = -pp[:, 0] / zz
+        d[k:, 2] = -pp[:, 1] / zz
+        J = model.jacobian_along(pose, np.concatenate([b, b]), np.concatenate([loc, loc]), d)
+        ne.add(J, np.concatenate([eu[out], ev[out]]), self.weight)
 
 
 @njit(cache=True, fastmath=True)
 def _penetrations(A, B, r0, r1, ia, ib, tol, pa, pb, u, pen):
     """For each pair (ia[k], ib[k]) of round cones: closest points of their axes (pa, pb), the unit
-    direction u from pb to pa, and the penetration depth beyond ``tol`` (<= 0: apart)."""
+    direction u from pb to pa, and the penetration depth beyond ``tol`` (<= 0: apart). Scalar
+    arithmetic only: small temporary arrays per pair would cost more than the geometry."""
     for k in range(ia.shape[0]):
         i, j = ia[k], ib[k]
-        d1 = B[i] - A[i]
-        d2 = B[j] - A[j]
-        r = A[i] - A[j]
-        a = d1 @ d1
-        e = d2 @ d2
-        f = d2 @ r
-        c = d1 @ r
-        bb = d1 @ d2
+        d10, d11, d12 = B[i, 0] - A[i, 0], B[i, 1] - A[i, 1], B[i, 2] - A[i, 2]
+        d20, d21, d22 = B[j, 0] - A[j, 0], B[j, 1] - A[j, 1], B[j, 2] - A[j, 2]
+        q0, q1, q2 = A[i, 0] - A[j, 0], A[i, 1] - A[j, 1], A[i, 2] - A[j, 2]
+        a = d10 * d10 + d11 * d11 + d12 * d12
+        e = d20 * d20 + d21 * d21 + d22 * d22
+        f = d20 * q0 + d21 * q1 + d22 * q2
+        c = d10 * q0 + d11 * q1 + d12 * q2
+        bb = d10 * d20 + d11 * d21 + d12 * d22
         den = a * e - bb * bb
         s = min(max((bb * f - c * e) / den, 0.0), 1.0) if den > 1e-12 else 0.0
         t = (bb * s + f) / e
@@ -246,17 +267,17 @@ def _penetrations(A, B, r0, r1, ia, ib, tol, pa, pb, u, pen):
         elif t > 1.0:
             t = 1.0
             s = min(max((bb - c) / a, 0.0), 1.0)
-        pa[k] = A[i] + s * d1
-        pb[k] = A[j] + t * d2
-        diff = pa[k] - pb[k]
-        dist = np.sqrt(diff @ diff)
+        pa[k, 0], pa[k, 1], pa[k, 2] = A[i, 0] + s * d10, A[i, 1] + s * d11, A[i, 2] + s * d12
+        pb[k, 0], pb[k, 1], pb[k, 2] = A[j, 0] + t * d20, A[j, 1] + t * d21, A[j, 2] + t * d22
+        x0, x1, x2 = pa[k, 0] - pb[k, 0], pa[k, 1] - pb[k, 1], pa[k, 2] - pb[k, 2]
+        dist = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
         ra = r0[i] + s * (r1[i] - r0[i])
         rb = r0[j] + t * (r1[j] - r0[j])
         if dist > 1e-9:
-            u[k] = diff / dist
+            u[k, 0], u[k, 1], u[k, 2] = x0 / dist, x1 / dist, x2 / dist
             pen[k] = ra + rb - dist - tol
         else:
-            u[k] = 0.0
+            u[k, 0], u[k, 1], u[k, 2] = 0.0, 0.0, 0.0
             pen[k] = -1.0
 
 

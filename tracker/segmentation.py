@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from .frames import Frame
@@ -58,6 +59,51 @@ def skin_mask(color: np.ndarray, cr_range=(135, 180), cb_range=(80, 135)) -> np.
     cr = 128.0 + 0.713 * (c[..., 0] - y)
     cb = 128.0 + 0.564 * (c[..., 2] - y)
     return (cr >= cr_range[0]) & (cr <= cr_range[1]) & (cb >= cb_range[0]) & (cb <= cb_range[1])
+
+
+@njit(cache=True)
+def _window_candidates(depth, color, v0, v1, u0, u1, z_lo, z_hi, use_color, cr_lo, cr_hi, cb_lo, cb_hi,
+                       mask, vs, us):
+    """The candidate pixels of an image window (rows v0:v1, columns u0:u1): depth within
+    [z_lo, z_hi] and, with ``use_color``, skin-coloured by the same float32 YCrCb box as
+    ``skin_mask``. Fills the window's ``mask`` and, in row-major order, the window coordinates
+    ``vs``, ``us``; returns how many. One pass instead of a comparison, a nonzero and a colour
+    conversion over separate arrays."""
+    n = 0
+    for v in range(v0, v1):
+        for u in range(u0, u1):
+            d = depth[v, u]
+            if not (d >= z_lo and d <= z_hi):
+                continue
+            if use_color:
+                r, g, b = np.float32(color[v, u, 0]), np.float32(color[v, u, 1]), np.float32(color[v, u, 2])
+                y = np.float32(0.299) * r + np.float32(0.587) * g + np.float32(0.114) * b
+                cr = np.float32(128.0) + np.float32(0.713) * (r - y)
+                cb = np.float32(128.0) + np.float32(0.564) * (b - y)
+                if not (cr >= cr_lo and cr <= cr_hi and cb >= cb_lo and cb <= cb_hi):
+                    continue
+            mask[v - v0, u - u0] = True
+            vs[n] = v - v0
+            us[n] = u - u0
+            n += 1
+    return n
+
+
+def window_candidates(frame: Frame, v0: int, v1: int, u0: int, u1: int, z_lo: float, z_hi: float,
+                      config: "SegmentationConfig") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate hand pixels of a window of ``frame`` (depth in [z_lo, z_hi] metres, skin colour
+    when the frame has colour and the config uses it): the window's mask (v1-v0, u1-u0) and the
+    window coordinates (vs, us) of its pixels, row-major."""
+    h, w = v1 - v0, u1 - u0
+    mask = np.zeros((h, w), dtype=bool)
+    vs = np.empty(h * w, dtype=np.int64)
+    us = np.empty(h * w, dtype=np.int64)
+    use_color = frame.color is not None and config.use_color
+    color = frame.color if use_color else np.zeros((1, 1, 3), dtype=np.uint8)
+    n = _window_candidates(frame.depth, color, v0, v1, u0, u1, float(z_lo), float(z_hi), use_color,
+                           float(config.cr_range[0]), float(config.cr_range[1]),
+                           float(config.cb_range[0]), float(config.cb_range[1]), mask, vs, us)
+    return mask, vs[:n], us[:n]
 
 
 def _no_hand(shape, reason: str) -> Segmentation:

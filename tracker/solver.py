@@ -13,7 +13,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from .energies import NormalEquations
-from .hand_model import N_PARAMS, N_POSE, HandModel
+from .hand_model import N_PARAMS, N_POSE, HandModel, HandPose
 
 
 @dataclass(frozen=True)
@@ -45,26 +45,34 @@ class DampedLeastSquares:
 
     def energy(self, theta: np.ndarray, terms: Sequence) -> float:
         """Σ of the terms' energies at θ (each term also linearises itself there)."""
+        return self._evaluate(theta, terms)[0]
+
+    def _evaluate(self, theta: np.ndarray, terms: Sequence) -> tuple[float, HandPose]:
         pose = self.model.forward(theta)
-        return sum(t.energy(self.model, pose, theta) for t in terms)
+        return sum(t.energy(self.model, pose, theta) for t in terms), pose
 
     def solve(self, theta0: np.ndarray, terms: Sequence,
               basis: np.ndarray | None = None, basis_damping: np.ndarray | None = None,
-              iterations: int | None = None, free: np.ndarray | None = None) -> SolveResult:
+              iterations: int | None = None, free: np.ndarray | None = None,
+              energy0: float | None = None) -> SolveResult:
         """Minimise the sum of ``terms`` (each with ``energy`` and ``accumulate``) from θ₀.
-        ``free`` (bool 28) fixes the other parameters."""
+        ``free`` (bool 28) fixes the other parameters. ``energy0``: the terms' energy at θ₀ when
+        they are already linearised there (e.g. by the solve that ended at θ₀), which saves one
+        evaluation."""
         cfg = self.config
         model = self.model
         theta = model.clamp(np.asarray(theta0, dtype=float))
-        E = self.energy(theta, terms)
+        if energy0 is None:
+            E, pose = self._evaluate(theta, terms)
+        else:
+            E, pose = float(energy0), model.forward(theta)
         energies = [E]
         damp = self.damping()
         halvings = 0
         it = 0
         n_iter = cfg.iterations if iterations is None else iterations
         for it in range(1, n_iter + 1):
-            pose = model.forward(theta)
-            ne = NormalEquations(basis)
+            ne = NormalEquations(basis)  # at θ, whose pose the last evaluation left in ``pose``
             for term in terms:
                 term.accumulate(model, pose, theta, ne)
             if basis is not None:
@@ -87,7 +95,7 @@ class DampedLeastSquares:
             accepted = False
             for _ in range(cfg.max_halvings + 1):
                 cand = model.clamp(theta + alpha * step)
-                Ec = self.energy(cand, terms)  # also moves the correspondences to cand
+                Ec, pose_c = self._evaluate(cand, terms)  # also moves the correspondences to cand
                 if Ec < E:
                     accepted = True
                     break
@@ -97,7 +105,7 @@ class DampedLeastSquares:
                 self.energy(theta, terms)  # linearisation (correspondences) back at the kept θ
                 break
             gain = E - Ec
-            theta, E = cand, Ec
+            theta, E, pose = cand, Ec, pose_c
             energies.append(E)
             if gain < cfg.rel_tolerance * max(E, 1e-15):
                 break

@@ -26,7 +26,7 @@ from .hand_state import HandState
 from .horn import horn_rigid_fit
 from .motion import GESTURES
 from .rotations import exp_so3, log_so3
-from .segmentation import HandSegmenter, SegmentationConfig
+from .segmentation import HandSegmenter, SegmentationConfig, window_candidates
 from .solver import DampedLeastSquares, SolverConfig
 
 log = logging.getLogger(__name__)
@@ -107,6 +107,8 @@ class HandTracker:
         self.model = HandModel(replace(self.base_shape, scale=self.base_shape.scale * scale), self.config.side)
         self.capsules = CapsuleSet(self.model)
         self.solver = DampedLeastSquares(self.model, self.solver_config)
+        # terms that do not depend on the frame, built once per model (each evaluation relinearises them)
+        self._collision = CollisionTerm(self.capsules, self.config.collision_weight)
 
     def reset(self) -> None:
         """Forget the sequence: the next frame initialises."""
@@ -198,7 +200,7 @@ class HandTracker:
         if sil is not None and self.config.silhouette_weight > 0:
             terms.append(SilhouetteTerm(sil, self.capsules, intr, self.config.silhouette_weight))
         if self.config.collision_weight > 0:
-            terms.append(CollisionTerm(self.capsules, self.config.collision_weight))
+            terms.append(self._collision)
         return terms
 
     def _priors(self, theta_prev: np.ndarray | None) -> list[PostureTerm]:
@@ -235,7 +237,9 @@ class HandTracker:
         if cfg.mode == "pc":
             return res
         # hierarchical: free the full 28 DoF, under the synergy prior
-        res2 = self.solver.solve(res.theta, terms + [self._prior],
+        # the first stage left the terms linearised at its result: its energy plus the prior's
+        e0 = res.energy + self._prior.energy(self.model, None, res.theta)
+        res2 = self.solver.solve(res.theta, terms + [self._prior], energy0=e0,
                                  iterations=cfg.init_iterations if init else cfg.refine_iterations)
         return res2._replace(iterations=res.iterations + res2.iterations, halvings=res.halvings + res2.halvings)
 
@@ -296,16 +300,10 @@ class HandTracker:
             return np.zeros((0, 3)), None, None
         d = frame.depth[v0:v1, u0:u1]
         seg_cfg = self.segmenter.config
-        vs, us = np.nonzero((d >= max(zmin, seg_cfg.z_min)) & (d <= min(zmax, seg_cfg.z_max)))
-        if frame.color is not None and seg_cfg.use_color and len(vs):
-            from .segmentation import skin_mask
-
-            skin = skin_mask(frame.color[vs + v0, us + u0][None], seg_cfg.cr_range, seg_cfg.cb_range)[0]
-            vs, us = vs[skin], us[skin]
+        mask, vs, us = window_candidates(frame, v0, v1, u0, u1, max(zmin, seg_cfg.z_min), min(zmax, seg_cfg.z_max),
+                                         seg_cfg)
         if len(vs) < cfg.min_points:
             return np.zeros((0, 3)), None, None
-        mask = np.zeros(d.shape, dtype=bool)
-        mask[vs, us] = True
         sil = Silhouette(mask, u0, v0)
         # thin out before the distance test (it costs per point)
         step = max(1, len(vs) // (3 * cfg.max_points))

@@ -1,0 +1,149 @@
+"""The compiled per-frame kernels against plain numpy / scipy references, at random inputs."""
+import numpy as np
+import pytest
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from tracker.camera import KINECT_V1
+from tracker.correspondences import CapsuleSet
+from tracker.energies import CollisionTerm, Silhouette, SilhouetteTerm
+from tracker.frames import Frame, SyntheticSource
+from tracker.hand_model import HandModel
+from tracker.segmentation import SegmentationConfig, skin_mask, window_candidates
+from tracker.solver import DampedLeastSquares
+
+from .test_hand_model import random_theta
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_closest_points_carry_their_bone_frame_coordinates(side, rng):
+    m = HandModel(side=side)
+    cs = CapsuleSet(m)
+    for _ in range(5):
+        pose = m.forward(random_theta(m, rng))
+        P = pose.t + rng.normal(0, 0.06, (300, 3))
+        for front_only in (True, False):
+            c = cs.closest(pose, P, front_only=front_only)
+            np.testing.assert_allclose(m.points(pose, c.bones[c.valid], c.local[c.valid]), c.model_points[c.valid],
+                                       atol=1e-12)
+
+
+def test_posed_end_points_are_shared_per_pose_and_read_only(rng):
+    m = HandModel()
+    cs = CapsuleSet(m)
+    pose = m.forward(random_theta(m, rng))
+    A, B = cs.posed(pose)
+    np.testing.assert_allclose(A, m.points(pose, cs.bone, cs.p0), atol=1e-15)
+    np.testing.assert_allclose(B, m.points(pose, cs.bone, cs.p1), atol=1e-15)
+    assert cs.posed(pose)[0] is A and not A.flags.writeable
+    other = m.forward(random_theta(m, rng))
+    assert not np.allclose(cs.posed(other)[0], A)
+
+
+def _random_mask(rng, h=70, w=90):
+    m = ndimage.binary_opening(rng.random((h, w)) < 0.6, iterations=2)
+    m[:, :3] = False  # partly open to the window's edge, partly not
+    return m
+
+
+def test_silhouette_residuals_match_a_kd_tree_over_the_boundary(rng):
+    for _ in range(10):
+        mask = _random_mask(rng)
+        u0, v0 = int(rng.integers(0, 300)), int(rng.integers(0, 200))
+        sil = Silhouette(mask, u0, v0)
+        # reference boundary: mask pixels with a 4-neighbour outside (the window's edge is outside)
+        padded = np.pad(mask, 1)
+        inner = ndimage.binary_erosion(padded, structure=ndimage.generate_binary_structure(2, 1))[1:-1, 1:-1]
+        vs, us = np.nonzero(mask & ~inner)
+        ref = np.stack([us + u0, vs + v0], axis=1).astype(float)
+        assert sorted(map(tuple, sil.pix)) == sorted(map(tuple, ref))
+        # points in front of the camera that project over and around the window
+        n = 200
+        z = rng.uniform(0.4, 1.0, n)
+        u = rng.uniform(u0 - 20, u0 + mask.shape[1] + 20, n)
+        v = rng.uniform(v0 - 20, v0 + mask.shape[0] + 20, n)
+        intr = KINECT_V1
+        p = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], axis=1)
+        m = HandModel()
+        term = SilhouetteTerm(sil, CapsuleSet(m), intr)
+        term.bones = np.zeros(n, dtype=np.int64)
+        # a pose whose bone 0 is the camera frame: the samples are the points themselves
+        pose = m.forward(np.zeros(28))
+        term.local = (p - pose.t) @ pose.M @ pose.root_frames[0, :3, :3]
+        _, zz, eu, ev, out = term._residuals(m, pose)
+        uu, vv = intr.fx * p[:, 0] / z + intr.cx, intr.fy * p[:, 1] / z + intr.cy
+        ui, vi = np.rint(uu).astype(int) - u0, np.rint(vv).astype(int) - v0
+        ok = (ui >= 0) & (ui < mask.shape[1]) & (vi >= 0) & (vi < mask.shape[0])
+        inside = np.zeros(n, bool)
+        inside[ok] = mask[vi[ok], ui[ok]]
+        np.testing.assert_array_equal(out, ~inside)
+        dist, _ = cKDTree(ref).query(np.stack([uu, vv], axis=1))
+        np.testing.assert_allclose(np.hypot(eu * intr.fx / zz, ev * intr.fy / zz)[out], dist[out], atol=1e-9)
+        assert np.all(eu[~out] == 0) and np.all(ev[~out] == 0)
+
+
+def test_window_candidates_match_the_numpy_cut(rng):
+    fr = next(iter(SyntheticSource(frames=1, seed=0)))
+    colour = fr.color.copy()
+    colour[::3] = rng.integers(0, 256, colour[::3].shape, dtype=np.uint8)  # every kind of colour
+    depth = fr.depth.copy()
+    depth[5, :] = np.nan
+    frame = Frame(fr.index, depth, fr.intrinsics, colour, fr.t_ns)
+    cfg = SegmentationConfig()
+    for (v0, v1, u0, u1, lo, hi) in [(0, 480, 0, 640, 0.35, 1.15), (100, 300, 200, 420, 0.5, 0.7), (3, 9, 0, 640, 0.0, 9.0)]:
+        mask, vs, us = window_candidates(frame, v0, v1, u0, u1, lo, hi, cfg)
+        d = depth[v0:v1, u0:u1]
+        ref = (d >= lo) & (d <= hi) & skin_mask(colour[v0:v1, u0:u1], cfg.cr_range, cfg.cb_range)
+        np.testing.assert_array_equal(mask, ref)
+        rv, ru = np.nonzero(ref)
+        np.testing.assert_array_equal(vs, rv)
+        np.testing.assert_array_equal(us, ru)
+    no_colour = Frame(fr.index, depth, fr.intrinsics, None, fr.t_ns)
+    mask, _, _ = window_candidates(no_colour, 0, 480, 0, 640, 0.35, 1.15, cfg)
+    np.testing.assert_array_equal(mask, (depth >= 0.35) & (depth <= 1.15))
+
+
+def _segment_distance(a0, a1, b0, b1, n=801):
+    s = np.linspace(0, 1, n)
+    pa = a0 + s[:, None] * (a1 - a0)
+    d, j = cKDTree(b0 + s[:, None] * (b1 - b0)).query(pa)
+    i = int(np.argmin(d))
+    return d[i], s[i], s[j[i]]
+
+
+def test_collision_penetrations_match_densely_sampled_axes(rng):
+    m = HandModel()
+    cs = CapsuleSet(m)
+    term = CollisionTerm(cs, tolerance=0.0)
+    for _ in range(3):
+        pose = m.forward(random_theta(m, rng))
+        pa, pb, u, pen, _ = term._penetration(m, pose)
+        A, B = cs.posed(pose)
+        for k in rng.choice(len(term.ia), 15, replace=False):
+            i, j = term.ia[k], term.ib[k]
+            d, s, t = _segment_distance(A[i], B[i], A[j], B[j])
+            assert np.linalg.norm(pa[k] - pb[k]) <= d + 1e-9  # the exact minimum is no larger
+            assert np.linalg.norm(pa[k] - pb[k]) >= d - 2e-4  # ... and the samples are 1/800 apart
+            ra = cs.r0[i] + np.linalg.norm(pa[k] - A[i]) / np.linalg.norm(B[i] - A[i]) * (cs.r1[i] - cs.r0[i])
+            rb = cs.r0[j] + np.linalg.norm(pb[k] - A[j]) / np.linalg.norm(B[j] - A[j]) * (cs.r1[j] - cs.r0[j])
+            np.testing.assert_allclose(pen[k], ra + rb - np.linalg.norm(pa[k] - pb[k]), atol=1e-12)
+            np.testing.assert_allclose(u[k], (pa[k] - pb[k]) / np.linalg.norm(pa[k] - pb[k]), atol=1e-12)
+
+
+def test_a_solve_given_its_start_energy_is_the_same_solve(rng):
+    from tracker.tracker import HandTracker
+
+    frames = list(SyntheticSource(frames=3, seed=1))
+    tr = HandTracker()
+    tr.step(frames[0])
+    pts, sil, _ = tr._points_near_estimate(frames[1])
+    from tracker.energies import DataTerm
+
+    data = DataTerm(pts, tr.capsules, point_weight=0.0)
+    terms = tr._terms(data, sil, frames[1].intrinsics, tr.theta)
+    solver: DampedLeastSquares = tr.solver
+    plain = solver.solve(tr.theta, terms, iterations=3)
+    e0 = solver.energy(tr.theta, terms)
+    given = solver.solve(tr.theta, terms, iterations=3, energy0=e0)
+    np.testing.assert_array_equal(plain.theta, given.theta)
+    assert plain.energies == given.energies
