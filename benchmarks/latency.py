@@ -69,29 +69,81 @@ def machine_jitter(seconds: float) -> dict:
             "p99": round(p[2], 3), "max": round(p[3], 3)}, "p99_over_p50": round(p[2] / p[0], 2)}
 
 
+def machine_stalls(seconds: float, period_ms: float = 1000 / 30) -> dict:
+    """A control: one thread that only reads the clock, nothing else running (a hiccup meter).
+    Every gap between two readings is time the thread did not run: the guest scheduler or, on a
+    VM, the host taking the vCPU away. Reported: how many 30 Hz frame periods hold a gap longer
+    than 5, 10 and 15 ms. A frame whose work overlaps a gap of more than 15 ms cannot have an
+    end-to-end latency under 15 ms, whatever the pipeline does, so the share of such periods
+    bounds the p99 that this machine allows."""
+    gaps = []
+    t0 = last = time.perf_counter()
+    while last - t0 < seconds:
+        now = time.perf_counter()
+        if now - last > 0.0005:
+            gaps.append((now - t0, (now - last) * 1000))
+        last = now
+    periods = int(seconds * 1000 / period_ms)
+    out = {"bench": "latency.machine_stalls", "seconds": seconds, "periods": periods,
+           "stalled_ms_total": round(sum(g for _, g in gaps), 1)}
+    for thr in (5, 10, 15):
+        hit = {int(t * 1000 / period_ms) for t, g in gaps if g > thr}
+        out[f"periods_with_gap_over_{thr}ms"] = round(len(hit) / max(periods, 1), 4)
+    out["largest_gaps_ms"] = sorted(round(g, 1) for _, g in gaps)[-5:]
+    return out
+
+
+def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | None) -> dict:
+    """The pipeline at 30 Hz to the bridge process, with the CPU latency request held or not."""
+    from teleop.realtime import request_cpu_latency
+
+    tracker = HandTracker(config=TrackerConfig(defer_verify=True))
+    retargeter = Retargeter(HAND)
+    tracker.step(frames[0])
+    tracker.reset()
+    sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated,
+                           name=f"bench{cpu_latency_us}")
+    wait_for_robot(sender, bridge)
+    before = sender.robot_info() or {}
+    with request_cpu_latency(cpu_latency_us) as req:
+        stats = run_pipeline(frames, tracker, retargeter, sender, Pacer(30.0))
+    info = await_delivery(sender, stats.commands_sent + before.get("accepted", 0), samples=True)
+    sender.close()
+    ms = info.get("latency_samples_ms", [])[-stats.commands_sent:]  # this run's commands only
+    steady = ms[30:]
+    return {"bench": "latency.e2e", "cpu_latency": req.to_json(), "frames": stats.frames,
+            "rate_hz": round(stats.fps(), 2), "e2e_ms": _pct(ms), "e2e_steady_ms": _pct(steady),
+            "e2e_over_15ms": round(sum(x > 15 for x in ms) / max(len(ms), 1), 4),
+            "stages_ms": stats.stages(), "commands_sent": stats.commands_sent,
+            "commands_accepted": info["accepted"] - before.get("accepted", 0), "commands_rejected": info["rejected"]}
+
+
+def _pct(ms) -> dict:
+    import numpy as np
+
+    if not ms:
+        return {}
+    p = np.percentile(ms, [50, 95, 99, 100])
+    return {"n": len(ms), "p50": round(p[0], 3), "p95": round(p[1], 3), "p99": round(p[2], 3), "max": round(p[3], 3)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
     print(json.dumps(machine_jitter(args.seconds)), flush=True)
+    print(json.dumps(machine_stalls(args.seconds)), flush=True)
     n = int(args.seconds * 30)
     frames = list(open_source(f"synthetic:frames={n},seed=0,motion=mixed"))
     bus = BusConfig(session=f"bench{os.getpid()}")
     bridge = BridgeProcess(HAND, bus, timeout_ms=200)
     try:
-        tracker = HandTracker(config=TrackerConfig(defer_verify=True))
+        # the product's default (idle CPUs poll) and the machine's own idle states
+        for cpu_latency_us in (None, 0):
+            print(json.dumps(e2e(frames, bridge, bus, cpu_latency_us)), flush=True)
         retargeter = Retargeter(HAND)
-        tracker.step(frames[0])
-        tracker.reset()
-        sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated, name="bench")
+        sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated, name="react")
         wait_for_robot(sender, bridge)
-        stats = run_pipeline(frames, tracker, retargeter, sender, Pacer(30.0))
-        info = await_delivery(sender, stats.commands_sent)
-        print(json.dumps({"bench": "latency.e2e", "frames": stats.frames, "rate_hz": round(stats.fps(), 2),
-                          "e2e_ms": info["latency_ms"], "e2e_steady_ms": info["latency_steady_ms"],
-                          "stages_ms": stats.stages(),
-                          "commands_sent": stats.commands_sent, "commands_accepted": info["accepted"],
-                          "commands_rejected": info["rejected"]}))
         # commands stop: how long until the bridge says stale (timeout 200 ms)
         reactions = []
         for _ in range(5):

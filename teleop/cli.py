@@ -449,6 +449,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
     external = bool(getattr(args, "no_bridge", False))
     if external and not bus.connect and not bus.listen:
         raise InputError("--no-bridge needs a bus config (--bus FILE) that connects to the robot's bridge")
+    cpu_latency = _cpu_latency(args)
     bridge = None if external else BridgeProcess(args.hand, bus)
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -490,11 +491,13 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
         signal.signal(signal.SIGINT, old)
         if bridge is not None:
             bridge.stop()
+        cpu_latency.release()
     lat = info.get("latency_ms", {})
     summary = {"frames": stats.frames, "fps": round(stats.fps(), 1),
                "tracking_fraction": stats.tracking_fraction(), **delivery(stats.commands_sent, info),
                "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "stages_ms": stats.stages(),
-               "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1)}
+               "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1),
+               "cpu_latency": cpu_latency.to_json()}
     if recorder is not None:
         summary["recording"] = rec_stats.to_json()
     _print_result(summary, args.json)
@@ -591,8 +594,10 @@ def cmd_latency(args) -> int:
     modes = ("hierarchical", "pc", "full") if args.compare else (args.mode or "hierarchical",)
     with _progress() as prog:
         task = prog.add_task("latency", total=None)
-        out = latency_test(args.file, args.hand, modes, 0.0 if args.fast else args.rate, args.frames, args.plot,
-                           lambda: prog.update(task, advance=1))
+        with _cpu_latency(args) as cpu_latency:
+            out = latency_test(args.file, args.hand, modes, 0.0 if args.fast else args.rate, args.frames, args.plot,
+                               lambda: prog.update(task, advance=1))
+    out["cpu_latency"] = cpu_latency.to_json()
     if args.plot:
         out["plot"] = args.plot
     _print_result(out, args.json)
@@ -633,6 +638,22 @@ def _add_record_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--foxglove", action="store_true",
                    help="serve the recorded channels live over the Foxglove WebSocket protocol on loopback")
     p.add_argument("--foxglove-port", type=int, default=8765, help="port of the live Foxglove server (0: any)")
+
+
+def _add_cpu_latency_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cpu-latency-us", type=int, default=0, metavar="US",
+                   help="while running, hold a PM QoS request (/dev/cpu_dma_latency) for CPU wake-up latency of at "
+                        "most US µs (default 0: idle CPUs poll instead of sleeping; frames start on a warm CPU)")
+    p.add_argument("--no-cpu-latency", action="store_true",
+                   help="leave the CPUs' idle states alone (less power, slower frames after idle)")
+
+
+def _cpu_latency(args):
+    from .realtime import request_cpu_latency
+
+    if args.cpu_latency_us < 0:
+        raise InputError(f"--cpu-latency-us must be >= 0 µs, got {args.cpu_latency_us}")
+    return request_cpu_latency(None if args.no_cpu_latency else args.cpu_latency_us)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -774,6 +795,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _add_record_args(d)
     _add_ros2_args(d)
+    _add_cpu_latency_args(d)
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("run", help="a frame source → tracker → retargeter → robot bridge over Zenoh",
@@ -789,6 +811,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _add_record_args(r)
     _add_ros2_args(r)
+    _add_cpu_latency_args(r)
     r.set_defaults(func=cmd_run)
 
     mc = sub.add_parser("mcap", help="inspect session recordings (MCAP)", description="Inspect MCAP recordings.")
@@ -842,6 +865,7 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--frames", type=int, help="only the first N frames")
     la.add_argument("--plot", metavar="FILE.png", help="histogram and time series of the end-to-end latency")
     la.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_cpu_latency_args(la)
     la.set_defaults(func=cmd_latency)
     return p
 

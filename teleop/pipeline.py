@@ -117,13 +117,23 @@ class PipelineStats:
                 for k, v in self.stage_ms.items() if v}
 
 
+#: seconds the pipeline lets go of the GIL right after a command is put, before any other Python
+#: work of the frame. Zenoh's threads in this process need the GIL for a moment to get the command
+#: out: when the deferred whole-frame check ran at once instead, every tenth command reached the
+#: robot 2.3 ms later (median; p90 4.8 ms); after a 1 ms pause, 0.2 ms like every other.
+HANDOFF_PAUSE_S = 0.001
+
+
 def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None, seconds: float = 0.0,
-                 on_frame=None, stop=None, recorder=None) -> PipelineStats:
+                 on_frame=None, stop=None, recorder=None, handoff_pause_s: float = HANDOFF_PAUSE_S) -> PipelineStats:
     """Frames through the tracker and retargeter, each result sent as a joint command; with a
     ``recorder`` (teleop.recorder.Recorder), the frame, results, command, robot status and stage
-    times are handed to its queue after the command is out."""
+    times are handed to its queue after the command is out. When paced (real time), the loop
+    pauses ``handoff_pause_s`` after each command so that it leaves before the frame's other
+    work; as fast as possible (no pacer), it does not."""
     st = PipelineStats()
     t0 = None
+    pause = handoff_pause_s if pacer is not None and getattr(pacer, "period", 0) > 0 else 0.0
     for fr in frames:
         if stop is not None and stop.is_set():
             break
@@ -140,6 +150,8 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
         sender.send(rr.q, source_t_ns=t_avail, synergy=rr.alpha_r, tracking_status=hs.status,
                     sample_t_ns=t_sample)
         d = time.perf_counter()
+        if pause:
+            time.sleep(pause)  # the command's hand-off to Zenoh's threads (see HANDOFF_PAUSE_S)
         st.commands_sent += 1
         st.frames += 1
         st.tracking += hs.status == "tracking"

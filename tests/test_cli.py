@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 
@@ -66,6 +67,9 @@ def test_demo_json(tmp_path, capsys):
     assert_delivered(s["commands_sent"], s["commands_received"])
     assert sum(s["commands_rejected"].values()) == 0
     assert s["e2e_ms"]["p50"] is not None and s["e2e_ms"]["p50"] > 0
+    # the CPU latency request is the default; it is held where the machine allows it
+    assert s["cpu_latency"]["requested_us"] == 0
+    assert s["cpu_latency"]["held"] == os.access("/dev/cpu_dma_latency", os.W_OK)
 
 
 def test_run_without_bridge_needs_a_bus(capsys):

@@ -186,8 +186,10 @@ class Pacer:
     """Releases frames at a fixed rate (real-time playback); ``rate_hz <= 0`` means as fast as possible.
 
     Sleeps until ``spin`` seconds before each deadline and spins the rest, for an exact release
-    time. (Work right after a long sleep runs slower on these machines: the tracker's median is
-    4.0 ms back to back and 5.7 ms paced at 30 Hz; spinning longer did not help.)"""
+    time. (Work right after a long sleep runs slower on these machines, because the idle vCPU
+    halts: the tracker's median was 3.0 ms back to back and 5.7 ms paced at 30 Hz, and spinning
+    longer did not help. The pipeline's CPU latency request, ``teleop.realtime``, keeps idle CPUs
+    polling: paced, 3.4 ms.)"""
 
     def __init__(self, rate_hz: float, spin: float = 0.002) -> None:
         self.period = 1.0 / rate_hz if rate_hz > 0 else 0.0

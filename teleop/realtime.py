@@ -1,0 +1,72 @@
+"""Keep the CPUs awake while the pipeline runs: a PM QoS CPU latency request.
+
+Between frames the pipeline sleeps for most of each 33 ms period, and an idle CPU goes into an
+idle state (on a VM: the vCPU halts and the host takes it away). Waking from it, the next frame's
+work runs on cold caches and a vCPU the host has to schedule back: measured here, a paced tracker
+step takes 5.7 ms against 3.0 ms back to back. Linux's PM QoS interface, ``/dev/cpu_dma_latency``,
+takes the longest wake-up latency (µs) the system may have; 0 keeps idle CPUs polling instead of
+halting. It is what real-time tools (cyclictest, tuned's latency-performance profile) do, it is
+system-wide, and it lasts exactly as long as the file stays open: the kernel drops the request
+when the process ends, even on SIGKILL. The price is power: idle CPUs spin.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import struct
+from dataclasses import dataclass
+
+log = logging.getLogger(__name__)
+
+PM_QOS_DEVICE = "/dev/cpu_dma_latency"
+
+
+@dataclass
+class CpuLatencyRequest:
+    """A PM QoS request: ``held`` says whether the kernel took it (it stays True after
+    ``release()``, for the summary); False with a ``reason`` when the device is missing or not
+    writable, and the pipeline then runs as before."""
+
+    requested_us: int | None
+    held: bool = False
+    reason: str = ""
+    _fd: int | None = None
+
+    def to_json(self) -> dict:
+        return {"requested_us": self.requested_us, "held": self.held, **({"reason": self.reason} if self.reason else {})}
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "CpuLatencyRequest":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def request_cpu_latency(max_us: int | None = 0, device: str = PM_QOS_DEVICE) -> CpuLatencyRequest:
+    """Ask for CPU wake-up latency of at most ``max_us`` µs until ``release()`` (or the end of a
+    ``with`` block, or of the process). ``None`` asks nothing. Never raises for a machine that
+    cannot grant it: the request comes back with ``held`` False and a reason, logged once."""
+    if max_us is None:
+        return CpuLatencyRequest(None, reason="not requested")
+    if max_us < 0:
+        raise ValueError(f"CPU latency must be >= 0 µs, got {max_us}")
+    try:
+        fd = os.open(device, os.O_WRONLY)
+    except OSError as e:
+        reason = f"{device}: {e.strerror}"
+        log.warning("CPU latency request not held (%s): idle CPUs may add milliseconds to each frame", reason)
+        return CpuLatencyRequest(max_us, reason=reason)
+    try:
+        os.write(fd, struct.pack("=i", int(max_us)))  # the kernel's binary form: one native s32
+    except OSError as e:
+        os.close(fd)
+        reason = f"{device}: {e.strerror}"
+        log.warning("CPU latency request not held (%s)", reason)
+        return CpuLatencyRequest(max_us, reason=reason)
+    log.info("holding a CPU wake-up latency of at most %d µs (%s) while the pipeline runs", max_us, device)
+    return CpuLatencyRequest(max_us, held=True, _fd=fd)

@@ -1,0 +1,95 @@
+"""The CPU latency request (PM QoS): held while asked, released after, refused without a crash."""
+import os
+import struct
+
+import pytest
+
+from teleop.cli import main
+from teleop.realtime import PM_QOS_DEVICE, request_cpu_latency
+
+
+def test_the_request_writes_one_s32_and_keeps_the_file_open(tmp_path):
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    with request_cpu_latency(17, device=str(dev)) as req:
+        assert req.held and req._fd is not None
+        os.fstat(req._fd)  # open while held
+        assert struct.unpack("=i", dev.read_bytes()) == (17,)
+    assert req._fd is None and req.to_json() == {"requested_us": 17, "held": True}
+
+
+def test_a_machine_without_pm_qos_gets_a_reason_not_an_error(tmp_path, caplog):
+    req = request_cpu_latency(0, device=str(tmp_path / "missing"))
+    assert not req.held and "missing" in req.reason and "No such file" in req.reason
+    assert "not held" in caplog.text
+    req.release()  # nothing to release: no error
+    assert request_cpu_latency(None).to_json() == {"requested_us": None, "held": False, "reason": "not requested"}
+    with pytest.raises(ValueError):
+        request_cpu_latency(-1)
+
+
+def _current_latency() -> int:
+    with open(PM_QOS_DEVICE, "rb") as f:
+        return struct.unpack("=i", f.read(4))[0]
+
+
+@pytest.mark.skipif(not os.access(PM_QOS_DEVICE, os.R_OK | os.W_OK), reason="no writable /dev/cpu_dma_latency")
+def test_the_kernel_takes_the_request_and_drops_it_on_release():
+    before = _current_latency()
+    if before <= 3:
+        pytest.skip(f"another process holds a CPU latency of {before} µs")
+    with request_cpu_latency(3) as req:
+        assert req.held
+        assert _current_latency() == 3  # the kernel's aggregate: the least request held
+    assert _current_latency() == before
+
+
+def test_cli_rejects_a_negative_latency(caplog):
+    assert main(["demo", "--seconds", "1", "--cpu-latency-us", "-5"]) == 2
+    assert "--cpu-latency-us must be >= 0" in caplog.text
+
+
+def test_a_paced_pipeline_lets_the_command_go_before_the_frames_other_work(monkeypatch):
+    """Zenoh's threads need the GIL for a moment after a put: the paced loop sleeps (releasing it)
+    between sending and the deferred checks; as fast as possible, it does not."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from teleop import pipeline
+    from tracker.frames import Pacer
+
+    calls = []
+
+    class Tracker:
+        def step(self, fr):
+            return SimpleNamespace(status="tracking", theta=np.zeros(28), alpha=None)
+
+        def idle(self):
+            calls.append("idle")
+
+    class Retargeter:
+        def step(self, theta, alpha, t):
+            return SimpleNamespace(q=np.zeros(3), alpha_r=None)
+
+    class Sender:
+        seq, last_payload = 0, b""
+
+        def send(self, *a, **k):
+            calls.append("send")
+            self.seq += 1
+
+        def poll_status(self):
+            return None
+
+    real_sleep = pipeline.time.sleep
+    monkeypatch.setattr(pipeline.time, "sleep", lambda s: (calls.append(("sleep", s)), real_sleep(s)))
+    frames = [SimpleNamespace(groundtruth=None) for _ in range(3)]
+    pipeline.run_pipeline(frames, Tracker(), Retargeter(), Sender(), Pacer(1000.0))
+    sends = [i for i, c in enumerate(calls) if c == "send"]
+    assert len(sends) == 3
+    for i in sends:
+        assert calls[i + 1] == ("sleep", pipeline.HANDOFF_PAUSE_S) and calls[i + 2] == "idle"
+    calls.clear()
+    pipeline.run_pipeline(frames, Tracker(), Retargeter(), Sender(), None)
+    assert calls == ["send", "idle"] * 3
