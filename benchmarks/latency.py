@@ -1,7 +1,9 @@
 """Benchmark: end-to-end latency at 30 Hz, frame available → command received in the robot bridge
-process over Zenoh on loopback, per stage; the robot side's reactions (commands stop → stale;
-sender killed → noticed through liveliness); and first, a control for the machine's own jitter
-(fixed work paced at 30 Hz), against which the pipeline's tail can be judged.
+process over Zenoh on loopback, per stage, with the pipeline's CPU latency request (the default) and
+without it; the robot side's reactions (commands stop → stale; sender killed → noticed through
+liveliness); and first, two controls for the machine itself, against which the pipeline's tail can
+be judged: fixed work paced at 30 Hz (its jitter), and a hiccup meter (how often the host takes the
+CPU away for longer than 5, 10, 15 ms).
 
 Frames are rendered before the clock starts (a recording's frames), so the renderer does not share
 the two cores with the pipeline. Run: .venv/bin/python benchmarks/latency.py [--seconds S]
