@@ -147,3 +147,22 @@ def test_a_solve_given_its_start_energy_is_the_same_solve(rng):
     given = solver.solve(tr.theta, terms, iterations=3, energy0=e0)
     np.testing.assert_array_equal(plain.theta, given.theta)
     assert plain.energies == given.energies
+
+
+def test_data_term_huber_loss_and_weights_match_numpy(rng):
+    from tracker.energies import DataTerm
+
+    m = HandModel()
+    cs = CapsuleSet(m)
+    pose = m.forward(random_theta(m, rng))
+    P = pose.t + rng.normal(0, 0.05, (400, 3))  # near and far points: both sides of the Huber knee
+    data = DataTerm(P, cs, huber=0.01)
+    E = data.energy(m, pose, pose.theta)
+    c = cs.closest(pose, P)
+    a = np.abs(np.where(c.valid, c.distance, 0.0))
+    assert (a > 0.01).any() and (a[c.valid] <= 0.01).any()
+    rho = np.where(a <= 0.01, a * a, 2 * 0.01 * a - 0.01 ** 2)
+    np.testing.assert_allclose(E, data.weight * np.sum(np.where(c.valid, rho, 0.0)), rtol=1e-12)
+    w = np.where(c.valid, np.where(a <= 0.01, 1.0, 0.01 / np.maximum(a, 1e-12)), 0.0)
+    np.testing.assert_allclose(data.robust_weights(data.corr), w, rtol=1e-12)
+    np.testing.assert_allclose(data.robust_weights(c), w, rtol=1e-12)  # a match it did not make itself

@@ -56,6 +56,25 @@ class NormalEquations:
         self.energy += energy
 
 
+@njit(cache=True)
+def _huber(dist, valid, huber, w):
+    """Huber IRLS weights into ``w`` (0 for points without a match) and the summed Huber loss:
+    quadratic within ``huber``, linear beyond (the loss these weights minimise)."""
+    loss = 0.0
+    for i in range(dist.shape[0]):
+        if not valid[i]:
+            w[i] = 0.0
+            continue
+        a = abs(dist[i])
+        if a <= huber:
+            w[i] = 1.0
+            loss += a * a
+        else:
+            w[i] = huber / max(a, 1e-12)
+            loss += 2.0 * huber * a - huber * huber
+    return loss
+
+
 class DataTerm:
     """Target points to the model surface: point-to-plane residuals along the matched surface
     normal, plus a lighter point-to-point part (stabilises sliding along flat parts), with robust
@@ -69,35 +88,41 @@ class DataTerm:
         self.point_weight = point_weight
         self.huber = huber
         self.corr: Correspondences | None = None
+        self._w = np.zeros(0)
+        self._loss = 0.0
 
     def update(self, pose: HandPose) -> Correspondences:
+        """Match the points at ``pose``; their Huber weights and loss come with the match."""
         self.corr = self.capsules.closest(pose, self.points)
+        self._w = np.empty(len(self.points))
+        self._loss = _huber(self.corr.distance, self.corr.valid, self.huber, self._w)
         return self.corr
 
     def robust_weights(self, corr: Correspondences) -> np.ndarray:
-        r = np.abs(corr.distance)
-        w = np.where(r <= self.huber, 1.0, self.huber / np.maximum(r, 1e-12))
-        return np.where(corr.valid, w, 0.0)
+        """Huber IRLS weights (N,): 1 within ``huber`` metres, huber/|r| beyond, 0 without a match."""
+        if corr is self.corr:
+            return self._w.copy()
+        w = np.empty(len(corr.distance))
+        _huber(corr.distance, corr.valid, self.huber, w)
+        return w
 
     def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:
-        corr = self.update(pose)
-        w = self.robust_weights(corr)
-        r = np.where(corr.valid, corr.distance, 0.0)
-        # the Huber loss itself: quadratic inside, linear outside (matches the IRLS weights)
-        a = np.abs(r)
-        rho = np.where(a <= self.huber, a * a, 2 * self.huber * a - self.huber ** 2)
-        return float(self.weight * np.sum(np.where(corr.valid, rho, 0.0)))
+        self.update(pose)
+        return float(self.weight * self._loss)
 
     def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
         corr = self.corr if self.corr is not None else self.update(pose)
-        w = self.robust_weights(corr) * self.weight
+        w = self._w * self.weight
         keep = w > 0
-        if not keep.any():
+        if keep.all():  # the usual case: no copies
+            P, n, c, b, loc, wk = self.points, corr.normals, corr.model_points, corr.bones, corr.local, w
+        elif not keep.any():
             return
-        P = self.points[keep]
-        n = corr.normals[keep]
-        c = corr.model_points[keep]
-        b, loc, wk = corr.bones[keep], corr.local[keep], w[keep]
+        else:
+            P = self.points[keep]
+            n = corr.normals[keep]
+            c = corr.model_points[keep]
+            b, loc, wk = corr.bones[keep], corr.local[keep], w[keep]
         e_plane = np.einsum("ij,ij->i", n, P - c)
         if self.point_weight > 0:
             # point-to-plane rows along n, point-to-point rows along x, y, z: one Jacobian call
