@@ -95,8 +95,9 @@ def machine_stalls(seconds: float, period_ms: float = 1000 / 30) -> dict:
     return out
 
 
-def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | None) -> dict:
-    """The pipeline at 30 Hz to the bridge process, with the CPU latency request held or not."""
+def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | None):
+    """The pipeline at 30 Hz to the bridge process, with the CPU latency request held or not: the
+    last posture commanded and the figures."""
     from teleop.realtime import request_cpu_latency
 
     tracker = HandTracker(config=TrackerConfig(defer_verify=True))
@@ -113,7 +114,7 @@ def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | Non
     sender.close()
     ms = info.get("latency_samples_ms", [])[-stats.commands_sent:]  # this run's commands only
     steady = ms[30:]
-    return {"bench": "latency.e2e", "cpu_latency": req.to_json(), "frames": stats.frames,
+    return retargeter.q, {"bench": "latency.e2e", "cpu_latency": req.to_json(), "frames": stats.frames,
             "rate_hz": round(stats.fps(), 2), "e2e_ms": _pct(ms), "e2e_steady_ms": _pct(steady),
             "e2e_over_15ms": round(sum(x > 15 for x in ms) / max(len(ms), 1), 4),
             "stages_ms": stats.stages(), "commands_sent": stats.commands_sent,
@@ -142,16 +143,20 @@ def main() -> None:
     try:
         # the product's default (idle CPUs poll) and the machine's own idle states
         for cpu_latency_us in (None, 0):
-            print(json.dumps(e2e(frames, bridge, bus, cpu_latency_us)), flush=True)
+            q, out = e2e(frames, bridge, bus, cpu_latency_us)
+            print(json.dumps(out), flush=True)
         retargeter = Retargeter(HAND)
         sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated, name="react")
         wait_for_robot(sender, bridge)
-        # commands stop: how long until the bridge says stale (timeout 200 ms)
+        # commands stop: how long until the bridge says stale (timeout 200 ms); the posture is the
+        # last one commanded (another would be a jump that the bridge rejects as too fast)
         reactions = []
         for _ in range(5):
-            sender.send(retargeter.q)
-            _wait(sender, lambda s: s.state == "ok", 1.0)
-            sender.send(retargeter.q)  # the last command
+            sender.send(q)
+            if _wait(sender, lambda s: s.state == "ok", 1.0) is None:
+                reactions.append(None)
+                continue
+            sender.send(q)  # the last command
             t_stop = time.monotonic()
             dt = _wait(sender, lambda s: s.state == "stale", 2.0)
             reactions.append((time.monotonic() - t_stop) * 1000 if dt is not None else None)
