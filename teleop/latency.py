@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Iterable
 
 from .bus import BusConfig
-from .pipeline import BridgeProcess, await_delivery, delivery, run_pipeline, wait_for_robot
+from .pipeline import HANDOFF_PAUSE_S, BridgeProcess, await_delivery, delivery, run_pipeline, wait_for_robot
 from .replay import paced
 from .robot_bridge import percentile_summary
 
@@ -79,8 +79,10 @@ def latency_run(path: str | Path, hand: str | Path, mode: str = "hierarchical", 
             src: Iterable = SourceProcess(str(path))
             if frames:
                 src = islice(src, frames)
+            # paced by the recording's own timing (not a Pacer): the hand-off pause as in real time
             stats = run_pipeline(paced(src, rate), tracker, retargeter, sender,
-                                 on_frame=(lambda *a: progress()) if progress else None)
+                                 on_frame=(lambda *a: progress()) if progress else None,
+                                 handoff_pause_s=HANDOFF_PAUSE_S if rate > 0 else 0.0)
             info = await_delivery(sender, stats.commands_sent, samples=True)
         finally:
             sender.close()

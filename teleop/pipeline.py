@@ -125,15 +125,18 @@ HANDOFF_PAUSE_S = 0.001
 
 
 def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None, seconds: float = 0.0,
-                 on_frame=None, stop=None, recorder=None, handoff_pause_s: float = HANDOFF_PAUSE_S) -> PipelineStats:
+                 on_frame=None, stop=None, recorder=None, handoff_pause_s: float | None = None) -> PipelineStats:
     """Frames through the tracker and retargeter, each result sent as a joint command; with a
     ``recorder`` (teleop.recorder.Recorder), the frame, results, command, robot status and stage
-    times are handed to its queue after the command is out. When paced (real time), the loop
-    pauses ``handoff_pause_s`` after each command so that it leaves before the frame's other
-    work; as fast as possible (no pacer), it does not."""
+    times are handed to its queue after the command is out. After each command the loop pauses
+    ``handoff_pause_s`` so that it leaves before the frame's other work; by default
+    ``HANDOFF_PAUSE_S`` when a ``pacer`` sets a frame rate (real time) and none when the frames
+    come as fast as possible (replays, where the pause would only cost throughput)."""
     st = PipelineStats()
     t0 = None
-    pause = handoff_pause_s if pacer is not None and getattr(pacer, "period", 0) > 0 else 0.0
+    if handoff_pause_s is None:
+        handoff_pause_s = HANDOFF_PAUSE_S if pacer is not None and getattr(pacer, "period", 0) > 0 else 0.0
+    pause = handoff_pause_s
     for fr in frames:
         if stop is not None and stop.is_set():
             break
