@@ -27,6 +27,7 @@ from retarget.retargeter import Retargeter  # noqa: E402
 from teleop.bus import BusConfig  # noqa: E402
 from teleop.command_sender import CommandSender  # noqa: E402
 from teleop.pipeline import BridgeProcess, await_delivery, run_pipeline, wait_for_robot  # noqa: E402
+from teleop.realtime import machine_stalls  # noqa: E402
 from tracker.frames import Pacer, open_source  # noqa: E402
 from tracker.paths import REPO_ROOT  # noqa: E402
 from tracker.tracker import HandTracker, TrackerConfig  # noqa: E402
@@ -71,30 +72,6 @@ def machine_jitter(seconds: float) -> dict:
             "p99": round(p[2], 3), "max": round(p[3], 3)}, "p99_over_p50": round(p[2] / p[0], 2)}
 
 
-def machine_stalls(seconds: float, period_ms: float = 1000 / 30) -> dict:
-    """A control: one thread that only reads the clock, nothing else running (a hiccup meter).
-    Every gap between two readings is time the thread did not run: the guest scheduler or, on a
-    VM, the host taking the vCPU away. Reported: how many 30 Hz frame periods hold a gap longer
-    than 5, 10 and 15 ms. A frame whose work overlaps a gap of more than 15 ms cannot have an
-    end-to-end latency under 15 ms, whatever the pipeline does, so the share of such periods
-    bounds the p99 that this machine allows."""
-    gaps = []
-    t0 = last = time.perf_counter()
-    while last - t0 < seconds:
-        now = time.perf_counter()
-        if now - last > 0.0005:
-            gaps.append((now - t0, (now - last) * 1000))
-        last = now
-    periods = int(seconds * 1000 / period_ms)
-    out = {"bench": "latency.machine_stalls", "seconds": seconds, "periods": periods,
-           "stalled_ms_total": round(sum(g for _, g in gaps), 1)}
-    for thr in (5, 10, 15):
-        hit = {int(t * 1000 / period_ms) for t, g in gaps if g > thr}
-        out[f"periods_with_gap_over_{thr}ms"] = round(len(hit) / max(periods, 1), 4)
-    out["largest_gaps_ms"] = sorted(round(g, 1) for _, g in gaps)[-5:]
-    return out
-
-
 def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | None):
     """The pipeline at 30 Hz to the bridge process, with the CPU latency request held or not: the
     last posture commanded and the figures."""
@@ -135,7 +112,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
     print(json.dumps(machine_jitter(args.seconds)), flush=True)
-    print(json.dumps(machine_stalls(args.seconds)), flush=True)
+    print(json.dumps({"bench": "latency.machine_stalls", **machine_stalls(args.seconds)}), flush=True)
     n = int(args.seconds * 30)
     frames = list(open_source(f"synthetic:frames={n},seed=0,motion=mixed"))
     bus = BusConfig(session=f"bench{os.getpid()}")

@@ -595,9 +595,18 @@ def cmd_latency(args) -> int:
     with _progress() as prog:
         task = prog.add_task("latency", total=None)
         with _cpu_latency(args) as cpu_latency:
+            stalls = None
+            if args.stall_check > 0:
+                from .realtime import machine_stalls
+
+                prog.update(task, description=f"machine check ({args.stall_check:g} s)")
+                stalls = machine_stalls(args.stall_check)
+                prog.update(task, description="latency")
             out = latency_test(args.file, args.hand, modes, 0.0 if args.fast else args.rate, args.frames, args.plot,
                                lambda: prog.update(task, advance=1))
     out["cpu_latency"] = cpu_latency.to_json()
+    if stalls is not None:
+        out["machine_stalls"] = stalls
     if args.plot:
         out["plot"] = args.plot
     _print_result(out, args.json)
@@ -865,6 +874,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--frames", type=int, help="only the first N frames")
     la.add_argument("--plot", metavar="FILE.png", help="histogram and time series of the end-to-end latency")
     la.add_argument("--json", action="store_true", help="print one JSON object")
+    la.add_argument("--stall-check", type=float, default=2.0, metavar="S",
+                    help="first measure for S seconds how often this machine stalls a running thread (a "
+                         "hiccup meter: the floor under the p99; reported as machine_stalls; 0: skip)")
     _add_cpu_latency_args(la)
     la.set_defaults(func=cmd_latency)
     return p

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import os
 import struct
+import time
 from dataclasses import dataclass
 
 log = logging.getLogger(__name__)
@@ -70,3 +71,27 @@ def request_cpu_latency(max_us: int | None = 0, device: str = PM_QOS_DEVICE) -> 
         return CpuLatencyRequest(max_us, reason=reason)
     log.info("holding a CPU wake-up latency of at most %d µs (%s) while the pipeline runs", max_us, device)
     return CpuLatencyRequest(max_us, held=True, _fd=fd)
+
+
+def machine_stalls(seconds: float, period_ms: float = 1000 / 30, min_gap_ms: float = 0.5) -> dict:
+    """A hiccup meter: one thread that only reads the clock for ``seconds``. Every gap between two
+    readings longer than ``min_gap_ms`` is time the thread did not run, because the scheduler or,
+    on a VM, the host took the CPU away. Reports how many frame periods (``period_ms``, 30 Hz by
+    default) hold a gap longer than 5, 10 and 15 ms, the total stalled time and the largest gaps.
+    A frame whose work overlaps a gap longer than 15 ms cannot reach the robot within 15 ms, so the
+    share of such periods is the floor this machine sets under a latency test's p99."""
+    gaps = []
+    t0 = last = time.perf_counter()
+    limit = min_gap_ms / 1000
+    while last - t0 < seconds:
+        now = time.perf_counter()
+        if now - last > limit:
+            gaps.append((last - t0, (now - last) * 1000))
+        last = now
+    periods = max(round(seconds * 1000 / period_ms), 1)
+    out = {"seconds": seconds, "periods": periods, "stalled_ms_total": round(sum(g for _, g in gaps), 1)}
+    for thr in (5, 10, 15):
+        hit = {min(int(t * 1000 / period_ms), periods - 1) for t, g in gaps if g > thr}
+        out[f"periods_with_gap_over_{thr}ms"] = round(len(hit) / periods, 4)
+    out["largest_gaps_ms"] = sorted(round(g, 1) for _, g in gaps)[-5:]
+    return out

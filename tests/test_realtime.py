@@ -93,3 +93,27 @@ def test_a_paced_pipeline_lets_the_command_go_before_the_frames_other_work(monke
     calls.clear()
     pipeline.run_pipeline(frames, Tracker(), Retargeter(), Sender(), None)
     assert calls == ["send", "idle"] * 3
+
+
+def test_the_hiccup_meter_sees_a_stopped_process():
+    """SIGSTOP a process that runs the meter for 60 ms: it must report a gap of about that length,
+    in the frame period where it happened."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = ("import json; from teleop.realtime import machine_stalls\n"
+            "print('go', flush=True); print(json.dumps(machine_stalls(1.0)))\n")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "go"
+    time.sleep(0.3)
+    os.kill(p.pid, signal.SIGSTOP)
+    time.sleep(0.06)
+    os.kill(p.pid, signal.SIGCONT)
+    out = json.loads(p.communicate(timeout=10)[0].strip().splitlines()[-1])
+    assert out["periods"] == 30
+    assert max(out["largest_gaps_ms"]) >= 55
+    assert out["periods_with_gap_over_15ms"] >= 1 / 30
+    assert out["stalled_ms_total"] >= 55

@@ -238,7 +238,8 @@ def test_latency_on_a_recording_reports_every_stage(demo_recording, tmp_path, ca
 
     png = tmp_path / "lat.png"
     n = min(25, recording_info(demo_recording)["topics"]["/camera/calibration"]["count"])
-    assert main(["latency", str(demo_recording), "--json", "--frames", "25", "--plot", str(png)]) == 0
+    assert main(["latency", str(demo_recording), "--json", "--frames", "25", "--plot", str(png),
+                 "--stall-check", "0.5"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["frames"] == n and out["rate_hz"] > 0  # every frame asked for, up to the recording's end
     for stage in ("track", "retarget", "publish", "total", "transport"):
@@ -250,6 +251,9 @@ def test_latency_on_a_recording_reports_every_stage(demo_recording, tmp_path, ca
     assert_delivered(out["commands_sent"], out["commands_received"])
     assert out["recorded"]["stages"]["total"]["p50"] > 0 and out["recorded"]["e2e_ms"]["p50"] > 0
     assert png.stat().st_size > 10_000
+    st = out["machine_stalls"]
+    assert st["seconds"] == 0.5 and st["periods"] == 15
+    assert 0 <= st["periods_with_gap_over_15ms"] <= st["periods_with_gap_over_10ms"] <= st["periods_with_gap_over_5ms"] <= 1
 
 
 def test_republish_sends_the_recorded_commands_to_a_bridge(demo_recording, capsys):
