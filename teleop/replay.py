@@ -39,12 +39,16 @@ def _intrinsics(payload: bytes) -> tuple[Intrinsics, int]:
 
 
 class McapSource:
-    """The frames of a recording. The disparity model (a, b) comes from the ``camera`` metadata."""
+    """The frames of a recording. The disparity model (a, b) comes from the ``camera`` metadata.
+    ``with_topics``: more of each frame's own messages (same sequence number, e.g. ``/hand/state``,
+    ``/robot/command``), read in the same pass and attached as ``frame.meta["recorded"]``
+    (topic → serialized bytes)."""
 
-    def __init__(self, path: str | Path, frames: int | None = None) -> None:
+    def __init__(self, path: str | Path, frames: int | None = None, with_topics: set[str] | None = None) -> None:
         self.path = check_mcap(path)
         self.files = continuation_files(self.path)
         self.max_frames = frames
+        self.with_topics = set(with_topics or ()) - FRAME_TOPICS
         self.problems: list[str] = []
         self.metadata: dict = {}
         self._has_color = False
@@ -68,7 +72,7 @@ class McapSource:
         # a frame's messages are consecutive and share its index as their sequence number
         cur: dict = {}
         seq = None
-        for m in rec.messages(FRAME_TOPICS):
+        for m in rec.messages(FRAME_TOPICS | self.with_topics):
             if seq is not None and m.sequence != seq and cur:
                 fr = self._assemble(rec, cur)
                 if fr is not None:
@@ -112,6 +116,8 @@ class McapSource:
         if "/groundtruth/hand" in msgs:
             g = HandState.FromString(msgs["/groundtruth/hand"].data)
             gt = GroundTruth(np.array(g.theta), np.array(g.keypoints_m).reshape(21, 3), g.status != "lost")
+        if self.with_topics:
+            meta["recorded"] = {t: msgs[t].data for t in self.with_topics if t in msgs}
         m = msgs["/camera/calibration"]
         return Frame(int(m.sequence), depth, intr, color, t_ns, gt, meta)
 
@@ -147,10 +153,6 @@ def recorded_commands(path: str | Path) -> list[RecordedCommand]:
     return [RecordedCommand(m.log_time, m.data) for m in read_recording(path, {"/robot/command"}).messages]
 
 
-def recorded_messages(path: str | Path, topics: set[str]) -> list:
-    return read_recording(path, topics).messages
-
-
 def recorded_metadata(path: str | Path) -> dict:
     """The metadata records of a recording (the last value of each name over its files)."""
     return read_recording(path, set()).metadata
@@ -183,15 +185,6 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
 
     from .messages import HandState, JointCommand
 
-    old_states, old_cmds = {}, {}
-    for m in recorded_messages(path, {"/hand/state", "/robot/command"}):
-        if m.topic == "/hand/state":
-            old_states[m.sequence] = HandState.FromString(m.data)
-        else:
-            c = JointCommand.FromString(m.data)
-            # the time the live retargeter stepped with: replaying it makes its filter exact
-            t_sample = c.joints.timestamp.seconds + c.joints.timestamp.nanos * 1e-9
-            old_cmds[m.sequence] = (np.array([j.position for j in c.joints.joints]), t_sample)
     tracker = HandTracker(config=TrackerConfig(mode=mode))
     retargeter = None
     if hand is not None:
@@ -200,16 +193,24 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
         retargeter = Retargeter(hand)
     kp_diff, q_diff, gt_new, gt_old, ms = [], [], [], [], []
     n = tracking = agree = compared = 0
-    src = McapSource(path)
+    # one pass: each frame brings its recorded hand state and command along
+    src = McapSource(path, with_topics={"/hand/state", "/robot/command"})
     for fr in paced(islice(src, frames) if frames else src, rate):
+        recorded = fr.meta.get("recorded", {})
+        old = HandState.FromString(recorded["/hand/state"]) if "/hand/state" in recorded else None
+        old_cmd = None
+        if "/robot/command" in recorded:
+            c = JointCommand.FromString(recorded["/robot/command"])
+            # the time the live retargeter stepped with: replaying it makes its filter exact
+            old_cmd = (np.array([j.position for j in c.joints.joints]),
+                       c.joints.timestamp.seconds + c.joints.timestamp.nanos * 1e-9)
         t = time.perf_counter()
         hs = tracker.step(fr)
-        t_step = old_cmds[fr.index][1] if fr.index in old_cmds else fr.t_ns / 1e9
+        t_step = old_cmd[1] if old_cmd is not None else fr.t_ns / 1e9
         rr = retargeter.step(hs.theta if hs.status != "lost" else None, hs.alpha, t=t_step) if retargeter else None
         ms.append((time.perf_counter() - t) * 1000)
         n += 1
         tracking += hs.status == "tracking"
-        old = old_states.get(fr.index)
         if old is not None:
             compared += 1
             agree += old.status == hs.status
@@ -220,8 +221,8 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
                                              axis=1).mean())
         if fr.groundtruth is not None and fr.groundtruth.visible and hs.keypoints_m is not None:
             gt_new.append(np.linalg.norm(hs.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean())
-        if rr is not None and fr.index in old_cmds and len(old_cmds[fr.index][0]) == len(rr.q):
-            q_diff.append(np.abs(old_cmds[fr.index][0] - rr.q).max())
+        if rr is not None and old_cmd is not None and len(old_cmd[0]) == len(rr.q):
+            q_diff.append(np.abs(old_cmd[0] - rr.q).max())
         if progress:
             progress()
 
