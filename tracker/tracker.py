@@ -40,6 +40,7 @@ class TrackerConfig:
     icp_iterations: int = 6  # rigid Horn-ICP iterations per initial hypothesis
     init_gestures: tuple = ("open", "fist")  # postures tried at initialisation beside the relaxed one
     init_refine: int = 3  # hypotheses refined by the full IK after the rigid alignment
+    init_screen_iterations: int = 8  # final-stage iterations each of them gets before the best gets the rest
     # Pull of the posture towards the last frame (energy per rad²). Off by default: at 30 Hz real
     # hands move fast enough that it lags (benchmark: mean keypoint error 3.5 mm without, 6 mm at
     # 2e-5); smoothing for the robot is the retargeter's low-pass filter.
@@ -240,8 +241,19 @@ class HandTracker:
         # the first stage left the terms linearised at its result: its energy plus the prior's
         e0 = res.energy + self._prior.energy(self.model, None, res.theta)
         res2 = self.solver.solve(res.theta, terms + [self._prior], energy0=e0,
-                                 iterations=cfg.init_iterations if init else cfg.refine_iterations)
+                                 iterations=iterations if init else cfg.refine_iterations)
         return res2._replace(iterations=res.iterations + res2.iterations, halvings=res.halvings + res2.halvings)
+
+    def _continue(self, theta: np.ndarray, terms: list, iterations: int):
+        """More iterations of the last stage of ``_solve`` from θ (full DoF; PC space; or full DoF
+        under the synergy prior)."""
+        if self.basis is None:
+            return self.solver.solve(theta, terms, iterations=iterations)
+        if self.config.mode == "pc":
+            damping = np.concatenate([np.full(N_POSE, self.solver_config.damping_pose),
+                                      np.full(self.basis.pcs, self.solver_config.damping_posture)])
+            return self.solver.solve(theta, terms, basis=self._M, basis_damping=damping, iterations=iterations)
+        return self.solver.solve(theta, terms + [self._prior], iterations=iterations)
 
     def _finish(self, frame: Frame, theta: np.ndarray, data: DataTerm, iterations: int, ms: dict,
                 status: str, check: np.ndarray | None = None) -> HandState:
@@ -362,14 +374,20 @@ class HandTracker:
             terms = self._terms(data, sil, frame.intrinsics, None)
             ranked.append((self.solver.energy(theta_r, terms), theta_r))
         ranked.sort(key=lambda x: x[0])
+        # The best few are refined for a few iterations each; the one with the least energy then
+        # gets the rest (its rivals rarely overtake it later, and each full refinement costs ~20 ms).
         best = None
+        screen = min(cfg.init_screen_iterations, cfg.init_iterations) if len(ranked) > 1 else cfg.init_iterations
         for _, theta_r in ranked[:cfg.init_refine]:
             data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
             terms = self._terms(data, sil, frame.intrinsics, None)
-            res = self._solve(theta_r, terms, cfg.init_iterations, init=True)
+            res = self._solve(theta_r, terms, screen, init=True)
             if best is None or res.energy < best[0].energy:
-                best = (res, data)
-        res, data = best
+                best = (res, data, terms)
+        res, data, terms = best
+        if cfg.init_iterations > screen:
+            more = self._continue(res.theta, terms, cfg.init_iterations - screen)
+            res = more._replace(iterations=res.iterations + more.iterations)
         self.frames_since_init = 0
         ms["init"] = (time.perf_counter() - t) * 1000
         state = self._finish(frame, res.theta, data, res.iterations, ms, "init")
