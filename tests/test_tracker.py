@@ -174,6 +174,24 @@ def test_loss_and_recovery():
     assert summary["tracking_fraction"] > 0.9
 
 
+def test_screened_initialisation_finds_what_full_refinement_finds():
+    """Refining only the best hypothesis to the end (after a few iterations for each) lands where
+    refining all of them does, within a millimetre or two, and as close to the truth."""
+    from tracker.tracker import TrackerConfig
+
+    for seed in (0, 4, 9):
+        fr = next(iter(SyntheticSource(frames=1, seed=seed, motion="mixed")))
+        out = {}
+        for screen in (8, 25):
+            st = HandTracker(config=TrackerConfig(init_screen_iterations=screen)).step(fr)
+            assert st.status == "init", (seed, screen, st.reason)
+            out[screen] = st.keypoints_m
+        gt = fr.groundtruth.keypoints_m
+        err = {k: np.linalg.norm(v - gt, axis=1).mean() for k, v in out.items()}
+        assert np.linalg.norm(out[8] - out[25], axis=1).mean() < 0.002, (seed, err)
+        assert err[8] < 0.01 and err[8] <= err[25] + 0.001, (seed, err)
+
+
 def test_frames_without_a_usable_hand_are_a_status():
     tr = HandTracker()
     empty = Frame(0, np.zeros((480, 640), dtype=np.float32), KINECT_V1)
