@@ -18,6 +18,7 @@ import numpy as np
 
 from .bus import BusConfig
 from .command_sender import CommandSender
+from .realtime import FrameGc
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +103,7 @@ class PipelineStats:
     stage_ms: dict = field(default_factory=lambda: {"track": [], "retarget": [], "publish": [], "total": []})
     t_first: float | None = None
     t_last: float | None = None
+    gc: dict = field(default_factory=dict)  # the garbage collections between frames (FrameGc.summary)
 
     def tracking_fraction(self) -> float:
         """Frames tracked over frames with the hand in view (all frames without ground truth)."""
@@ -137,50 +139,57 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
     if handoff_pause_s is None:
         handoff_pause_s = HANDOFF_PAUSE_S if pacer is not None and getattr(pacer, "period", 0) > 0 else 0.0
     pause = handoff_pause_s
-    for fr in frames:
-        if stop is not None and stop.is_set():
-            break
-        if pacer is not None:
-            pacer.wait()
-        t_avail = time.time_ns()  # the frame is available to the pipeline
-        a = time.perf_counter()
-        hs = tracker.step(fr)
-        b = time.perf_counter()
-        theta = hs.theta if hs.status != "lost" else None
-        t_sample = time.time_ns()  # one clock for the retargeter's rate limit and the robot's check
-        rr = retargeter.step(theta, hs.alpha, t=t_sample / 1e9)
-        c = time.perf_counter()
-        sender.send(rr.q, source_t_ns=t_avail, synergy=rr.alpha_r, tracking_status=hs.status,
-                    sample_t_ns=t_sample)
-        d = time.perf_counter()
-        if pause:
-            time.sleep(pause)  # the command's hand-off to Zenoh's threads (see HANDOFF_PAUSE_S)
-        st.commands_sent += 1
-        st.frames += 1
-        st.tracking += hs.status == "tracking"
-        st.visible += bool(fr.groundtruth is None or fr.groundtruth.visible)
-        for k, v in (("track", b - a), ("retarget", c - b), ("publish", d - c), ("total", d - a)):
-            st.stage_ms[k].append(v * 1000)
-        if recorder is not None:
-            recorder.frame(fr, hs, sender.last_payload,
-                           {"source_t_ns": t_avail, "seq": sender.seq - 1, "track_ms": (b - a) * 1000,
-                            "retarget_ms": (c - b) * 1000, "publish_ms": (d - c) * 1000, "total_ms": (d - a) * 1000},
-                           getattr(tracker, "last_points", None), getattr(tracker, "model", None))
-        status = sender.poll_status()  # the latest robot status stays in sender.status
-        if status is not None and recorder is not None:
-            recorder.status(status)
-        now = time.monotonic()
-        if t0 is None:
-            # the session's clock starts once the first frame is through (start-up, first compiled
-            # calls and the initial hand acquisition are not the session)
-            t0 = now
-        if st.t_first is None:
-            st.t_first = now
-        st.t_last = now
-        if hasattr(tracker, "idle"):
-            tracker.idle()  # deferred checks, after the command is out
-        if on_frame is not None:
-            on_frame(fr, hs, rr, st)
-        if seconds and now - t0 >= seconds:
-            break
+    # Python's collector runs between frames, not inside one (teleop.realtime.FrameGc)
+    collector = FrameGc().start()
+    try:
+        for fr in frames:
+            if stop is not None and stop.is_set():
+                break
+            if pacer is not None:
+                pacer.wait()
+            t_avail = time.time_ns()  # the frame is available to the pipeline
+            a = time.perf_counter()
+            hs = tracker.step(fr)
+            b = time.perf_counter()
+            theta = hs.theta if hs.status != "lost" else None
+            t_sample = time.time_ns()  # one clock for the retargeter's rate limit and the robot's check
+            rr = retargeter.step(theta, hs.alpha, t=t_sample / 1e9)
+            c = time.perf_counter()
+            sender.send(rr.q, source_t_ns=t_avail, synergy=rr.alpha_r, tracking_status=hs.status,
+                        sample_t_ns=t_sample)
+            d = time.perf_counter()
+            if pause:
+                time.sleep(pause)  # the command's hand-off to Zenoh's threads (see HANDOFF_PAUSE_S)
+            st.commands_sent += 1
+            st.frames += 1
+            st.tracking += hs.status == "tracking"
+            st.visible += bool(fr.groundtruth is None or fr.groundtruth.visible)
+            for k, v in (("track", b - a), ("retarget", c - b), ("publish", d - c), ("total", d - a)):
+                st.stage_ms[k].append(v * 1000)
+            if recorder is not None:
+                recorder.frame(fr, hs, sender.last_payload,
+                               {"source_t_ns": t_avail, "seq": sender.seq - 1, "track_ms": (b - a) * 1000,
+                                "retarget_ms": (c - b) * 1000, "publish_ms": (d - c) * 1000, "total_ms": (d - a) * 1000},
+                               getattr(tracker, "last_points", None), getattr(tracker, "model", None))
+            status = sender.poll_status()  # the latest robot status stays in sender.status
+            if status is not None and recorder is not None:
+                recorder.status(status)
+            now = time.monotonic()
+            if t0 is None:
+                # the session's clock starts once the first frame is through (start-up, first compiled
+                # calls and the initial hand acquisition are not the session)
+                t0 = now
+            if st.t_first is None:
+                st.t_first = now
+            st.t_last = now
+            if hasattr(tracker, "idle"):
+                tracker.idle()  # deferred checks, after the command is out
+            if on_frame is not None:
+                on_frame(fr, hs, rr, st)
+            collector.between_frames()  # the garbage collector's turn, after the frame's work
+            if seconds and now - t0 >= seconds:
+                break
+    finally:
+        collector.stop()
+        st.gc = collector.summary()
     return st

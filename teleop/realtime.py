@@ -11,11 +11,12 @@ when the process ends, even on SIGKILL. The price is power: idle CPUs spin.
 """
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
 
@@ -95,3 +96,51 @@ def machine_stalls(seconds: float, period_ms: float = 1000 / 30, min_gap_ms: flo
         out[f"periods_with_gap_over_{thr}ms"] = round(len(hit) / periods, 4)
     out["largest_gaps_ms"] = sorted(round(g, 1) for _, g in gaps)[-5:]
     return out
+
+
+@dataclass
+class FrameGc:
+    """Python's garbage collector kept out of the frames. Automatic collection runs whenever
+    allocations pass a threshold, so in the middle of a frame: measured in the pipeline, a full
+    (generation 2) collection took up to 69 ms, and gen 0/1 ones up to 2.5/3.4 ms. Instead:
+    ``start()`` collects once, freezes everything alive after set-up (the modules, the model, the
+    sessions: a full collection no longer walks them) and switches automatic collection off;
+    ``between_frames()``, called where the loop has time to spare, collects the young generation
+    each time, generation 1 every ``gen1_every`` calls and generation 2 (the objects since the
+    freeze) every ``gen2_every``; ``stop()`` restores the collector as it was. Collection times
+    are kept in ``ms`` per generation."""
+
+    gen1_every: int = 10
+    gen2_every: int = 300
+    calls: int = 0
+    ms: dict = field(default_factory=lambda: {0: [], 1: [], 2: []})
+    _was_enabled: bool = True
+
+    def start(self) -> "FrameGc":
+        self._was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        return self
+
+    def between_frames(self) -> None:
+        self.calls += 1
+        gen = 2 if self.calls % self.gen2_every == 0 else 1 if self.calls % self.gen1_every == 0 else 0
+        t = time.perf_counter()
+        gc.collect(gen)
+        self.ms[gen].append((time.perf_counter() - t) * 1000)
+
+    def stop(self) -> None:
+        gc.unfreeze()
+        if self._was_enabled:
+            gc.enable()
+
+    def summary(self) -> dict:
+        """{generation: {"n", "max_ms"}} of the collections run between frames."""
+        return {g: {"n": len(v), "max_ms": round(max(v), 3) if v else None} for g, v in self.ms.items()}
+
+    def __enter__(self) -> "FrameGc":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

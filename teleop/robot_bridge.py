@@ -25,6 +25,7 @@ from retarget.robot_hand import RobotHand, RobotHandConfig
 
 from .bus import BusConfig
 from .messages import InvalidMessage, JointCommand, RobotStatus, decode, joint_states
+from .realtime import FrameGc
 
 log = logging.getLogger(__name__)
 
@@ -216,6 +217,7 @@ class RobotBridge:
         stop = stop or threading.Event()
         session = self.bus.open()
         name = self.hand.name
+        collector = None
         try:
             session.declare_subscriber(self.bus.command_key(name), self._on_command)
             session.liveliness().declare_subscriber(self.bus.alive_key("pipeline/**"), self._on_liveliness, history=True)
@@ -227,6 +229,8 @@ class RobotBridge:
                      self.timeout * 1000, self.safe_mode)
             t_start = last = last_status = time.monotonic()
             last_state = None
+            # the garbage collector runs in the servo loop's sleep, not inside a command's callback
+            collector = FrameGc().start()
             while not stop.is_set():
                 now = time.monotonic()
                 if seconds and now - t_start > seconds:
@@ -256,7 +260,10 @@ class RobotBridge:
                 if changed or now - last_status >= self.status_period:  # a state change goes out at once
                     pub.put(self._status())
                     last_status = now
+                collector.between_frames()
                 time.sleep(0.01)  # a 100 Hz servo loop; commands are taken in the Zenoh callback
             token.undeclare()
         finally:
+            if collector is not None:
+                collector.stop()
             session.close()

@@ -115,5 +115,68 @@ def test_the_hiccup_meter_sees_a_stopped_process():
     out = json.loads(p.communicate(timeout=10)[0].strip().splitlines()[-1])
     assert out["periods"] == 30
     assert max(out["largest_gaps_ms"]) >= 55
-    assert out["periods_with_gap_over_15ms"] >= 1 / 30
+    assert out["periods_with_gap_over_15ms"] >= round(1 / 30, 4)  # the period (or two) it fell in
     assert out["stalled_ms_total"] >= 55
+
+
+def test_frame_gc_collects_between_frames_only():
+    import gc
+    import weakref
+
+    from teleop.realtime import FrameGc
+
+    assert gc.isenabled()
+    with FrameGc(gen1_every=2, gen2_every=4) as fg:
+        assert not gc.isenabled() and gc.get_freeze_count() > 0  # set-up objects frozen, no automatic runs
+
+        class Node:
+            pass
+
+        freed = []
+        a, b = Node(), Node()
+        a.other, b.other = b, a  # a reference cycle: only the collector frees it
+        weakref.finalize(a, freed.append, "a")
+        del a, b
+        for _ in range(2000):  # allocations that would have triggered automatic collections
+            [object() for _ in range(10)]
+        assert not freed
+        fg.between_frames()
+        assert freed == ["a"]
+        for _ in range(7):
+            fg.between_frames()
+        # calls 1..8: gen 2 at 4 and 8, gen 1 at 2 and 6, gen 0 otherwise
+        assert fg.summary() == {0: {"n": 4, "max_ms": fg.summary()[0]["max_ms"]},
+                                1: {"n": 2, "max_ms": fg.summary()[1]["max_ms"]},
+                                2: {"n": 2, "max_ms": fg.summary()[2]["max_ms"]}}
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_the_pipeline_collects_once_per_frame(monkeypatch):
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from teleop import pipeline
+
+    class Tracker:
+        def step(self, fr):
+            return SimpleNamespace(status="tracking", theta=np.zeros(28), alpha=None)
+
+    class Retargeter:
+        def step(self, theta, alpha, t):
+            return SimpleNamespace(q=np.zeros(3), alpha_r=None)
+
+    class Sender:
+        seq, last_payload = 0, b""
+
+        def send(self, *a, **k):
+            self.seq += 1
+
+        def poll_status(self):
+            return None
+
+    import gc
+
+    st = pipeline.run_pipeline([SimpleNamespace(groundtruth=None)] * 25, Tracker(), Retargeter(), Sender(), None)
+    assert sum(v["n"] for v in st.gc.values()) == 25 and st.gc[1]["n"] == 2
+    assert gc.isenabled()
