@@ -54,34 +54,11 @@ def test_a_paced_pipeline_lets_the_command_go_before_the_frames_other_work(monke
     between sending and the deferred checks; as fast as possible, it does not."""
     from types import SimpleNamespace
 
-    import numpy as np
-
     from teleop import pipeline
     from tracker.frames import Pacer
 
     calls = []
-
-    class Tracker:
-        def step(self, fr):
-            return SimpleNamespace(status="tracking", theta=np.zeros(28), alpha=None)
-
-        def idle(self):
-            calls.append("idle")
-
-    class Retargeter:
-        def step(self, theta, alpha, t):
-            return SimpleNamespace(q=np.zeros(3), alpha_r=None)
-
-    class Sender:
-        seq, last_payload = 0, b""
-
-        def send(self, *a, **k):
-            calls.append("send")
-            self.seq += 1
-
-        def poll_status(self):
-            return None
-
+    Tracker, Retargeter, Sender = _fake_pipeline_parts(calls)
     real_sleep = pipeline.time.sleep
     monkeypatch.setattr(pipeline.time, "sleep", lambda s: (calls.append(("sleep", s)), real_sleep(s)))
     frames = [SimpleNamespace(groundtruth=None) for _ in range(3)]
@@ -152,15 +129,29 @@ def test_frame_gc_collects_between_frames_only():
 
 
 def test_the_pipeline_collects_once_per_frame(monkeypatch):
+    import gc
+    from types import SimpleNamespace
+
+    from teleop import pipeline
+
+    Tracker, Retargeter, Sender = _fake_pipeline_parts([])
+    st = pipeline.run_pipeline([SimpleNamespace(groundtruth=None)] * 25, Tracker(), Retargeter(), Sender(), None)
+    assert sum(v["n"] for v in st.gc.values()) == 25 and st.gc[1]["n"] == 2
+    assert gc.isenabled()
+
+
+def _fake_pipeline_parts(calls: list):
+    """A tracker, retargeter and sender that only log their calls (for the loop's order)."""
     from types import SimpleNamespace
 
     import numpy as np
 
-    from teleop import pipeline
-
     class Tracker:
         def step(self, fr):
             return SimpleNamespace(status="tracking", theta=np.zeros(28), alpha=None)
+
+        def idle(self):
+            calls.append("idle")
 
     class Retargeter:
         def step(self, theta, alpha, t):
@@ -170,13 +161,10 @@ def test_the_pipeline_collects_once_per_frame(monkeypatch):
         seq, last_payload = 0, b""
 
         def send(self, *a, **k):
+            calls.append("send")
             self.seq += 1
 
         def poll_status(self):
             return None
 
-    import gc
-
-    st = pipeline.run_pipeline([SimpleNamespace(groundtruth=None)] * 25, Tracker(), Retargeter(), Sender(), None)
-    assert sum(v["n"] for v in st.gc.values()) == 25 and st.gc[1]["n"] == 2
-    assert gc.isenabled()
+    return Tracker, Retargeter, Sender
