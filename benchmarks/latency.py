@@ -27,7 +27,7 @@ from retarget.retargeter import Retargeter  # noqa: E402
 from teleop.bus import BusConfig  # noqa: E402
 from teleop.command_sender import CommandSender  # noqa: E402
 from teleop.pipeline import BridgeProcess, await_delivery, run_pipeline, wait_for_robot  # noqa: E402
-from teleop.realtime import machine_stalls  # noqa: E402
+from teleop.realtime import StallWatcher, machine_stalls  # noqa: E402
 from tracker.frames import Pacer, open_source  # noqa: E402
 from tracker.paths import REPO_ROOT  # noqa: E402
 from tracker.tracker import HandTracker, TrackerConfig  # noqa: E402
@@ -72,7 +72,7 @@ def machine_jitter(seconds: float) -> dict:
             "p99": round(p[2], 3), "max": round(p[3], 3)}, "p99_over_p50": round(p[2] / p[0], 2)}
 
 
-def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | None):
+def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | None, watch: bool = False):
     """The pipeline at 30 Hz to the bridge process, with the CPU latency request held or not: the
     last posture commanded and the figures."""
     from teleop.realtime import request_cpu_latency
@@ -85,15 +85,25 @@ def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | Non
                            name=f"bench{cpu_latency_us}")
     wait_for_robot(sender, bridge)
     before = sender.robot_info() or {}
+    watcher = StallWatcher(min_gap_ms=5.0) if watch else None
     with request_cpu_latency(cpu_latency_us) as req:
         stats = run_pipeline(frames, tracker, retargeter, sender, Pacer(30.0))
+    gaps = watcher.stop() if watcher else None
     info = await_delivery(sender, stats.commands_sent + before.get("accepted", 0), samples=True)
     sender.close()
     ms = info.get("latency_samples_ms", [])[-stats.commands_sent:]  # this run's commands only
     steady = ms[30:]
+    host = {}
+    if watcher is not None and len(ms) == stats.frames:
+        # frame i's way from camera to robot: [available, available + e2e]; did the machine stop then?
+        hit = [watcher.overlapping(t, t + int(e * 1e6), min_ms=10.0) for t, e in zip(stats.t_avail_ns, ms)]
+        clear = [e for e, h in zip(ms, hit) if not h]
+        host = {"machine_stops_over_10ms": sum(g[1] >= 10 for g in gaps), "frames_during_a_stop": sum(hit),
+                "e2e_ms_frames_without_a_stop": _pct(clear),
+                "e2e_over_15ms_without_a_stop": round(sum(x > 15 for x in clear) / max(len(clear), 1), 4)}
     return retargeter.q, {"bench": "latency.e2e", "cpu_latency": req.to_json(), "frames": stats.frames,
             "rate_hz": round(stats.fps(), 2), "e2e_ms": _pct(ms), "e2e_steady_ms": _pct(steady),
-            "e2e_over_15ms": round(sum(x > 15 for x in ms) / max(len(ms), 1), 4),
+            "e2e_over_15ms": round(sum(x > 15 for x in ms) / max(len(ms), 1), 4), **host,
             "stages_ms": stats.stages(), "commands_sent": stats.commands_sent,
             "commands_accepted": info["accepted"] - before.get("accepted", 0), "commands_rejected": info["rejected"]}
 
@@ -119,8 +129,10 @@ def main() -> None:
     bridge = BridgeProcess(HAND, bus, timeout_ms=200)
     try:
         # the product's default (idle CPUs poll) and the machine's own idle states
-        for cpu_latency_us in (None, 0):
-            q, out = e2e(frames, bridge, bus, cpu_latency_us)
+        # the product's default, the machine's own idle states, and the default again with a stall
+        # watcher beside it (which frames met a stop of the whole machine)
+        for cpu_latency_us, watch in ((0, False), (None, False), (0, True)):
+            q, out = e2e(frames, bridge, bus, cpu_latency_us, watch)
             print(json.dumps(out), flush=True)
         retargeter = Retargeter(HAND)
         sender = CommandSender(bridge.client_bus(bus), retargeter.robot.name, retargeter.robot.actuated, name="react")

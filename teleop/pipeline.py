@@ -104,6 +104,7 @@ class PipelineStats:
     t_first: float | None = None
     t_last: float | None = None
     gc: dict = field(default_factory=dict)  # the garbage collections between frames (FrameGc.summary)
+    t_avail_ns: list = field(default_factory=list)  # per frame: when it became available (wall clock, ns)
 
     def tracking_fraction(self) -> float:
         """Frames tracked over frames with the hand in view (all frames without ground truth)."""
@@ -166,6 +167,7 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
             st.visible += bool(fr.groundtruth is None or fr.groundtruth.visible)
             for k, v in (("track", b - a), ("retarget", c - b), ("publish", d - c), ("total", d - a)):
                 st.stage_ms[k].append(v * 1000)
+            st.t_avail_ns.append(t_avail)
             if recorder is not None:
                 recorder.frame(fr, hs, sender.last_payload,
                                {"source_t_ns": t_avail, "seq": sender.seq - 1, "track_ms": (b - a) * 1000,

@@ -144,3 +144,50 @@ class FrameGc:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class StallWatcher:
+    """A hiccup meter beside a running pipeline: a child process at the idle scheduling class
+    (SCHED_IDLE: any other thread takes its CPU at once) that reads the clock and logs every gap
+    longer than ``min_gap_ms``, with its wall-clock start. The pipeline's own work preempts it for
+    a few ms at a time; a gap far longer than that is the whole machine stopped (on a VM: the
+    host took the vCPUs away, measured to stop both at once). ``overlapping(t0_ns, t1_ns)`` says
+    whether an interval, e.g. a frame's way from camera to robot, met such a gap."""
+
+    def __init__(self, min_gap_ms: float = 10.0) -> None:
+        import subprocess
+        import sys
+
+        code = ("import os, sys, time, json\n"
+                "os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\n"
+                f"lim = {min_gap_ms / 1000!r}\n"
+                "gaps = []\n"
+                "last = time.perf_counter()\n"
+                "print('ready', flush=True)\n"
+                "import select\n"
+                "n = 0\n"
+                "while True:\n"
+                "    now = time.perf_counter()\n"
+                "    if now - last > lim:\n"
+                "        gaps.append((time.time_ns() - int((now - last) * 1e9), round((now - last) * 1000, 3)))\n"
+                "    last = now\n"
+                "    n += 1\n"
+                "    if n % 2000 == 0 and select.select([sys.stdin], [], [], 0)[0]:\n"
+                "        break\n"
+                "print(json.dumps(gaps), flush=True)\n")
+        self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     text=True)
+        if self.proc.stdout.readline().strip() != "ready":
+            raise RuntimeError("the stall watcher did not start")
+        self.gaps: list[tuple[int, float]] = []
+
+    def stop(self) -> list[tuple[int, float]]:
+        """Stop watching; the gaps seen, as (start in wall-clock ns, length in ms)."""
+        import json
+
+        out, _ = self.proc.communicate("stop\n", timeout=10)
+        self.gaps = [(int(t), float(ms)) for t, ms in json.loads(out.strip().splitlines()[-1])]
+        return self.gaps
+
+    def overlapping(self, t0_ns: int, t1_ns: int, min_ms: float = 10.0) -> bool:
+        return any(t < t1_ns and t + ms * 1e6 > t0_ns for t, ms in self.gaps if ms >= min_ms)
