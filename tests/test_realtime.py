@@ -168,3 +168,26 @@ def _fake_pipeline_parts(calls: list):
             return None
 
     return Tracker, Retargeter, Sender
+
+
+def test_the_stall_watcher_marks_intervals_that_met_a_stop():
+    import signal
+    import time
+
+    from teleop.realtime import StallWatcher
+
+    w = StallWatcher(min_gap_ms=5.0)
+    time.sleep(0.2)
+    before = (time.time_ns() - 150_000_000, time.time_ns() - 100_000_000)
+    t0 = time.time_ns()
+    os.kill(w.proc.pid, signal.SIGSTOP)  # as the host stopping the machine, for the watcher
+    time.sleep(0.06)
+    os.kill(w.proc.pid, signal.SIGCONT)
+    t1 = time.time_ns()
+    time.sleep(0.1)
+    gaps = w.stop()
+    assert any(ms >= 50 for _, ms in gaps), gaps
+    assert w.overlapping(t0 + 10_000_000, t0 + 20_000_000)  # inside the stop
+    assert not w.overlapping(*before)
+    assert not w.overlapping(t1 + 60_000_000, t1 + 80_000_000)
+    assert w.proc.returncode == 0
