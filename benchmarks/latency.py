@@ -28,6 +28,7 @@ from teleop.bus import BusConfig  # noqa: E402
 from teleop.command_sender import CommandSender  # noqa: E402
 from teleop.pipeline import BridgeProcess, await_delivery, run_pipeline, wait_for_robot  # noqa: E402
 from teleop.realtime import StallWatcher, machine_stalls  # noqa: E402
+from teleop.robot_bridge import percentile_summary  # noqa: E402
 from tracker.frames import Pacer, open_source  # noqa: E402
 from tracker.paths import REPO_ROOT  # noqa: E402
 from tracker.tracker import HandTracker, TrackerConfig  # noqa: E402
@@ -67,9 +68,8 @@ def machine_jitter(seconds: float) -> dict:
         t = time.perf_counter()
         work()
         ms.append((time.perf_counter() - t) * 1000)
-    p = np.percentile(ms, [50, 95, 99, 100])
-    return {"bench": "latency.machine_jitter", "runs": len(ms), "ms": {"p50": round(p[0], 3), "p95": round(p[1], 3),
-            "p99": round(p[2], 3), "max": round(p[3], 3)}, "p99_over_p50": round(p[2] / p[0], 2)}
+    p = percentile_summary(ms)
+    return {"bench": "latency.machine_jitter", "runs": len(ms), "ms": p, "p99_over_p50": round(p["p99"] / p["p50"], 2)}
 
 
 def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | None, watch: bool = False):
@@ -85,36 +85,35 @@ def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | Non
                            name=f"bench{cpu_latency_us}")
     wait_for_robot(sender, bridge)
     before = sender.robot_info() or {}
-    watcher = StallWatcher(min_gap_ms=5.0) if watch else None
+    watcher = StallWatcher(min_gap_ms=10.0) if watch else None
     with request_cpu_latency(cpu_latency_us) as req:
         stats = run_pipeline(frames, tracker, retargeter, sender, Pacer(30.0))
-    gaps = watcher.stop() if watcher else None
+    if watcher is not None:
+        watcher.stop()
     info = await_delivery(sender, stats.commands_sent + before.get("accepted", 0), samples=True)
     sender.close()
     ms = info.get("latency_samples_ms", [])[-stats.commands_sent:]  # this run's commands only
-    steady = ms[30:]
-    host = {}
-    if watcher is not None and len(ms) == stats.frames:
-        # frame i's way from camera to robot: [available, available + e2e]; did the machine stop then?
-        hit = [watcher.overlapping(t, t + int(e * 1e6), min_ms=10.0) for t, e in zip(stats.t_avail_ns, ms)]
-        clear = [e for e, h in zip(ms, hit) if not h]
-        host = {"machine_stops_over_10ms": sum(g[1] >= 10 for g in gaps), "frames_during_a_stop": sum(hit),
-                "e2e_ms_frames_without_a_stop": _pct(clear),
-                "e2e_over_15ms_without_a_stop": round(sum(x > 15 for x in clear) / max(len(clear), 1), 4)}
-    return retargeter.q, {"bench": "latency.e2e", "cpu_latency": req.to_json(), "frames": stats.frames,
-            "rate_hz": round(stats.fps(), 2), "e2e_ms": _pct(ms), "e2e_steady_ms": _pct(steady),
-            "e2e_over_15ms": round(sum(x > 15 for x in ms) / max(len(ms), 1), 4), **host,
-            "stages_ms": stats.stages(), "commands_sent": stats.commands_sent,
-            "commands_accepted": info["accepted"] - before.get("accepted", 0), "commands_rejected": info["rejected"]}
+    out = {"bench": "latency.e2e", "cpu_latency": req.to_json(), "frames": stats.frames,
+           "rate_hz": round(stats.fps(), 2), "e2e_ms": percentile_summary(ms),
+           "e2e_steady_ms": percentile_summary(ms[30:]), "e2e_over_15ms": _share_over(ms, 15.0)}
+    if len(ms) == stats.frames:  # every command arrived: sample i is frame i's
+        # from the command's send to its arrival (Zenoh, the hand-off pause, the bridge's callback)
+        out["after_send_ms"] = percentile_summary([e - t for e, t in zip(ms, stats.stage_ms["total"])])
+        if watcher is not None:
+            # frame i's way from camera to robot: [available, available + e2e]; did the machine stop then?
+            hit = [watcher.overlapping(t, t + int(e * 1e6)) for t, e in zip(stats.t_avail_ns, ms)]
+            clear = [e for e, h in zip(ms, hit) if not h]
+            out.update({"machine_stops_over_10ms": len(watcher.gaps), "frames_during_a_stop": sum(hit),
+                        "e2e_ms_frames_without_a_stop": percentile_summary(clear),
+                        "e2e_over_15ms_without_a_stop": _share_over(clear, 15.0)})
+    out.update({"stages_ms": stats.stages(), "gc": stats.gc, "commands_sent": stats.commands_sent,
+                "commands_accepted": info["accepted"] - before.get("accepted", 0),
+                "commands_rejected": info["rejected"]})
+    return retargeter.q, out
 
 
-def _pct(ms) -> dict:
-    import numpy as np
-
-    if not ms:
-        return {}
-    p = np.percentile(ms, [50, 95, 99, 100])
-    return {"n": len(ms), "p50": round(p[0], 3), "p95": round(p[1], 3), "p99": round(p[2], 3), "max": round(p[3], 3)}
+def _share_over(ms: list, limit: float) -> float:
+    return round(sum(x > limit for x in ms) / max(len(ms), 1), 4)
 
 
 def main() -> None:

@@ -449,7 +449,7 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
     external = bool(getattr(args, "no_bridge", False))
     if external and not bus.connect and not bus.listen:
         raise InputError("--no-bridge needs a bus config (--bus FILE) that connects to the robot's bridge")
-    cpu_latency = _cpu_latency(args)
+    cpu_latency = _cpu_latency(args)  # checked before anything starts; released with the bridge below
     bridge = None if external else BridgeProcess(args.hand, bus)
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -591,6 +591,8 @@ def cmd_latency(args) -> int:
     from .mcap_read import check_mcap
 
     check_mcap(args.file)
+    if args.stall_check < 0:
+        raise InputError(f"--stall-check must be >= 0 s (0: skip it), got {args.stall_check:g}")
     modes = ("hierarchical", "pc", "full") if args.compare else (args.mode or "hierarchical",)
     with _progress() as prog:
         task = prog.add_task("latency", total=None)

@@ -137,9 +137,9 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
     come as fast as possible (replays, where the pause would only cost throughput)."""
     st = PipelineStats()
     t0 = None
-    if handoff_pause_s is None:
-        handoff_pause_s = HANDOFF_PAUSE_S if pacer is not None and getattr(pacer, "period", 0) > 0 else 0.0
     pause = handoff_pause_s
+    if pause is None:
+        pause = HANDOFF_PAUSE_S if pacer is not None and getattr(pacer, "period", 0) > 0 else 0.0
     # Python's collector runs between frames, not inside one (teleop.realtime.FrameGc)
     collector = FrameGc().start()
     try:

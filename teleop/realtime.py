@@ -1,4 +1,6 @@
-"""Keep the CPUs awake while the pipeline runs: a PM QoS CPU latency request.
+"""Real-time help for the per-frame loops: a PM QoS CPU latency request that keeps the CPUs awake
+(``request_cpu_latency``), the garbage collector kept out of the frames (``FrameGc``), and hiccup
+meters that measure how often the machine itself stops (``machine_stalls``, ``StallWatcher``).
 
 Between frames the pipeline sleeps for most of each 33 ms period, and an idle CPU goes into an
 idle state (on a VM: the vCPU halts and the host takes it away). Waking from it, the next frame's
@@ -74,6 +76,20 @@ def request_cpu_latency(max_us: int | None = 0, device: str = PM_QOS_DEVICE) -> 
     return CpuLatencyRequest(max_us, held=True, _fd=fd)
 
 
+def _clock_gaps(min_gap_s: float, keep_going) -> list[tuple[float, int, float]]:
+    """Read the clock in a tight loop while ``keep_going(elapsed_s)``; every gap between two
+    readings longer than ``min_gap_s`` as (start, s since the loop began; start, wall-clock ns;
+    length, ms). Both hiccup meters run this loop."""
+    gaps = []
+    t0 = last = time.perf_counter()
+    while keep_going(last - t0):
+        now = time.perf_counter()
+        if now - last > min_gap_s:
+            gaps.append((last - t0, time.time_ns() - int((now - last) * 1e9), (now - last) * 1000))
+        last = now
+    return gaps
+
+
 def machine_stalls(seconds: float, period_ms: float = 1000 / 30, min_gap_ms: float = 0.5) -> dict:
     """A hiccup meter: one thread that only reads the clock for ``seconds``. Every gap between two
     readings longer than ``min_gap_ms`` is time the thread did not run, because the scheduler or,
@@ -81,14 +97,9 @@ def machine_stalls(seconds: float, period_ms: float = 1000 / 30, min_gap_ms: flo
     default) hold a gap longer than 5, 10 and 15 ms, the total stalled time and the largest gaps.
     A frame whose work overlaps a gap longer than 15 ms cannot reach the robot within 15 ms, so the
     share of such periods is the floor this machine sets under a latency test's p99."""
-    gaps = []
-    t0 = last = time.perf_counter()
-    limit = min_gap_ms / 1000
-    while last - t0 < seconds:
-        now = time.perf_counter()
-        if now - last > limit:
-            gaps.append((last - t0, (now - last) * 1000))
-        last = now
+    if not seconds > 0:
+        raise ValueError(f"the stall check needs a duration > 0 s, got {seconds}")
+    gaps = [(t, ms) for t, _, ms in _clock_gaps(min_gap_ms / 1000, lambda elapsed: elapsed < seconds)]
     periods = max(round(seconds * 1000 / period_ms), 1)
     out = {"seconds": seconds, "periods": periods, "stalled_ms_total": round(sum(g for _, g in gaps), 1)}
     for thr in (5, 10, 15):
@@ -107,13 +118,15 @@ class FrameGc:
     sessions: a full collection no longer walks them) and switches automatic collection off;
     ``between_frames()``, called where the loop has time to spare, collects the young generation
     each time, generation 1 every ``gen1_every`` calls and generation 2 (the objects since the
-    freeze) every ``gen2_every``; ``stop()`` restores the collector as it was. Collection times
-    are kept in ``ms`` per generation."""
+    freeze) every ``gen2_every``; ``stop()`` restores the collector as it was. ``summary()``
+    gives how many collections of each generation ran and the longest."""
 
     gen1_every: int = 10
     gen2_every: int = 300
     calls: int = 0
-    ms: dict = field(default_factory=lambda: {0: [], 1: [], 2: []})
+    # per generation: collections run and the longest (bounded state: the bridge runs for hours)
+    n: dict = field(default_factory=lambda: {0: 0, 1: 0, 2: 0})
+    max_ms: dict = field(default_factory=lambda: {0: None, 1: None, 2: None})
     _was_enabled: bool = True
 
     def start(self) -> "FrameGc":
@@ -128,7 +141,9 @@ class FrameGc:
         gen = 2 if self.calls % self.gen2_every == 0 else 1 if self.calls % self.gen1_every == 0 else 0
         t = time.perf_counter()
         gc.collect(gen)
-        self.ms[gen].append((time.perf_counter() - t) * 1000)
+        ms = (time.perf_counter() - t) * 1000
+        self.n[gen] += 1
+        self.max_ms[gen] = ms if self.max_ms[gen] is None else max(self.max_ms[gen], ms)
 
     def stop(self) -> None:
         gc.unfreeze()
@@ -137,7 +152,8 @@ class FrameGc:
 
     def summary(self) -> dict:
         """{generation: {"n", "max_ms"}} of the collections run between frames."""
-        return {g: {"n": len(v), "max_ms": round(max(v), 3) if v else None} for g, v in self.ms.items()}
+        return {g: {"n": self.n[g], "max_ms": None if self.max_ms[g] is None else round(self.max_ms[g], 3)}
+                for g in self.n}
 
     def __enter__(self) -> "FrameGc":
         return self.start()
@@ -158,23 +174,8 @@ class StallWatcher:
         import subprocess
         import sys
 
-        code = ("import os, sys, time, json\n"
-                "os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\n"
-                f"lim = {min_gap_ms / 1000!r}\n"
-                "gaps = []\n"
-                "last = time.perf_counter()\n"
-                "print('ready', flush=True)\n"
-                "import select\n"
-                "n = 0\n"
-                "while True:\n"
-                "    now = time.perf_counter()\n"
-                "    if now - last > lim:\n"
-                "        gaps.append((time.time_ns() - int((now - last) * 1e9), round((now - last) * 1000, 3)))\n"
-                "    last = now\n"
-                "    n += 1\n"
-                "    if n % 2000 == 0 and select.select([sys.stdin], [], [], 0)[0]:\n"
-                "        break\n"
-                "print(json.dumps(gaps), flush=True)\n")
+        self.min_gap_ms = min_gap_ms
+        code = f"from teleop.realtime import _watch_stalls; _watch_stalls({min_gap_ms / 1000!r})"
         self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      text=True)
         if self.proc.stdout.readline().strip() != "ready":
@@ -189,5 +190,25 @@ class StallWatcher:
         self.gaps = [(int(t), float(ms)) for t, ms in json.loads(out.strip().splitlines()[-1])]
         return self.gaps
 
-    def overlapping(self, t0_ns: int, t1_ns: int, min_ms: float = 10.0) -> bool:
-        return any(t < t1_ns and t + ms * 1e6 > t0_ns for t, ms in self.gaps if ms >= min_ms)
+    def overlapping(self, t0_ns: int, t1_ns: int) -> bool:
+        """Whether the interval [t0_ns, t1_ns] (wall clock) met one of the gaps seen."""
+        return any(t < t1_ns and t + ms * 1e6 > t0_ns for t, ms in self.gaps)
+
+
+def _watch_stalls(min_gap_s: float) -> None:
+    """The stall watcher's child process: at SCHED_IDLE, the clock loop until a line arrives on
+    stdin; then the gaps as JSON [[wall-clock start ns, ms], ...] on stdout."""
+    import json
+    import select
+    import sys
+
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    print("ready", flush=True)
+    polls = [0]
+
+    def keep_going(_elapsed: float) -> bool:
+        polls[0] += 1  # look at stdin only now and then: a select costs more than a clock read
+        return polls[0] % 2000 != 0 or not select.select([sys.stdin], [], [], 0)[0]
+
+    gaps = _clock_gaps(min_gap_s, keep_going)
+    print(json.dumps([(wall, round(ms, 3)) for _, wall, ms in gaps]), flush=True)

@@ -49,6 +49,18 @@ def test_cli_rejects_a_negative_latency(caplog):
     assert "--cpu-latency-us must be >= 0" in caplog.text
 
 
+def test_a_negative_stall_check_is_an_error_not_a_skip(tmp_path, caplog):
+    from teleop.realtime import machine_stalls
+    from teleop.recorder import Recorder
+
+    rec = tmp_path / "empty.mcap"
+    Recorder(rec).close()  # a valid recording: the check on the option comes before any replay
+    assert main(["latency", str(rec), "--stall-check", "-1"]) == 2
+    assert "--stall-check must be >= 0 s" in caplog.text
+    with pytest.raises(ValueError):
+        machine_stalls(0)
+
+
 def test_a_paced_pipeline_lets_the_command_go_before_the_frames_other_work(monkeypatch):
     """Zenoh's threads need the GIL for a moment after a put: the paced loop sleeps (releasing it)
     between sending and the deferred checks; as fast as possible, it does not."""

@@ -98,6 +98,9 @@ class HandTracker:
             self._M = self.basis.M
             self._prior = QuadraticPrior(self.basis.prior_matrix(self.config.synergy_prior_weight,
                                                                  self.config.synergy_floor), self.basis.offset)
+            # λ² in α-space (6 pose + l PCs), the same every solve
+            self._pc_damping = np.concatenate([np.full(N_POSE, self.solver_config.damping_pose),
+                                               np.full(self.basis.pcs, self.solver_config.damping_posture)])
         self._set_model(1.0)
         self.rest_posture = np.clip(GESTURES["relaxed"], self.model.lower[N_POSE:], self.model.upper[N_POSE:])
         self.reset()
@@ -225,8 +228,6 @@ class HandTracker:
         cfg = self.config
         if self.basis is None:
             return self.solver.solve(theta0, terms, iterations=iterations)
-        damping = np.concatenate([np.full(N_POSE, self.solver_config.damping_pose),
-                                  np.full(self.basis.pcs, self.solver_config.damping_posture)])
         # PC space proper (and any initialisation) starts on the subspace; the hierarchical scheme
         # keeps what the last frame's full-DoF refinement found outside it and moves along it first.
         start = self.model.clamp(self.basis.project(theta0)) if (cfg.mode == "pc" or init) else theta0
@@ -234,7 +235,7 @@ class HandTracker:
             pc_iters = iterations if init else cfg.pc_only_iterations
         else:
             pc_iters = 10 if init else cfg.pc_iterations
-        res = self.solver.solve(start, terms, basis=self._M, basis_damping=damping, iterations=pc_iters)
+        res = self.solver.solve(start, terms, basis=self._M, basis_damping=self._pc_damping, iterations=pc_iters)
         if cfg.mode == "pc":
             return res
         # hierarchical: free the full 28 DoF, under the synergy prior
@@ -250,9 +251,8 @@ class HandTracker:
         if self.basis is None:
             return self.solver.solve(theta, terms, iterations=iterations)
         if self.config.mode == "pc":
-            damping = np.concatenate([np.full(N_POSE, self.solver_config.damping_pose),
-                                      np.full(self.basis.pcs, self.solver_config.damping_posture)])
-            return self.solver.solve(theta, terms, basis=self._M, basis_damping=damping, iterations=iterations)
+            return self.solver.solve(theta, terms, basis=self._M, basis_damping=self._pc_damping,
+                                     iterations=iterations)
         return self.solver.solve(theta, terms + [self._prior], iterations=iterations)
 
     def _finish(self, frame: Frame, theta: np.ndarray, data: DataTerm, iterations: int, ms: dict,
@@ -387,7 +387,7 @@ class HandTracker:
         res, data, terms = best
         if cfg.init_iterations > screen:
             more = self._continue(res.theta, terms, cfg.init_iterations - screen)
-            res = more._replace(iterations=res.iterations + more.iterations)
+            res = more._replace(iterations=res.iterations + more.iterations, halvings=res.halvings + more.halvings)
         self.frames_since_init = 0
         ms["init"] = (time.perf_counter() - t) * 1000
         state = self._finish(frame, res.theta, data, res.iterations, ms, "init")
