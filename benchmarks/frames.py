@@ -11,15 +11,14 @@ import time
 
 import numpy as np
 
-from tracker.frames import SyntheticSource
+from tracker.sim.source import SyntheticSource
 from tracker.paths import REPO_ROOT, shared_path
-from tracker.segmentation import HandSegmenter
+from tracker.stats import summary
+from tracker.fit.segmentation import HandSegmenter
 
 
 def _stats(ms: list[float]) -> dict:
-    a = np.asarray(ms)
-    return {"median": round(float(np.median(a)), 3), "p95": round(float(np.percentile(a, 95)), 3),
-            "mean": round(float(a.mean()), 3)}
+    return summary(ms, ("median", "p95", "mean"))
 
 
 def _time_segmentation(seg: HandSegmenter, frames: list, repeats: int = 1) -> tuple[list[float], float]:
@@ -54,7 +53,7 @@ def main() -> None:
                       "ms_per_frame": _stats(seg_ms), "hand_found_fraction": round(found, 3)}))
     sr = shared_path("data", "depth", "sr305", "datasets", "custom")
     if sr.is_dir():
-        from tracker.frames_dir import FramesDirSource
+        from tracker.sources.frames_dir import FramesDirSource
 
         cam = REPO_ROOT / "configs" / "cameras" / "sr305.yaml"
         real = [fr for d in sorted(sr.iterdir()) if d.is_dir() for fr in FramesDirSource(d, camera=cam)]

@@ -28,10 +28,11 @@ from teleop.bus import BusConfig  # noqa: E402
 from teleop.command_sender import CommandSender  # noqa: E402
 from teleop.pipeline import BridgeProcess, await_delivery, run_pipeline, wait_for_robot  # noqa: E402
 from teleop.realtime import StallWatcher, machine_stalls  # noqa: E402
-from teleop.robot_bridge import percentile_summary  # noqa: E402
-from tracker.frames import Pacer, open_source  # noqa: E402
+from tracker.stats import summary as percentile_summary  # noqa: E402
+from tracker.sources.pacing import Pacer  # noqa: E402
+from tracker.sources import open_source  # noqa: E402
 from tracker.paths import REPO_ROOT  # noqa: E402
-from tracker.tracker import HandTracker, TrackerConfig  # noqa: E402
+from tracker.fit.tracker import HandTracker, TrackerConfig  # noqa: E402
 
 HAND = REPO_ROOT / "configs" / "hands" / "default.yaml"
 

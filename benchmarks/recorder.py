@@ -27,9 +27,10 @@ import numpy as np  # noqa: E402
 from teleop.latency import latency_run  # noqa: E402
 from teleop.messages import JointCommand, joint_states  # noqa: E402
 from teleop.recorder import Recorder, RecorderConfig  # noqa: E402
-from tracker.frames import Pacer, open_source  # noqa: E402
+from tracker.sources.pacing import Pacer  # noqa: E402
+from tracker.sources import open_source  # noqa: E402
 from tracker.paths import REPO_ROOT  # noqa: E402
-from tracker.tracker import HandTracker, TrackerConfig  # noqa: E402
+from tracker.fit.tracker import HandTracker, TrackerConfig  # noqa: E402
 
 HAND = REPO_ROOT / "configs" / "hands" / "default.yaml"
 

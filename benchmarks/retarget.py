@@ -32,8 +32,9 @@ import numpy as np  # noqa: E402
 from scipy.ndimage import gaussian_filter1d  # noqa: E402
 
 from retarget.retargeter import Retargeter  # noqa: E402
-from tracker.keypoint_fit import _palm_frame, fit_keypoints  # noqa: E402
+from tracker.fit.keypoint_fit import _palm_frame, fit_keypoints  # noqa: E402
 from tracker.paths import REPO_ROOT, shared_path  # noqa: E402
+from tracker.stats import summary  # noqa: E402
 
 HANDS = {"allegro": "allegro_right", "shadow": "shadow_right", "inspire": "inspire_right"}  # dex name: our config
 TIPS = {"thumb": 4, "index": 8, "middle": 12, "ring": 16, "pinky": 20}
@@ -42,8 +43,7 @@ PEER_PY = REPO_ROOT / ".venv-bench" / "bin" / "python"
 
 
 def _stats(a) -> dict:
-    a = np.asarray(a, dtype=float)
-    return {"median": round(float(np.median(a)), 4), "p95": round(float(np.percentile(a, 95)), 4)}
+    return summary(a, ("median", "p95"), digits=4)
 
 
 def _errors(rt: Retargeter, qs: np.ndarray, kp: np.ndarray) -> tuple[float, float]:

@@ -11,8 +11,8 @@ import json
 import numpy as np
 
 from tracker.paths import shared_path
-from tracker.posture_corpus import CORPUS_NAME, grasp_corpus
-from tracker.synergies import SynergyBasis, load_postures, principal_angles
+from tracker.model.posture_corpus import CORPUS_NAME, grasp_corpus
+from tracker.fit.synergies import SynergyBasis, load_postures, principal_angles
 
 
 def _line(name: str, b: SynergyBasis, X: np.ndarray) -> dict:

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.evaluation import BENCHMARK_SPEC, evaluate, recovery_frames, stage_times
-from tracker.frames import open_source
+from tracker.fit.evaluation import BENCHMARK_SPEC, evaluate, recovery_frames, stage_times
+from tracker.sources import open_source
 from tracker.paths import REPO_ROOT, shared_path
-from tracker.tracker import HandTracker, TrackerConfig
+from tracker.fit.tracker import HandTracker, TrackerConfig
 
 
 
@@ -42,7 +42,7 @@ def bench_synthetic(spec: str, label: str) -> None:
 
 
 def bench_sr305(out_dir: Path) -> None:
-    from tracker.frames_dir import FramesDirSource
+    from tracker.sources.frames_dir import FramesDirSource
     from tracker.preview import model_overlay, save_png
 
     root = shared_path("data", "depth", "sr305", "datasets", "custom")
@@ -70,10 +70,10 @@ def bench_sr305(out_dir: Path) -> None:
 
 
 def bench_correspondences() -> None:
-    from tracker.correspondences import CapsuleSet, mesh_closest_points
-    from tracker.hand_mesh import build_hand_mesh
-    from tracker.hand_model import HandModel
-    from tracker.motion import GESTURES
+    from tracker.fit.correspondences import CapsuleSet, mesh_closest_points
+    from tracker.model.hand_mesh import build_hand_mesh
+    from tracker.model.hand_model import HandModel
+    from tracker.model.postures import GESTURES
 
     m = HandModel()
     cs = CapsuleSet(m)
@@ -98,8 +98,8 @@ def bench_correspondences() -> None:
 
 def bench_modes(spec: str, label: str, modes=("full", "pc", "hierarchical")) -> None:
     """Full DoF vs (6+6) PC space vs hierarchical, one after the other on the same frames."""
-    from tracker.evaluation import plausibility
-    from tracker.synergies import SynergyBasis, default_basis_path
+    from tracker.fit.evaluation import plausibility
+    from tracker.fit.synergies import SynergyBasis, default_basis_path
 
     frames = _frames(spec)
     basis = SynergyBasis.load(default_basis_path())

@@ -26,9 +26,9 @@ from typing import NamedTuple
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.hand_model import FINGERS, N_POSE, HandModel
+from tracker.model.hand_model import FINGERS, N_POSE, HandModel
 from tracker.paths import cache_dir
-from tracker.synergies import SynergyBasis, default_basis_path
+from tracker.fit.synergies import SynergyBasis, default_basis_path
 
 from .robot_hand import RobotHand, RobotHandConfig
 
@@ -216,7 +216,7 @@ class Retargeter:
         self.max_velocity = max_velocity
         self.map = None
         if method == "synergy":
-            from tracker.posture_corpus import grasp_corpus
+            from tracker.model.posture_corpus import grasp_corpus
 
             self.map = load_or_fit_map(self.robot, self.human, self.basis, self.targets, grasp_corpus, cache)
         self.reset()

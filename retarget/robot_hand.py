@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.errors import InputError, load_yaml_mapping
-from tracker.hand_model import FINGERS
+from tracker.model.hand_model import FINGERS
 
 log = logging.getLogger(__name__)
 

@@ -1,8 +1,19 @@
-"""The application: the teleop command line (messages, Zenoh bus, MCAP logs and the pipeline to come)."""
+"""The application: the teleop command line, the pipeline and its robot bridge, the Zenoh bus, MCAP
+session logs, replay and latency tests.
 
-import os as _os
+Importing it registers session recordings (``*.mcap``) as a frame source scheme of
+``tracker.sources.open_source``.
+"""
 
-# The per-frame linear algebra is tiny (28 x 28 systems): BLAS threads only cost wake-up time
-# (tracker at 30 Hz: 5.9 vs 7.1 ms median with them). Takes effect when numpy is not imported yet.
-_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-_os.environ.setdefault("OMP_NUM_THREADS", "1")
+import tracker as _tracker  # noqa: F401 - first: its BLAS set-up must precede numpy's import
+from tracker.sources.registry import register_source as _register_source
+
+
+def _open_mcap(spec: str, **overrides):
+    """The ``*.mcap`` scheme: a session recording written by ``teleop.recorder``."""
+    from teleop.replay import McapSource
+
+    return McapSource(spec, **overrides)
+
+
+_register_source("mcap", _open_mcap, suffix=".mcap")

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.evaluation import BENCHMARK_SPEC  # `teleop eval synthetic` alone
+from tracker.fit.evaluation import BENCHMARK_SPEC  # `teleop eval synthetic` alone
 
 log = logging.getLogger("teleop")
 
@@ -41,10 +41,10 @@ def _source_help() -> str:
 
 # ----------------------------------------------------------------------------- render
 def cmd_render(args) -> int:
-    from tracker.frames import SyntheticSource
-    from tracker.frames_dir import write_frames_dir
+    from tracker.sim.source import SyntheticSource
+    from tracker.sources.frames_dir import write_frames_dir
     from tracker.preview import frame_preview, save_png
-    from tracker.segmentation import HandSegmenter
+    from tracker.fit.segmentation import HandSegmenter
 
     src = SyntheticSource(frames=args.frames, seed=args.seed, motion=args.motion, side=args.side,
                           noise=not args.no_noise, exit_every=args.exit_every)
@@ -72,9 +72,9 @@ def cmd_render(args) -> int:
 
 # ----------------------------------------------------------------------------- frames info
 def cmd_frames_info(args) -> int:
-    from tracker.frames import open_source
+    from tracker.sources import open_source
     from tracker.preview import frame_preview, save_png
-    from tracker.segmentation import HandSegmenter
+    from tracker.fit.segmentation import HandSegmenter
 
     kw = {"camera": args.camera} if args.camera else {}
     src = open_source(args.dir, **kw)
@@ -119,8 +119,8 @@ def cmd_frames_info(args) -> int:
 
 
 def cmd_frames_fakenect(args) -> int:
-    from tracker.frames import open_source
-    from tracker.kinect import write_fakenect_dump
+    from tracker.sources import open_source
+    from tracker.sources.kinect import write_fakenect_dump
 
     kw = {"camera": args.camera} if args.camera else {}
     src = open_source(args.source, **kw)
@@ -132,9 +132,9 @@ def cmd_frames_fakenect(args) -> int:
 
 # ----------------------------------------------------------------------------- mesh
 def cmd_mesh(args) -> int:
-    from tracker.hand_mesh import build_hand_mesh
-    from tracker.hand_model import N_POSE, HandModel
-    from tracker.motion import GESTURES
+    from tracker.model.hand_mesh import build_hand_mesh
+    from tracker.model.hand_model import N_POSE, HandModel
+    from tracker.model.postures import GESTURES
 
     model = HandModel(side=args.side)
     mesh = build_hand_mesh(model)
@@ -157,7 +157,7 @@ def cmd_mesh(args) -> int:
 
 def _tracker_from_args(args):
     from tracker.errors import InputError
-    from tracker.tracker import HandTracker, TrackerConfig
+    from tracker.fit.tracker import HandTracker, TrackerConfig
 
     kw = {}
     if args.iterations is not None:
@@ -180,7 +180,7 @@ def _tracker_from_args(args):
 
 
 def _open(args, spec: str):
-    from tracker.frames import open_source
+    from tracker.sources import open_source
 
     kw = {"camera": args.camera} if getattr(args, "camera", None) else {}
     return open_source(spec, **kw)
@@ -212,7 +212,7 @@ def cmd_track(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from tracker.evaluation import evaluate, recovery_frames, stage_times
+    from tracker.fit.evaluation import evaluate, recovery_frames, stage_times
 
     spec = BENCHMARK_SPEC if args.source == "synthetic" else args.source
     src = _open(args, spec)
@@ -252,8 +252,8 @@ DEFAULT_SYNERGIES_COMMAND = "teleop synergies fit corpus --out tracker/data/syne
 
 
 def _postures_from(data: str):
-    from tracker.posture_corpus import CORPUS_NAME, grasp_corpus
-    from tracker.synergies import load_postures
+    from tracker.model.posture_corpus import CORPUS_NAME, grasp_corpus
+    from tracker.fit.synergies import load_postures
 
     if data == "corpus":
         return grasp_corpus(), {"data": f"corpus:{CORPUS_NAME}", "seed": 0}
@@ -262,7 +262,7 @@ def _postures_from(data: str):
 
 
 def cmd_synergies_fit(args) -> int:
-    from tracker.synergies import SynergyBasis, data_digest
+    from tracker.fit.synergies import SynergyBasis, data_digest
 
     X, prov = _postures_from(args.data)
     prov.update(digest=data_digest(X), command=f"teleop synergies fit {args.data} --out {args.out}")
@@ -281,7 +281,7 @@ def cmd_synergies_fit(args) -> int:
 
 
 def cmd_synergies_compare(args) -> int:
-    from tracker.synergies import SynergyBasis, principal_angles
+    from tracker.fit.synergies import SynergyBasis, principal_angles
 
     a, b = SynergyBasis.load(args.a), SynergyBasis.load(args.b)
     k = args.pcs or min(a.pcs, b.pcs)
@@ -438,8 +438,10 @@ def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
     import threading
 
     from retarget.retargeter import Retargeter
-    from tracker.frames import Pacer, SourceProcess, open_source
-    from tracker.tracker import HandTracker, TrackerConfig
+    from tracker.sources.pacing import Pacer
+    from tracker.sources.process import SourceProcess
+    from tracker.sources import open_source
+    from tracker.fit.tracker import HandTracker, TrackerConfig
 
     from .bus import BusConfig
     from .command_sender import CommandSender

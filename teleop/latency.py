@@ -11,10 +11,12 @@ import os
 from pathlib import Path
 from typing import Iterable
 
+from tracker.sources.pacing import paced
+from tracker.stats import summary
+
 from .bus import BusConfig
 from .pipeline import HANDOFF_PAUSE_S, BridgeProcess, await_delivery, delivery, run_pipeline, wait_for_robot
-from .replay import paced
-from .robot_bridge import percentile_summary
+
 
 log = logging.getLogger(__name__)
 
@@ -23,8 +25,7 @@ STAGES = ("track", "retarget", "publish", "total")
 
 def percentiles(values) -> dict:
     """{"p50", "p95", "p99", "max"} in the values' unit (empty: all None)."""
-    p = percentile_summary(list(values))
-    return {k: p.get(k) for k in ("p50", "p95", "p99", "max")}
+    return summary(values, ("p50", "p95", "p99", "max"))
 
 
 def recorded_latencies(path: str | Path) -> dict:
@@ -62,8 +63,8 @@ def latency_run(path: str | Path, hand: str | Path, mode: str = "hierarchical", 
     from itertools import islice
 
     from retarget.retargeter import Retargeter
-    from tracker.frames import SourceProcess
-    from tracker.tracker import HandTracker, TrackerConfig
+    from tracker.sources.process import SourceProcess
+    from tracker.fit.tracker import HandTracker, TrackerConfig
 
     from .command_sender import CommandSender
 

@@ -159,7 +159,7 @@ def transforms_message(frames: np.ndarray, names, t_ns: int) -> bytes:
     axis is flipped to give a rotation. Encoded directly (17 bones per frame, on the recorder's
     thread): field by field through the protobuf classes took 0.6 ms a frame; the tests decode the
     result with those classes."""
-    from tracker.rotations import quats_from_matrices
+    from tracker.model.rotations import quats_from_matrices
 
     R = frames[:, :3, :3].copy()
     det = np.einsum("ij,ij->i", np.cross(R[:, :, 0], R[:, :, 1]), R[:, :, 2])  # column triple product

@@ -14,9 +14,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from .bus import BusConfig
+from tracker.stats import summary
+
 from .command_sender import CommandSender
 from .realtime import FrameGc
 
@@ -116,8 +117,7 @@ class PipelineStats:
         return (self.frames - 1) / max(self.t_last - self.t_first, 1e-9)
 
     def stages(self) -> dict:
-        return {k: {"p50": round(float(np.percentile(v, 50)), 3), "p99": round(float(np.percentile(v, 99)), 3)}
-                for k, v in self.stage_ms.items() if v}
+        return {k: summary(v, ("p50", "p99")) for k, v in self.stage_ms.items() if v}
 
 
 #: seconds the pipeline lets go of the GIL right after a command is put, before any other Python

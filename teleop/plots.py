@@ -26,7 +26,7 @@ def plot_eval(records, frames_states: dict, path: str | Path, title: str = "") -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tracker.hand_model import FINGERTIP_KEYPOINTS
+    from tracker.model.hand_model import FINGERTIP_KEYPOINTS
     from tracker.preview import depth_to_rgb, draw_keypoints
 
     idx = np.array([r.frame for r in records])
@@ -77,7 +77,7 @@ def plot_synergies(basis, postures, prefix: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tracker.hand_model import HandModel, N_POSE
+    from tracker.model.hand_model import HandModel, N_POSE
     from tracker.preview import _BONES
 
     prefix = Path(prefix)

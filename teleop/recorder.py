@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.hand_model import BONE_NAMES
+from tracker.model.hand_model import BONE_NAMES
 
 from .mcap_schema import (COMPRESSIONS, TOPIC_CLASSES, calibration_message, compression_type, encode_raw_image,
                           hand_state_message, point_cloud_message, schema_of, transforms_message)
@@ -319,9 +319,9 @@ class Recorder:
             return False
         ok = self._raw_checked.get(tuple(ab))
         if ok is None:
-            from tracker.kinect_noise import KinectNoiseModel
+            from tracker.sources.kinect_disparity import DisparityModel
 
-            ok = bool(np.array_equal(KinectNoiseModel(a=ab[0], b=ab[1]).raw_to_depth(raw).astype(np.float32),
+            ok = bool(np.array_equal(DisparityModel(a=ab[0], b=ab[1]).raw_to_depth(raw).astype(np.float32),
                                      frame.depth))
             self._raw_checked[tuple(ab)] = ok
             if not ok:

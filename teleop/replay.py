@@ -13,13 +13,15 @@ import logging
 import os
 import time
 from pathlib import Path
-from typing import Iterable, Iterator, NamedTuple
+from typing import Iterator, NamedTuple
 
 import numpy as np
 
 from tracker.camera import Intrinsics
 from tracker.errors import InputError
-from tracker.frames import Frame, GroundTruth
+from tracker.sources.pacing import paced
+from tracker.stats import summary
+from tracker.frame import Frame, GroundTruth
 
 from .mcap_read import Recording, check_mcap, continuation_files
 from .mcap_schema import decode_raw_image
@@ -94,14 +96,14 @@ class McapSource:
         intr, t_ns = _intrinsics(cal.data)
         meta: dict = {}
         if "/camera/disparity" in msgs:
-            from tracker.kinect_noise import KinectNoiseModel
+            from tracker.sources.kinect_disparity import DisparityModel
 
             cam = rec.metadata.get("camera", {})
             ab = cam.get("disparity_ab")
             if ab is None:
                 raise InputError(f"{rec.path}: metadata 'camera' lacks 'disparity_ab', needed for /camera/disparity")
             raw, _ = decode_raw_image(msgs["/camera/disparity"].data)
-            depth = KinectNoiseModel(a=ab[0], b=ab[1]).raw_to_depth(raw).astype(np.float32)
+            depth = DisparityModel(a=ab[0], b=ab[1]).raw_to_depth(raw).astype(np.float32)
             meta.update(raw=raw, disparity_ab=tuple(ab))
         else:
             depth, _ = decode_raw_image(msgs["/camera/depth"].data)
@@ -153,35 +155,13 @@ def recorded_commands(path: str | Path) -> list[RecordedCommand]:
     return [RecordedCommand(m.log_time, m.data) for m in read_recording(path, {"/robot/command"}).messages]
 
 
-def recorded_metadata(path: str | Path) -> dict:
-    """The metadata records of a recording (the last value of each name over its files)."""
-    return read_recording(path, set()).metadata
-
-
-def paced(frames: Iterable, rate: float = 1.0) -> Iterator:
-    """Frames released at their recorded times (``t_ns``) sped up by ``rate``; ``rate <= 0``: as
-    fast as they come. Sleeps to about 2 ms before each release and spins the rest."""
-    t0_rec = t0_wall = None
-    for fr in frames:
-        if rate > 0:
-            if t0_rec is None:
-                t0_rec, t0_wall = fr.t_ns, time.monotonic()
-            due = t0_wall + (fr.t_ns - t0_rec) / 1e9 / rate
-            delay = due - time.monotonic() - 0.002
-            if delay > 0:
-                time.sleep(delay)
-            while time.monotonic() < due:
-                pass
-        yield fr
-
-
 def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | None = None, rate: float = 0.0,
             frames: int | None = None, progress=None) -> dict:
     """Recorded frames through the current tracker (and retargeter): how far the new estimates and
     commands lie from the recorded ones, and from ground truth where it was recorded."""
     from itertools import islice
 
-    from tracker.tracker import HandTracker, TrackerConfig
+    from tracker.fit.tracker import HandTracker, TrackerConfig
 
     from .messages import HandState, JointCommand
 
@@ -226,16 +206,13 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
         if progress:
             progress()
 
-    from tracker.evaluation import mean_p95
-
     def stat(v, scale=1.0):
-        return mean_p95(np.multiply(v, scale)) if v else None
+        return summary(np.multiply(v, scale), ("mean", "p95")) if v else None
 
     out = {"frames": n, "mode": mode, "tracking_fraction": round(tracking / max(n, 1), 4),
            "status_agreement": round(agree / compared, 4) if compared else None,
            "keypoint_change_mm": stat(kp_diff, 1000), "command_change_rad_max": stat(q_diff),
-           "ms_per_frame": {"median": round(float(np.median(ms)), 3), "p95": round(float(np.percentile(ms, 95)), 3)}
-           if ms else None}
+           "ms_per_frame": summary(ms, ("median", "p95")) if ms else None}
     if gt_new:
         out["keypoint_error_mm"] = {"recorded": stat(gt_old, 1000), "retracked": stat(gt_new, 1000)}
     if src.problems:
@@ -285,16 +262,12 @@ def republish(path: str | Path, hand: str | Path | None, bus=None, rate: float =
     sender = CommandSender(bus, first.hand, names, name="republish")
     try:
         wait_for_robot(sender, bridge)
-        t0_wall = time.monotonic()
         # sample times keep their recorded spacing: the robot checks joint velocity on the motion as
         # it was recorded, whatever the replay's rate or its sleep jitter
         sample_offset = time.time_ns() - first.sent_t_ns
-        for c in cmds:
-            sent = JointCommand.FromString(c.payload).sent_t_ns
-            if rate > 0:  # each command at its original send time (sped up by ``rate``)
-                delay = t0_wall + (sent - first.sent_t_ns) / 1e9 / rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+        timed = ((JointCommand.FromString(c.payload).sent_t_ns, c) for c in cmds)
+        # each command at its original send time (sped up by ``rate``)
+        for sent, c in paced(timed, rate, time_ns=lambda item: item[0]):
             # its times moved to now: the robot then sees the original pipeline delay + transport
             sender.send_raw(_shift_times(c.payload, time.time_ns() - sent, sample_offset))
             if progress:
@@ -316,29 +289,24 @@ def play(path: str | Path, rate: float = 1.0, live=None, progress=None) -> dict:
     server when one is given."""
     from .mcap_read import Recording, check_mcap, continuation_files
 
-    n = 0
-    t0_rec = t0_wall = None
-    frames = 0
-    problems = []
+    def messages(problems: list):
+        for p in continuation_files(check_mcap(path)):
+            rec = Recording(p)
+            yield from rec.messages()
+            if rec.report.problem:
+                problems.append(rec.report.problem)
+
+    n = frames = 0
+    problems: list = []
     start = time.monotonic()
-    for p in continuation_files(check_mcap(path)):
-        rec = Recording(p)
-        for m in rec.messages():
-            if rate > 0:
-                if t0_rec is None:
-                    t0_rec, t0_wall = m.log_time, time.monotonic()
-                delay = t0_wall + (m.log_time - t0_rec) / 1e9 / rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            if live is not None:
-                live.log(m.topic, m.data, time.time_ns())
-            n += 1
-            if m.topic == "/camera/calibration":
-                frames += 1
-                if progress:
-                    progress()
-        if rec.report.problem:
-            problems.append(rec.report.problem)
+    for m in paced(messages(problems), rate, time_ns=lambda m: m.log_time):
+        if live is not None:
+            live.log(m.topic, m.data, time.time_ns())
+        n += 1
+        if m.topic == "/camera/calibration":
+            frames += 1
+            if progress:
+                progress()
     wall = time.monotonic() - start
     return {"messages": n, "frames": frames, "seconds": round(wall, 3),
             "frames_per_second": round(frames / wall, 2) if wall > 0 else None, "problems": problems}

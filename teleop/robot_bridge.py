@@ -22,6 +22,7 @@ from collections import Counter
 import numpy as np
 
 from retarget.robot_hand import RobotHand, RobotHandConfig
+from tracker.stats import summary
 
 from .bus import BusConfig
 from .messages import InvalidMessage, JointCommand, RobotStatus, decode, joint_states
@@ -33,15 +34,6 @@ log = logging.getLogger(__name__)
 #: commands with a lower sequence number (the first second at 30 Hz: start-up, hand acquisition)
 #: are left out of the steady-state latency figures
 STEADY_AFTER = 30
-
-
-def percentile_summary(values) -> dict:
-    """{"n", "p50", "p95", "p99", "max"} of latency samples in ms ({"n": 0} when empty)."""
-    if not values:
-        return {"n": 0}
-    a = np.asarray(values)
-    return {"n": int(len(a)), "p50": round(float(np.percentile(a, 50)), 3), "p95": round(float(np.percentile(a, 95)), 3),
-            "p99": round(float(np.percentile(a, 99)), 3), "max": round(float(a.max()), 3)}
 
 
 def command_time(cmd, now: float) -> float:
@@ -198,9 +190,9 @@ class RobotBridge:
                     "lower": self.hand.lower.tolist(), "upper": self.hand.upper.tolist(),
                     "state": self.state, "reason": self.reason, "accepted": self.accepted, "missed": self.missed,
                     "rejected": dict(self.rejected), "timeout_ms": self.timeout * 1000, "safe": self.safe_mode,
-                    "latency_ms": percentile_summary(self.latencies),
-                    "latency_steady_ms": percentile_summary(self.latencies_steady),
-                    "transport_ms": percentile_summary(self.transport), **extra}
+                    "latency_ms": summary(self.latencies),
+                    "latency_steady_ms": summary(self.latencies_steady),
+                    "transport_ms": summary(self.transport), **extra}
 
     def _status(self) -> bytes:
         with self.lock:

@@ -5,10 +5,12 @@ import pytest
 from PIL import Image
 
 from tracker.errors import FrameError, InputError
-from tracker.frames import Frame, SyntheticSource, open_source
-from tracker.frames_dir import FramesDirSource, load_camera_yaml, write_frames_dir
+from tracker.frame import Frame
+from tracker.sim.source import SyntheticSource
+from tracker.sources import open_source
+from tracker.sources.frames_dir import FramesDirSource, load_camera_yaml, write_frames_dir
 from tracker.camera import KINECT_V1
-from tracker.segmentation import HandSegmenter
+from tracker.fit.segmentation import HandSegmenter
 
 
 @pytest.fixture(scope="module")

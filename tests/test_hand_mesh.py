@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from tracker.hand_mesh import build_hand_mesh, round_cone_sdf
-from tracker.hand_model import HandModel
+from tracker.model.hand_mesh import build_hand_mesh, round_cone_sdf
+from tracker.model.hand_model import HandModel
 
 from .test_hand_model import random_theta
 

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from tracker.hand_model import (FINGERS, JOINT_NAMES, N_PARAMS, PARAM_NAMES, POSTURE_NAMES, HandModel, HandShape,
+from tracker.model.hand_model import (FINGERS, JOINT_NAMES, N_PARAMS, PARAM_NAMES, POSTURE_NAMES, HandModel, HandShape,
                                 posture_index)
-from tracker.rotations import exp_so3, left_jacobian_so3, log_so3, quat_from_matrix, quat_to_matrix, rot_y, rot_z
+from tracker.model.rotations import exp_so3, left_jacobian_so3, log_so3, quat_from_matrix, quat_to_matrix, rot_y, rot_z
 
 
 def random_theta(model, rng):

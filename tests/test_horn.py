@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from tracker.horn import horn_rigid_fit
-from tracker.rotations import exp_so3
+from tracker.fit.horn import horn_rigid_fit
+from tracker.model.rotations import exp_so3
 
 
 def test_recovers_known_rotation_and_translation_exactly(rng):

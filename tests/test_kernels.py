@@ -5,12 +5,13 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from tracker.camera import KINECT_V1
-from tracker.correspondences import CapsuleSet
-from tracker.energies import CollisionTerm, Silhouette, SilhouetteTerm
-from tracker.frames import Frame, SyntheticSource
-from tracker.hand_model import HandModel
-from tracker.segmentation import SegmentationConfig, skin_mask, window_candidates
-from tracker.solver import DampedLeastSquares
+from tracker.fit.correspondences import CapsuleSet
+from tracker.fit.energies import CollisionTerm, Silhouette, SilhouetteTerm
+from tracker.frame import Frame
+from tracker.sim.source import SyntheticSource
+from tracker.model.hand_model import HandModel
+from tracker.fit.segmentation import SegmentationConfig, skin_mask, window_candidates
+from tracker.fit.solver import DampedLeastSquares
 
 from .test_hand_model import random_theta
 
@@ -131,13 +132,13 @@ def test_collision_penetrations_match_densely_sampled_axes(rng):
 
 
 def test_a_solve_given_its_start_energy_is_the_same_solve(rng):
-    from tracker.tracker import HandTracker
+    from tracker.fit.tracker import HandTracker
 
     frames = list(SyntheticSource(frames=3, seed=1))
     tr = HandTracker()
     tr.step(frames[0])
     pts, sil, _ = tr._points_near_estimate(frames[1])
-    from tracker.energies import DataTerm
+    from tracker.fit.energies import DataTerm
 
     data = DataTerm(pts, tr.capsules, point_weight=0.0)
     terms = tr._terms(data, sil, frames[1].intrinsics, tr.theta)
@@ -150,7 +151,7 @@ def test_a_solve_given_its_start_energy_is_the_same_solve(rng):
 
 
 def test_data_term_huber_loss_and_weights_match_numpy(rng):
-    from tracker.energies import DataTerm
+    from tracker.fit.energies import DataTerm
 
     m = HandModel()
     cs = CapsuleSet(m)

@@ -1,9 +1,10 @@
 import numpy as np
 import pytest
 
-from tracker.hand_model import HandModel
-from tracker.keypoint_fit import fit_keypoints
-from tracker.motion import GESTURES, real_postures
+from tracker.model.hand_model import HandModel
+from tracker.fit.keypoint_fit import fit_keypoints
+from tracker.model.postures import GESTURES
+from tracker.sim.motion import real_postures
 
 from .conftest import shared_or_skip
 

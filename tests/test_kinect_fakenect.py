@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 
 from tracker.errors import InputError
-from tracker.frames import SyntheticSource, open_source
-from tracker.kinect import _find, write_fakenect_dump
+from tracker.sim.source import SyntheticSource
+from tracker.sources import open_source
+from tracker.sources.kinect import _find, write_fakenect_dump
 
 pytestmark = pytest.mark.skipif(_find("libfreenect_sync.so.0.5") is None or _find("libfreenect.so.0.5", "fakenect") is None,
                                 reason="Debian's libfreenect0.5 is not installed (make test installs it)")

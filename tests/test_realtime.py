@@ -67,7 +67,7 @@ def test_a_paced_pipeline_lets_the_command_go_before_the_frames_other_work(monke
     from types import SimpleNamespace
 
     from teleop import pipeline
-    from tracker.frames import Pacer
+    from tracker.sources.pacing import Pacer
 
     calls = []
     Tracker, Retargeter, Sender = _fake_pipeline_parts(calls)

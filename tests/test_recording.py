@@ -16,7 +16,8 @@ from teleop.recorder import Recorder, RecorderConfig
 from teleop.replay import McapSource, recorded_commands
 from tracker.camera import Intrinsics
 from tracker.errors import InputError
-from tracker.frames import Frame, open_source
+from tracker.frame import Frame
+from tracker.sources import open_source
 from tracker.paths import REPO_ROOT
 
 from .conftest import assert_delivered
@@ -153,7 +154,7 @@ def test_rollover_continues_in_numbered_files(tmp_path, synthetic_frames):
 
 CHILD = """
 import sys, time
-from tracker.frames import open_source
+from tracker.sources import open_source
 from teleop.recorder import Recorder, RecorderConfig
 rec = Recorder(sys.argv[1], RecorderConfig())
 for fr in open_source("synthetic:frames=400,seed=3,motion=mixed"):
@@ -338,9 +339,9 @@ def test_foxglove_live_server_advertises_the_recorded_channels(tmp_path, synthet
 @pytest.mark.parametrize("side", ["right", "left"])
 def test_bone_transforms_are_the_model_frames(side):
     from teleop.mcap_schema import transforms_message
-    from tracker.hand_model import BONE_NAMES, HandModel
-    from tracker.motion import GESTURES
-    from tracker.rotations import quat_to_matrix, quats_from_matrices
+    from tracker.model.hand_model import BONE_NAMES, HandModel
+    from tracker.model.postures import GESTURES
+    from tracker.model.rotations import quat_to_matrix, quats_from_matrices
 
     rng = np.random.default_rng(4)
     Rs = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(200)])

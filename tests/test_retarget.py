@@ -5,7 +5,7 @@ from retarget.default_urdf import default_hand_urdf, default_urdf_path
 from retarget.retargeter import Retargeter, TargetMap, human_tip_vectors, ik_solve
 from retarget.robot_hand import RobotHand, RobotHandConfig
 from tracker.errors import InputError
-from tracker.hand_model import HandModel
+from tracker.model.hand_model import HandModel
 from tracker.paths import REPO_ROOT, shared_path
 
 HANDS = REPO_ROOT / "configs" / "hands"

@@ -3,14 +3,15 @@ import pytest
 from scipy import ndimage
 
 from tracker.camera import Intrinsics, KINECT_V1
-from tracker.frames import Frame, SyntheticSource
-from tracker.frames_dir import FramesDirSource
+from tracker.frame import Frame
+from tracker.sim.source import SyntheticSource
+from tracker.sources.frames_dir import FramesDirSource
 from tracker.paths import REPO_ROOT
 from tracker.pointcloud import depth_to_points, depth_to_points_open3d, register_color_to_depth
-from tracker.segmentation import HandSegmenter, skin_mask
-from tracker.synthetic_render import LABEL_HAND, SyntheticKinect
-from tracker.hand_model import HandModel
-from tracker.motion import make_motion
+from tracker.fit.segmentation import HandSegmenter, skin_mask
+from tracker.sim.render import LABEL_HAND, SyntheticKinect
+from tracker.model.hand_model import HandModel
+from tracker.sim.motion import make_motion
 
 from .conftest import shared_or_skip
 
@@ -65,7 +66,7 @@ def test_colour_registration_recovers_registered_colour():
     T = np.eye(4)
     T[0, 3] = -0.025
     V, F, L = sk.scene_mesh(th)
-    from tracker.raster import rasterize
+    from tracker.model.raster import rasterize
     color_intr = Intrinsics(640, 480, 525.0, 525.0, 320.0, 240.0)
     zc, lab_c, cos_c = rasterize(V + T[:3, 3], F, L, color_intr)
     color_cam = sk._shade(lab_c, cos_c, np.random.default_rng(1))

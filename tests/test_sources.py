@@ -2,7 +2,9 @@ import numpy as np
 import pytest
 
 from tracker.errors import InputError
-from tracker.frames import Pacer, SourceProcess, open_source
+from tracker.sources.pacing import Pacer
+from tracker.sources.process import SourceProcess
+from tracker.sources import open_source
 
 
 def test_source_process_delivers_the_same_frames():

@@ -5,12 +5,12 @@ import pytest
 
 from teleop.cli import main
 from tracker.errors import InputError
-from tracker.evaluation import evaluate, plausibility
-from tracker.frames import SyntheticSource
-from tracker.hand_model import N_POSE, N_POSTURE, POSTURE_NAMES, HandModel
-from tracker.posture_corpus import CORPUS_NAME, grasp_corpus
-from tracker.synergies import SynergyBasis, data_digest, default_basis_path, load_postures, principal_angles
-from tracker.tracker import HandTracker, TrackerConfig
+from tracker.fit.evaluation import evaluate, plausibility
+from tracker.sim.source import SyntheticSource
+from tracker.model.hand_model import N_POSE, N_POSTURE, POSTURE_NAMES, HandModel
+from tracker.model.posture_corpus import CORPUS_NAME, grasp_corpus
+from tracker.fit.synergies import SynergyBasis, data_digest, default_basis_path, load_postures, principal_angles
+from tracker.fit.tracker import HandTracker, TrackerConfig
 
 from .test_hand_model import random_theta
 

@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 
 from tracker.camera import KINECT_V1
-from tracker.frames import RENDER_SHAPE, SyntheticSource
-from tracker.hand_model import HandModel
-from tracker.kinect_noise import RAW_INVALID, KinectNoiseModel
-from tracker.motion import make_motion
-from tracker.synthetic_render import LABEL_HAND, SyntheticKinect
+from tracker.sim.source import RENDER_SHAPE, SyntheticSource
+from tracker.model.hand_model import HandModel
+from tracker.sim.kinect_noise import RAW_INVALID, KinectNoiseModel
+from tracker.sim.motion import make_motion
+from tracker.sim.render import LABEL_HAND, SyntheticKinect
 
 
 @pytest.fixture(scope="module")

@@ -6,16 +6,18 @@ import trimesh
 
 from teleop.cli import main
 from tracker.camera import KINECT_V1
-from tracker.correspondences import CapsuleSet, mesh_closest_points
-from tracker.energies import DataTerm, NormalEquations
-from tracker.evaluation import evaluate, recovery_frames
-from tracker.frames import Frame, SyntheticSource
-from tracker.hand_mesh import build_hand_mesh
-from tracker.hand_model import N_PARAMS, HandModel
-from tracker.motion import GESTURES, base_orientation
-from tracker.rotations import log_so3
-from tracker.solver import DampedLeastSquares, SolverConfig
-from tracker.tracker import HandTracker
+from tracker.fit.correspondences import CapsuleSet, mesh_closest_points
+from tracker.fit.energies import DataTerm, NormalEquations
+from tracker.fit.evaluation import evaluate, recovery_frames
+from tracker.frame import Frame
+from tracker.sim.source import SyntheticSource
+from tracker.model.hand_mesh import build_hand_mesh
+from tracker.model.hand_model import N_PARAMS, HandModel
+from tracker.model.postures import GESTURES
+from tracker.sim.motion import base_orientation
+from tracker.model.rotations import log_so3
+from tracker.fit.solver import DampedLeastSquares, SolverConfig
+from tracker.fit.tracker import HandTracker
 
 from .test_hand_model import random_theta
 
@@ -61,7 +63,7 @@ def test_round_cone_closest_points_are_exact_for_a_capsule():
     P = (A[8] + B[8]) / 2 + rng.normal(0, 0.03, (200, 3))
     c = cs.closest(pose, P, front_only=False)
     # the distance field of the union of round cones is the minimum over cones (checked by brute force)
-    from tracker.hand_mesh import round_cone_sdf
+    from tracker.model.hand_mesh import round_cone_sdf
     sd = np.min([round_cone_sdf(P, A[i], B[i], cs.r0[i], cs.r1[i]) for i in range(len(A))], axis=0)
     np.testing.assert_allclose(c.distance, sd, atol=1e-12)
     # outside points: the matched point is on the surface, at that distance, along the normal
@@ -177,7 +179,7 @@ def test_loss_and_recovery():
 def test_screened_initialisation_finds_what_full_refinement_finds():
     """Refining only the best hypothesis to the end (after a few iterations for each) lands where
     refining all of them does, within a millimetre or two, and as close to the truth."""
-    from tracker.tracker import TrackerConfig
+    from tracker.fit.tracker import TrackerConfig
 
     for seed in (0, 4, 9):
         fr = next(iter(SyntheticSource(frames=1, seed=seed, motion="mixed")))

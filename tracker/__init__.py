@@ -1,8 +1,21 @@
-"""Human side: depth frames to hand state (hand model, mesh, camera, segmentation, sources)."""
+"""Human side: depth frames to hand state.
+
+Sub-packages, one job each (imports run downwards only):
+
+- ``tracker.model``: the hand model (kinematics, shape, surface, named postures, grasp corpus);
+- ``tracker.fit``: segmentation, correspondences, energies, solver, synergies, ``HandTracker``, evaluation;
+- ``tracker.sources``: sensors and frame sources (Kinect, frames directories, camera process, pacing);
+- ``tracker.sim``: the synthetic world (renderer, sensor noise, scripted and real motion).
+
+The core (``model``, ``fit`` and the shared modules here: ``frame``, ``camera``, ``hand_state``,
+``errors``, ``paths``, ``stats``) never imports ``sources`` or ``sim``; nothing in ``tracker`` imports
+``retarget`` or ``teleop``.
+"""
 
 import os as _os
 
-# The per-frame linear algebra is tiny (28 x 28 systems): BLAS threads only cost wake-up time
-# (tracker at 30 Hz: 5.9 vs 7.1 ms median with them). Takes effect when numpy is not imported yet.
+# The one BLAS set-up of the project (``teleop`` imports this package first). The per-frame linear
+# algebra is tiny (28 x 28 systems): BLAS threads only cost wake-up time (tracker at 30 Hz: 5.9 vs
+# 7.1 ms median with them). Takes effect when numpy is not imported yet.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 _os.environ.setdefault("OMP_NUM_THREADS", "1")

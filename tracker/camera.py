@@ -5,7 +5,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .errors import InputError
+from tracker.errors import InputError
 
 
 @dataclass(frozen=True)

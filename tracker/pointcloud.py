@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Intrinsics, depth_to_points
+from tracker.camera import Intrinsics, depth_to_points
 
 __all__ = ["depth_to_points", "depth_to_points_open3d", "register_color_to_depth"]
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from .camera import Intrinsics
+from tracker.camera import Intrinsics
 
 _BONES = [(0, 1), (1, 2), (2, 3), (3, 4), (0, 5), (5, 6), (6, 7), (7, 8), (0, 9), (9, 10), (10, 11), (11, 12),
           (0, 13), (13, 14), (14, 15), (15, 16), (0, 17), (17, 18), (18, 19), (19, 20), (5, 9), (9, 13), (13, 17)]
@@ -70,8 +70,8 @@ def model_overlay(frame, model, theta, mesh=None, color=(255, 60, 60), alpha: fl
     keypoints and skeleton on top, for a person to judge the fit."""
     from scipy import ndimage
 
-    from .hand_mesh import build_hand_mesh
-    from .raster import rasterize
+    from tracker.model.hand_mesh import build_hand_mesh
+    from tracker.model.raster import rasterize
 
     mesh = mesh or build_hand_mesh(model)
     pose = model.forward(theta)

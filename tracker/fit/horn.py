@@ -6,7 +6,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .rotations import quat_to_matrix
+from tracker.model.rotations import quat_to_matrix
 
 
 class RigidFit(NamedTuple):

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .correspondences import CapsuleSet, Correspondences
-from .hand_model import N_PARAMS, N_POSE, HandModel, HandPose
+from tracker.fit.correspondences import CapsuleSet, Correspondences
+from tracker.model.hand_model import N_PARAMS, N_POSE, HandModel, HandPose
 
 
 class NormalEquations:

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .hand_model import N_PARAMS, N_POSE, N_POSTURE, POSTURE_NAMES
+from tracker.errors import InputError
+from tracker.model.hand_model import N_PARAMS, N_POSE, N_POSTURE, POSTURE_NAMES
 
 FORMAT = "synergy-basis"
-DEFAULT_BASIS = Path(__file__).resolve().parent / "data" / "synergies_default.npz"
+DEFAULT_BASIS = Path(__file__).resolve().parents[1] / "data" / "synergies_default.npz"
 
 
 def default_basis_path() -> Path:
@@ -236,7 +236,7 @@ def load_postures(path: str | Path) -> tuple[np.ndarray, dict]:
     if X.ndim == 3 and X.shape[1:] == (21, 3):
         from scipy.ndimage import gaussian_filter1d
 
-        from .keypoint_fit import fit_keypoints
+        from tracker.fit.keypoint_fit import fit_keypoints
 
         # keypoint sequences carry detection jitter; smoothed lightly as for the real motion
         fit = fit_keypoints(gaussian_filter1d(X, 1.0, axis=0, mode="nearest"))

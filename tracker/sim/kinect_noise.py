@@ -1,12 +1,12 @@
 """Kinect v1 depth sensor model: 11-bit disparity, quantisation, noise, dropouts.
 
 The Kinect v1 measures disparity d (11-bit integer, 2047 = no data) and depth follows
-z = 1 / (a·d + b) (Burrus' calibration, a < 0). So one disparity step is a depth step of
-dz ≈ |a|·z² (1.1 mm at 0.6 m, 4.4 mm at 1.2 m), and Gaussian noise of σ_d disparity units before
-rounding gives a depth spread of about |a|·z²·sqrt(σ_d² + 1/12): noise grows with z².
-Depth is missing where the projector's pattern does not reach (its shadow at depth edges, the
-projector sitting ``baseline`` metres to the right of the IR camera), at grazing angles, and
-outside the range [min_range, max_range].
+z = 1 / (a·d + b) (Burrus' calibration, a < 0; ``tracker.sources.kinect_disparity``). So one
+disparity step is a depth step of dz ≈ |a|·z² (1.1 mm at 0.6 m, 4.4 mm at 1.2 m), and Gaussian noise
+of σ_d disparity units before rounding gives a depth spread of about |a|·z²·sqrt(σ_d² + 1/12): noise
+grows with z². Depth is missing where the projector's pattern does not reach (its shadow at depth
+edges, the projector sitting ``baseline`` metres to the right of the IR camera), at grazing angles,
+and outside the range [min_range, max_range].
 """
 from __future__ import annotations
 
@@ -15,7 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-RAW_INVALID = 2047
+from tracker.sources.kinect_disparity import RAW_INVALID, DisparityModel
+
+__all__ = ["RAW_INVALID", "KinectNoiseModel", "gaussian_texture"]
 
 
 _TEXTURE_SHAPE = (1031, 1283)  # primes larger than the image: random offsets decorrelate frames
@@ -62,9 +64,9 @@ def _shadow(z, zp, fx, fy, cx, cy, baseline, tol, out):
 
 
 @dataclass(frozen=True)
-class KinectNoiseModel:
-    a: float = -0.0030711016  # 1/m per disparity unit
-    b: float = 3.3309495161  # 1/m
+class KinectNoiseModel(DisparityModel):
+    """The sensor's measurement of a rendered scene: the disparity model plus noise and dropouts."""
+
     sigma_disparity: float = 0.5  # disparity units, before rounding to the 11-bit integer
     baseline: float = 0.075  # metres, IR projector to the right (+x) of the IR camera
     min_range: float = 0.45  # metres
@@ -72,22 +74,6 @@ class KinectNoiseModel:
     grazing_cos: float = 0.2  # |cos(normal, ray)| below this: no return (about 78 deg)
     shadow_tolerance: float = 0.01  # metres: a projector ray hitting this much nearer casts a shadow
     enabled: bool = True
-
-    def depth_to_raw(self, z: np.ndarray) -> np.ndarray:
-        """Continuous disparity of depth z (metres)."""
-        return (1.0 / z - self.b) / self.a
-
-    def raw_to_depth(self, raw: np.ndarray) -> np.ndarray:
-        """Depth in metres of raw 11-bit disparity values; 0 where raw is 2047 or out of range."""
-        raw = np.asarray(raw, dtype=np.float64)
-        with np.errstate(divide="ignore"):
-            z = 1.0 / (self.a * raw + self.b)
-        bad = (raw >= RAW_INVALID) | ~np.isfinite(z) | (z <= 0)
-        return np.where(bad, 0.0, z)
-
-    def quantisation_step(self, z: float) -> float:
-        """Depth difference (metres) between adjacent disparity levels at depth z."""
-        return abs(self.a) * z * z
 
     def expected_std(self, z: float) -> float:
         """Standard deviation (metres) of the depth measured on a fronto-parallel plane at z."""

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .hand_model import HandModel, HandPose
+from tracker.model.hand_model import HandModel, HandPose
 
 
 @njit(cache=True, fastmath=True)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .hand_model import FINGERS, HandModel, N_POSE, POSTURE_NAMES
+from tracker.model.hand_model import FINGERS, HandModel, N_POSE, POSTURE_NAMES
 
 CORPUS_NAME = "grasp-taxonomy-v1"
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .camera import Intrinsics
+from tracker.camera import Intrinsics
 
 
 @njit(cache=True, nogil=True)

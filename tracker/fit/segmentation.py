@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
-from .frames import Frame
+from tracker.frame import Frame
 
 
 @dataclass(frozen=True)

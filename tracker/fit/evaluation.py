@@ -7,10 +7,11 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from .frames import Frame
-from .hand_model import FINGERTIP_KEYPOINTS, N_POSE
-from .hand_state import HandState
-from .tracker import HandTracker
+from tracker.frame import Frame
+from tracker.model.hand_model import FINGERTIP_KEYPOINTS, N_POSE
+from tracker.hand_state import HandState
+from tracker.stats import summary
+from tracker.fit.tracker import HandTracker
 
 #: The synthetic Kinect benchmark (`teleop eval synthetic`, benchmarks/tracking.py): seeded, the same
 #: frames every run; gestures, then the real human motion; the hand leaves the view twice.
@@ -27,14 +28,6 @@ class EvalRecord:
     ms: float
     stages: dict = field(default_factory=dict)
     residual_mm: float | None = None
-
-
-def mean_p95(a) -> dict:
-    """{"mean", "p95"} of a sample, rounded to 3 decimals (both None when empty)."""
-    a = np.asarray(a, dtype=float)
-    if a.size == 0:
-        return {"mean": None, "p95": None}
-    return {"mean": round(float(a.mean()), 3), "p95": round(float(np.percentile(a, 95)), 3)}
 
 
 def evaluate(frames: Iterable[Frame], tracker: HandTracker, on_frame: Callable | None = None,
@@ -75,12 +68,11 @@ def summarize(records: list[EvalRecord]) -> dict:
     ms = np.array([r.ms for r in records]) if records else np.zeros(0)
     out = {
         "frames": len(records),
-        "keypoint_error_mm": mean_p95(kp),
-        "fingertip_error_mm": mean_p95(tips),
+        "keypoint_error_mm": summary(kp, ("mean", "p95")),
+        "fingertip_error_mm": summary(tips, ("mean", "p95")),
         "joint_angle_error_deg": {"mean": round(float(np.mean(np.concatenate(joints))), 3) if joints else None},
         "tracking_fraction": round(sum(r.status == "tracking" for r in visible) / max(len(visible), 1), 4),
-        "ms_per_frame": {"median": round(float(np.median(ms)), 3) if ms.size else None,
-                         "p95": round(float(np.percentile(ms, 95)), 3) if ms.size else None},
+        "ms_per_frame": summary(ms, ("median", "p95")),
         "fps": round(1000.0 / float(np.mean(ms)), 1) if ms.size else None,
     }
     residuals = [r.residual_mm for r in records if r.residual_mm is not None and np.isfinite(r.residual_mm)]
@@ -111,8 +103,8 @@ def plausibility(thetas: np.ndarray, basis, model, limit_tol_deg: float = 0.5) -
     """How plausible estimated postures are (paper Fig. 8): Mahalanobis distance under the PCA
     model, the fraction of joint angles resting on a joint limit, and the interpenetration of
     fingers (mean over frames of the summed penetration depth of phalanges of different fingers)."""
-    from .correspondences import CapsuleSet
-    from .energies import CollisionTerm
+    from tracker.fit.correspondences import CapsuleSet
+    from tracker.fit.energies import CollisionTerm
 
     th = np.atleast_2d(thetas)
     post = th[:, N_POSE:]

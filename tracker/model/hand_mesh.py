@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from .hand_model import N_BONES, HandModel, HandPose, HandShape
+from tracker.model.hand_model import N_BONES, HandModel, HandPose, HandShape
 
 log = logging.getLogger(__name__)
 

@@ -24,10 +24,10 @@ import numpy as np
 import yaml
 from PIL import Image
 
-from .camera import Intrinsics
-from .errors import FrameError, InputError, load_yaml_mapping
-from .frames import FRAME_PERIOD_NS, Frame, GroundTruth
-from .pointcloud import register_color_to_depth
+from tracker.camera import Intrinsics
+from tracker.errors import FrameError, InputError, load_yaml_mapping
+from tracker.frame import FRAME_PERIOD_NS, Frame, GroundTruth
+from tracker.pointcloud import register_color_to_depth
 
 log = logging.getLogger(__name__)
 

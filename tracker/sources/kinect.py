@@ -23,11 +23,11 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from .camera import KINECT_V1, Intrinsics
-from .errors import InputError
-from .frames import Frame
-from .kinect_noise import RAW_INVALID, KinectNoiseModel
-from .pointcloud import register_color_to_depth
+from tracker.camera import KINECT_V1, Intrinsics
+from tracker.errors import InputError
+from tracker.frame import Frame
+from tracker.sources.kinect_disparity import RAW_INVALID, DisparityModel
+from tracker.pointcloud import register_color_to_depth
 
 log = logging.getLogger(__name__)
 
@@ -189,7 +189,7 @@ class KinectSource:
         self.color = color
         self.pair_tolerance = pair_tolerance
         self.registered = (fakenect is not None) if registered is None else registered
-        self.sensor = KinectNoiseModel()
+        self.sensor = DisparityModel()
         self.intrinsics = KINECT_V1
 
     def __iter__(self) -> Iterator[Frame]:
@@ -241,7 +241,7 @@ def write_fakenect_dump(frames: Iterable[Frame], out: str | Path, rate_hz: float
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    sensor = KinectNoiseModel()
+    sensor = DisparityModel()
     names: list[str] = []
     frames = list(frames)
     if not frames:

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .rotations import rot_x, rot_y, rot_z
+from tracker.model.rotations import rot_x, rot_y, rot_z
 
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
 POSE_NAMES: tuple[str, ...] = ("tx", "ty", "tz", "rx", "ry", "rz")

@@ -10,8 +10,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .hand_model import N_PARAMS, N_POSE, HandModel, HandShape
-from .rotations import log_so3
+from tracker.model.hand_model import N_PARAMS, N_POSE, HandModel, HandShape
+from tracker.model.rotations import log_so3
 
 log = logging.getLogger(__name__)
 

@@ -13,12 +13,12 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .camera import KINECT_V1, Intrinsics
-from .hand_mesh import HandMesh, build_hand_mesh
-from .hand_model import HandModel
-from .kinect_noise import KinectNoiseModel, gaussian_texture
-from .raster import rasterize
-from .rotations import rot_y
+from tracker.camera import KINECT_V1, Intrinsics
+from tracker.model.hand_mesh import HandMesh, build_hand_mesh
+from tracker.model.hand_model import HandModel
+from tracker.sim.kinect_noise import KinectNoiseModel, gaussian_texture
+from tracker.model.raster import rasterize
+from tracker.model.rotations import rot_y
 
 LABEL_NONE, LABEL_HAND, LABEL_ARM, LABEL_BODY, LABEL_HEAD, LABEL_WALL = -1, 1, 2, 3, 4, 5
 PART_BASE = 100  # hand triangles are labelled PART_BASE + bone inside the renderer

@@ -17,17 +17,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .correspondences import CapsuleSet
-from .energies import (CollisionTerm, DataTerm, PostureTerm, QuadraticPrior, Silhouette, SilhouetteTerm,
+from tracker.fit.correspondences import CapsuleSet
+from tracker.fit.energies import (CollisionTerm, DataTerm, PostureTerm, QuadraticPrior, Silhouette, SilhouetteTerm,
                        posture_weights)
-from .frames import Frame
-from .hand_model import N_POSE, HandModel, HandShape
-from .hand_state import HandState
-from .horn import horn_rigid_fit
-from .motion import GESTURES
-from .rotations import exp_so3, log_so3
-from .segmentation import HandSegmenter, SegmentationConfig, window_candidates
-from .solver import DampedLeastSquares, SolverConfig
+from tracker.frame import Frame
+from tracker.model.hand_model import N_POSE, HandModel, HandShape
+from tracker.hand_state import HandState
+from tracker.fit.horn import horn_rigid_fit
+from tracker.model.postures import GESTURES
+from tracker.model.rotations import exp_so3, log_so3
+from tracker.fit.segmentation import HandSegmenter, SegmentationConfig, window_candidates
+from tracker.fit.solver import DampedLeastSquares, SolverConfig
 
 log = logging.getLogger(__name__)
 
@@ -92,7 +92,7 @@ class HandTracker:
             raise ValueError(f"tracker mode must be full, pc or hierarchical, got {self.config.mode!r}")
         self.basis = None
         if self.config.mode != "full":
-            from .synergies import SynergyBasis, default_basis_path
+            from tracker.fit.synergies import SynergyBasis, default_basis_path
 
             self.basis = SynergyBasis.load(self.config.synergies or default_basis_path()).with_pcs(self.config.pcs)
             self._M = self.basis.M

@@ -12,8 +12,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from .energies import NormalEquations
-from .hand_model import N_PARAMS, N_POSE, HandModel, HandPose
+from tracker.fit.energies import NormalEquations
+from tracker.model.hand_model import N_PARAMS, N_POSE, HandModel, HandPose
 
 
 @dataclass(frozen=True)
