@@ -28,7 +28,7 @@ from teleop.bus import BusConfig  # noqa: E402
 from teleop.command_sender import CommandSender  # noqa: E402
 from teleop.pipeline import BridgeProcess, await_delivery, run_pipeline, wait_for_robot  # noqa: E402
 from teleop.realtime import StallWatcher, machine_stalls  # noqa: E402
-from tracker.stats import summary as percentile_summary  # noqa: E402
+from tracker.stats import summary  # noqa: E402
 from tracker.sources.pacing import Pacer  # noqa: E402
 from tracker.sources import open_source  # noqa: E402
 from tracker.paths import REPO_ROOT  # noqa: E402
@@ -69,7 +69,7 @@ def machine_jitter(seconds: float) -> dict:
         t = time.perf_counter()
         work()
         ms.append((time.perf_counter() - t) * 1000)
-    p = percentile_summary(ms)
+    p = summary(ms)
     return {"bench": "latency.machine_jitter", "runs": len(ms), "ms": p, "p99_over_p50": round(p["p99"] / p["p50"], 2)}
 
 
@@ -95,17 +95,17 @@ def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | Non
     sender.close()
     ms = info.get("latency_samples_ms", [])[-stats.commands_sent:]  # this run's commands only
     out = {"bench": "latency.e2e", "cpu_latency": req.to_json(), "frames": stats.frames,
-           "rate_hz": round(stats.fps(), 2), "e2e_ms": percentile_summary(ms),
-           "e2e_steady_ms": percentile_summary(ms[30:]), "e2e_over_15ms": _share_over(ms, 15.0)}
+           "rate_hz": round(stats.fps(), 2), "e2e_ms": summary(ms),
+           "e2e_steady_ms": summary(ms[30:]), "e2e_over_15ms": _share_over(ms, 15.0)}
     if len(ms) == stats.frames:  # every command arrived: sample i is frame i's
         # from the command's send to its arrival (Zenoh, the hand-off pause, the bridge's callback)
-        out["after_send_ms"] = percentile_summary([e - t for e, t in zip(ms, stats.stage_ms["total"])])
+        out["after_send_ms"] = summary([e - t for e, t in zip(ms, stats.stage_ms["total"])])
         if watcher is not None:
             # frame i's way from camera to robot: [available, available + e2e]; did the machine stop then?
             hit = [watcher.overlapping(t, t + int(e * 1e6)) for t, e in zip(stats.t_avail_ns, ms)]
             clear = [e for e, h in zip(ms, hit) if not h]
             out.update({"machine_stops_over_10ms": len(watcher.gaps), "frames_during_a_stop": sum(hit),
-                        "e2e_ms_frames_without_a_stop": percentile_summary(clear),
+                        "e2e_ms_frames_without_a_stop": summary(clear),
                         "e2e_over_15ms_without_a_stop": _share_over(clear, 15.0)})
     out.update({"stages_ms": stats.stages(), "gc": stats.gc, "commands_sent": stats.commands_sent,
                 "commands_accepted": info["accepted"] - before.get("accepted", 0),

@@ -5,6 +5,7 @@ Config (one file per hand, see docs/adding-a-robot-hand.md)::
     name: allegro_right
     urdf: ../../../shared/data/urdf/allegro_hand/allegro_hand_right.urdf   # relative to this file, or absolute
     package_dir: ../../../shared/data/urdf/allegro_hand                     # optional: where meshes are looked up
+                                          #   (default: the URDF's folder; see mesh_files)
     palm_frame: palm                      # the frame targets are expressed in
     fingers:                              # robot finger -> its tip frame and the human finger driving it
       thumb: {tip_frame: link_15.0_tip, human: thumb}
@@ -25,6 +26,7 @@ import logging
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -118,6 +120,43 @@ class RobotHandConfig:
         h = hashlib.sha1(self.path.read_bytes())
         h.update(self.urdf.read_bytes())
         return h.hexdigest()[:16]
+
+
+class MeshFile(NamedTuple):
+    """A mesh that the URDF's ``<visual>`` or ``<collision>`` geometry names, and where it lies."""
+
+    link: str
+    kind: str  # "visual" | "collision"
+    filename: str  # as written in the URDF
+    path: Path | None  # resolved under package_dir (None: not found)
+
+
+def resolve_mesh(filename: str, package_dir: Path, urdf: Path) -> Path | None:
+    """Where a URDF mesh file name lies: ``package://PKG/rest`` under ``package_dir`` (as the package
+    itself or as the folder holding PKG), a relative name under ``package_dir`` or the URDF's folder."""
+    if filename.startswith("file://"):
+        cands = [Path(filename[len("file://"):])]
+    elif filename.startswith("package://"):
+        pkg, _, rest = filename[len("package://"):].partition("/")
+        cands = [package_dir / rest, package_dir / pkg / rest, package_dir.parent / pkg / rest]
+    else:
+        q = Path(filename)
+        cands = [q] if q.is_absolute() else [package_dir / q, urdf.parent / q]
+    return next((c.resolve() for c in cands if c.is_file()), None)
+
+
+def mesh_files(config: "RobotHandConfig") -> list[MeshFile]:
+    """Every mesh of the URDF's links, resolved against the config's ``package_dir``."""
+    root = ET.parse(config.urdf).getroot()
+    out = []
+    for link in root.iter("link"):
+        for kind in ("visual", "collision"):
+            for g in link.iter(kind):
+                for m in g.iter("mesh"):
+                    fn = m.get("filename", "")
+                    out.append(MeshFile(link.get("name", "?"), kind, fn, resolve_mesh(fn, config.package_dir,
+                                                                                     config.urdf)))
+    return out
 
 
 def _parse_mimic(urdf: Path) -> dict[str, tuple[str, float, float]]:

@@ -85,8 +85,14 @@ class BusConfig:
     def info_key(self, hand: str) -> str:
         return self.key("robot", hand, "info")
 
-    def hand_state_key(self) -> str:
-        return self.key("hand", "state")
-
     def alive_key(self, who: str) -> str:
         return self.key("alive", who)
+
+
+def free_port() -> int:
+    """A TCP port on loopback that is free now (for a private bridge endpoint or a test)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

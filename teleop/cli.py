@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 import time
 from pathlib import Path
@@ -41,90 +40,38 @@ def _source_help() -> str:
 
 # ----------------------------------------------------------------------------- render
 def cmd_render(args) -> int:
+    from tracker.sim.session_dir import render_session
     from tracker.sim.source import SyntheticSource
-    from tracker.sources.frames_dir import write_frames_dir
-    from tracker.preview import frame_preview, save_png
-    from tracker.fit.segmentation import HandSegmenter
 
     src = SyntheticSource(frames=args.frames, seed=args.seed, motion=args.motion, side=args.side,
                           noise=not args.no_noise, exit_every=args.exit_every)
-    out = Path(args.out)
-    seg = HandSegmenter()
-    previews = set(np.linspace(0, args.frames - 1, min(args.previews, args.frames)).astype(int).tolist())
     t0 = time.perf_counter()
     with _progress() as prog:
         task = prog.add_task("rendering", total=args.frames)
-
-        def frames():
-            for fr in src:
-                if fr.index in previews:
-                    s = seg(fr)
-                    kp = fr.groundtruth.keypoints_m if fr.groundtruth.visible else None
-                    save_png(out / "preview" / f"{fr.index:06d}.png", frame_preview(fr, s, kp))
-                yield fr
-
-        n = write_frames_dir(frames(), out, depth_scale=0.001, progress=lambda: prog.advance(task))
+        n = render_session(src, args.out, args.previews, progress=lambda: prog.advance(task))
     dt = time.perf_counter() - t0
-    log.info("wrote %d frames to %s in %.1f s (%.1f frames/s); previews in %s", n, out, dt, n / dt, out / "preview")
-    print(json.dumps({"frames": n, "out": str(out), "seconds": round(dt, 2)}))
+    log.info("wrote %d frames to %s in %.1f s (%.1f frames/s); previews in %s/preview", n, args.out, dt, n / dt,
+             args.out)
+    print(json.dumps({"frames": n, "out": str(args.out), "seconds": round(dt, 2)}))
     return 0
 
 
 # ----------------------------------------------------------------------------- frames info
 def cmd_frames_info(args) -> int:
-    from tracker.sources import open_source
-    from tracker.preview import frame_preview, save_png
-    from tracker.fit.segmentation import HandSegmenter
+    from tracker.sources.info import survey
 
-    kw = {"camera": args.camera} if args.camera else {}
-    src = open_source(args.dir, **kw)
-    seg = HandSegmenter()
-    n = len(src) if hasattr(src, "__len__") else None
-    stats = {"frames": 0, "hand_frames": 0, "hand_pixels": [], "depth_min": np.inf, "depth_max": 0.0,
-             "valid_fraction": [], "with_color": 0, "with_groundtruth": 0, "no_hand": {}}
-    res = None
+    src = _open(args, args.dir)
     with _progress() as prog:
-        task = prog.add_task("reading", total=n)
-        for fr in src:
-            v = fr.depth[fr.depth > 0]
-            stats["frames"] += 1
-            if v.size:
-                stats["depth_min"] = min(stats["depth_min"], float(v.min()))
-                stats["depth_max"] = max(stats["depth_max"], float(v.max()))
-            stats["valid_fraction"].append(v.size / fr.depth.size)
-            stats["with_color"] += fr.color is not None
-            stats["with_groundtruth"] += fr.groundtruth is not None
-            s = seg(fr)
-            if s.status == "hand":
-                stats["hand_frames"] += 1
-                stats["hand_pixels"].append(s.pixel_count)
-            else:
-                stats["no_hand"][s.reason] = stats["no_hand"].get(s.reason, 0) + 1
-            if args.preview and stats["frames"] == 1:
-                save_png(args.preview, frame_preview(fr, s))
-            res = fr.intrinsics
-            prog.advance(task)
-    hp = stats["hand_pixels"]
-    out = {
-        "path": args.dir, "frames": stats["frames"], "resolution": [res.width, res.height] if res else None,
-        "depth_range_m": [round(stats["depth_min"], 4), round(stats["depth_max"], 4)] if stats["depth_max"] else None,
-        "valid_depth_fraction": round(float(np.mean(stats["valid_fraction"])), 4) if stats["frames"] else 0.0,
-        "frames_with_color": stats["with_color"], "frames_with_groundtruth": stats["with_groundtruth"],
-        "hand_frames": stats["hand_frames"],
-        "hand_pixels": {"mean": round(float(np.mean(hp)), 1), "min": int(min(hp)), "max": int(max(hp))} if hp else None,
-        "no_hand_reasons": stats["no_hand"],
-    }
+        task = prog.add_task("reading", total=len(src) if hasattr(src, "__len__") else None)
+        out = {"path": args.dir, **survey(src, args.preview, progress=lambda: prog.advance(task))}
     _print_result(out, args.json)
     return 0
 
 
 def cmd_frames_fakenect(args) -> int:
-    from tracker.sources import open_source
     from tracker.sources.kinect import write_fakenect_dump
 
-    kw = {"camera": args.camera} if args.camera else {}
-    src = open_source(args.source, **kw)
-    n = write_fakenect_dump(src, args.out, tail_frames=args.tail)
+    n = write_fakenect_dump(_open(args, args.source), args.out, tail_frames=args.tail)
     log.info("wrote a fakenect dump of %d frames to %s", n, args.out)
     print(json.dumps({"frames": n, "out": args.out}))
     return 0
@@ -187,61 +134,35 @@ def _open(args, spec: str):
 
 
 def cmd_track(args) -> int:
+    from tracker.track_file import track_to_file
+
     src = _open(args, args.source)
     tracker = _tracker_from_args(args)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    n = len(src) if hasattr(src, "__len__") else None
-    counts: dict[str, int] = {}
-    with open(out, "w") as fh, _progress() as prog:
-        task = prog.add_task("tracking", total=n)
-        for k, fr in enumerate(src):
-            if args.frames is not None and k >= args.frames:
-                break
-            st = tracker.step(fr)
-            counts[st.status] = counts.get(st.status, 0) + 1
-            fh.write(json.dumps(st.to_json()) + "\n")
-            if args.overlay and st.theta is not None and k % args.overlay_every == 0:
-                from tracker.preview import model_overlay, save_png
-
-                save_png(Path(args.overlay) / f"{fr.index:06d}.png", model_overlay(fr, tracker.model, st.theta))
-            prog.advance(task)
-    log.info("wrote %s: %s", out, counts)
-    print(json.dumps({"out": str(out), "frames": sum(counts.values()), "status": counts}))
+    with _progress() as prog:
+        task = prog.add_task("tracking", total=len(src) if hasattr(src, "__len__") else None)
+        counts = track_to_file(src, tracker, args.out, args.frames, args.overlay, args.overlay_every,
+                               progress=lambda: prog.advance(task))
+    print(json.dumps({"out": str(args.out), "frames": sum(counts.values()), "status": counts}))
     return 0
 
 
 def cmd_eval(args) -> int:
-    from tracker.fit.evaluation import evaluate, recovery_frames, stage_times
+    from tracker.fit.evaluation import evaluate_source
 
     spec = BENCHMARK_SPEC if args.source == "synthetic" else args.source
     src = _open(args, spec)
     tracker = _tracker_from_args(args)
-    n = len(src) if hasattr(src, "__len__") else None
-    keep = {}
     with _progress() as prog:
-        task = prog.add_task("evaluating", total=n)
-
-        def on_frame(fr, st):
-            prog.advance(task)
-            if args.plot:
-                keep[fr.index] = (fr, st)
-                if len(keep) > 400:  # bound memory: keep every other frame of long runs
-                    for k in list(keep)[:-400:2]:
-                        keep.pop(k, None)
-
-        summary, records, _ = evaluate(src, tracker, on_frame)
+        task = prog.add_task("evaluating", total=len(src) if hasattr(src, "__len__") else None)
+        summary, records, kept = evaluate_source(src, tracker, keep_frames=400 if args.plot else 0,
+                                                 progress=lambda: prog.advance(task))
     if not any(r.keypoint_error_mm is not None for r in records):
         log.warning("%s has no ground truth: errors are null", args.source)
     summary["source"] = spec
-    summary["stages_ms"] = stage_times(records)
-    rec = recovery_frames(records)
-    if rec:
-        summary["recovery_frames"] = rec
     if args.plot:
         from .plots import plot_eval
 
-        plot_eval(records, keep, args.plot, title=spec)
+        plot_eval(records, kept, args.plot, title=spec)
         log.info("plot written to %s", args.plot)
     _print_result(summary, args.json)
     return 0
@@ -251,27 +172,10 @@ def cmd_eval(args) -> int:
 DEFAULT_SYNERGIES_COMMAND = "teleop synergies fit corpus --out tracker/data/synergies_default.npz"
 
 
-def _postures_from(data: str):
-    from tracker.model.posture_corpus import CORPUS_NAME, grasp_corpus
-    from tracker.fit.synergies import load_postures
-
-    if data == "corpus":
-        return grasp_corpus(), {"data": f"corpus:{CORPUS_NAME}", "seed": 0}
-    X, info = load_postures(data)
-    return X, {"data": info.pop("source"), **info}
-
-
 def cmd_synergies_fit(args) -> int:
-    from tracker.fit.synergies import SynergyBasis, data_digest
+    from tracker.fit.synergies import fit_basis_file
 
-    X, prov = _postures_from(args.data)
-    prov.update(digest=data_digest(X), command=f"teleop synergies fit {args.data} --out {args.out}")
-    basis = SynergyBasis.fit(X, pcs=args.pcs, variance=args.variance, provenance=prov)
-    basis.save(args.out)
-    cum = np.cumsum(basis.explained_variance_ratio)
-    summary = {"out": args.out, "samples": len(X), "pcs": basis.pcs,
-               "cumulative_variance": {str(k): round(float(cum[k - 1]), 4) for k in (1, 2, 3, 6, 10)},
-               "reconstruction_rms_deg": round(float(np.degrees(basis.reconstruction_error(X).mean())), 3)}
+    basis, X, summary = fit_basis_file(args.data, args.out, args.pcs, args.variance)
     if args.plot:
         from .plots import plot_synergies
 
@@ -281,14 +185,9 @@ def cmd_synergies_fit(args) -> int:
 
 
 def cmd_synergies_compare(args) -> int:
-    from tracker.fit.synergies import SynergyBasis, principal_angles
+    from tracker.fit.synergies import SynergyBasis, compare_bases
 
-    a, b = SynergyBasis.load(args.a), SynergyBasis.load(args.b)
-    k = args.pcs or min(a.pcs, b.pcs)
-    out = {"a": args.a, "b": args.b, "pcs": k,
-           "cumulative_variance_a": [round(float(x), 4) for x in np.cumsum(a.explained_variance_ratio)[:k]],
-           "cumulative_variance_b": [round(float(x), 4) for x in np.cumsum(b.explained_variance_ratio)[:k]],
-           "principal_angles_deg": [round(float(x), 2) for x in principal_angles(a, b, k)]}
+    out = {"a": args.a, "b": args.b, **compare_bases(SynergyBasis.load(args.a), SynergyBasis.load(args.b), args.pcs)}
     _print_result(out, args.json)
     return 0
 
@@ -298,17 +197,9 @@ HANDS_DIR = Path(__file__).resolve().parents[1] / "configs" / "hands"
 
 
 def cmd_hands_list(args) -> int:
-    from retarget.robot_hand import RobotHand, RobotHandConfig
+    from retarget.hand_report import list_hands
 
-    rows = []
-    for p in sorted(HANDS_DIR.glob("*.yaml")):
-        try:
-            cfg = RobotHandConfig.load(p)
-            h = RobotHand(cfg)
-            rows.append({"config": str(p.relative_to(HANDS_DIR.parents[1])), "name": cfg.name, "joints": len(h.joint_names),
-                         "actuated": h.n, "mimic": len(h.mimic), "fingers": h.finger_names, "ok": True})
-        except InputError as e:
-            rows.append({"config": str(p.relative_to(HANDS_DIR.parents[1])), "ok": False, "error": str(e)})
+    rows = list_hands(HANDS_DIR, relative_to=HANDS_DIR.parents[1])
     if args.json:
         print(json.dumps(rows))
     else:
@@ -319,53 +210,18 @@ def cmd_hands_list(args) -> int:
 
 
 def cmd_hands_check(args) -> int:
-    from retarget.retargeter import Retargeter
+    from retarget.hand_report import check_hand
 
-    rt = Retargeter(args.config, method="synergy", cache=not args.no_cache)
-    h = rt.robot
-    out = {"config": args.config, "name": h.name, "urdf": str(h.config.urdf), "joints": h.joint_names,
-           "actuated": h.actuated,
-           "mimic": {j: {"joint": s, "multiplier": m, "offset": o} for j, (s, m, o) in h.mimic.items()},
-           "limits": {j: [round(float(lo), 4), round(float(hi), 4)] for j, lo, hi in zip(h.actuated, h.lower, h.upper)},
-           "fingers": {f: {"tip_frame": h.config.fingers[f][0], "human": h.config.fingers[f][1]} for f in h.finger_names},
-           "scale": round(rt.targets.scale, 4),
-           "robot_synergies_explained_variance": [round(float(x), 4) for x in rt.map.explained_variance[:6]],
-           "synergy_map_fingertip_error_mm": round(rt.map.fingertip_error_mm, 2),
-           "filter_lag_ms": round(rt.lag_ms, 1)}
-    _print_result(out, args.json)
+    _print_result(check_hand(args.config, cache=not args.no_cache), args.json)
     return 0
 
 
 def cmd_retarget(args) -> int:
+    from retarget.retarget_file import retarget_file
     from retarget.retargeter import Retargeter
 
     rt = Retargeter(args.hand, method=args.method, refine=args.refine, cutoff_hz=args.cutoff)
-    src = Path(args.file)
-    if not src.is_file():
-        raise InputError(f"hand-state file not found: {src}")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    n, held = 0, 0
-    with open(src) as fin, open(out, "w") as fout:
-        for lineno, line in enumerate(fin, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-                theta = None if rec.get("theta") is None or rec.get("status") == "lost" else np.asarray(rec["theta"], float)
-                t_ns = int(rec.get("t_ns", 0))
-            except (ValueError, TypeError) as e:
-                raise InputError(f"{src}:{lineno}: not a hand-state record ({e})") from e
-            if theta is not None and theta.shape != (28,):
-                raise InputError(f"{src}:{lineno}: field 'theta' must hold 28 numbers")
-            r = rt.step(theta, None, t_ns / 1e9)
-            held += r.status == "held"
-            fout.write(json.dumps({"frame": rec.get("frame", n), "t_ns": t_ns, "status": r.status,
-                                   "joint_names": rt.robot.actuated, "q": np.round(r.q, 6).tolist(),
-                                   "alpha_r": None if r.alpha_r is None else np.round(r.alpha_r, 6).tolist(),
-                                   "reason": r.reason, "us": round(r.us, 1)}) + "\n")
-            n += 1
-    print(json.dumps({"out": str(out), "frames": n, "held": held, "hand": rt.robot.name, "filter_lag_ms": round(rt.lag_ms, 1)}))
+    print(json.dumps(retarget_file(args.file, args.out, rt)))
     return 0
 
 
@@ -384,124 +240,37 @@ def _bus_from_args(args):
 
 
 def cmd_robot(args) -> int:
-    import signal
-    import threading
-
-    from .robot_bridge import RobotBridge
+    from .robot_bridge import RobotBridge, serve
 
     bus = _bus_from_args(args)
     if not bus.listen and not bus.connect:
         bus.listen = ["tcp/127.0.0.1:7447"]
     bridge = RobotBridge(args.hand, bus, timeout_ms=args.timeout_ms, safe=args.safe)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    bridge.run(stop, seconds=args.seconds, parent_pid=os.getppid() if args.exit_with_parent else None)
-    print(json.dumps(bridge.info()))
+    print(json.dumps(serve(bridge, args.seconds, args.exit_with_parent)))
     return 0
 
 
-# ----------------------------------------------------------------------------- demo
-def _open_recorder(args, tracker, retargeter):
-    """The session recorder of ``--record FILE`` (and ``--foxglove``), with the session's metadata."""
-    if not getattr(args, "record", None) and not getattr(args, "foxglove", False):
-        return None
-    import hashlib
-    from dataclasses import asdict
+# ----------------------------------------------------------------------------- demo / run
+def _session(args, source: str, source_process: bool) -> int:
+    """`teleop demo` and `teleop run`: options from the arguments, a status line, the summary."""
+    from .session import RecordOptions, SessionOptions, run_session
 
-    from .recorder import LiveServer, Recorder, RecorderConfig, session_metadata
+    record = RecordOptions(args.record, args.foxglove, args.foxglove_port, args.compression, args.color_compression,
+                           args.rollover_mb, args.rollover_s)
+    opts = SessionOptions(source, args.hand, args.seconds, 0.0 if getattr(args, "fast", False) else args.rate,
+                          getattr(args, "mode", None) or "hierarchical",
+                          _bus_from_args(args) if getattr(args, "bus", None) else None,
+                          not getattr(args, "no_bridge", False), source_process, args.ros2_topic, args.ros2_domain,
+                          record, _cpu_latency_us(args))
+    with _progress() as prog:
+        task = prog.add_task("teleop", total=int(args.seconds * args.rate) if args.seconds else None)
 
-    live = LiveServer(port=args.foxglove_port) if args.foxglove else None
-    cfg = RecorderConfig(compression=args.compression, color_compression=args.color_compression,
-                         rollover_mb=args.rollover_mb, rollover_s=args.rollover_s)
-    robot = retargeter.robot
-    hand_cfg = Path(args.hand)
-    urdf = Path(robot.config.urdf)
-    md = {"session": session_metadata(),
-          "tracker": {k: (v if isinstance(v, (int, float, str, bool, type(None), list, tuple)) else str(v))
-                      for k, v in asdict(tracker.config).items()},
-          "robot_hand": {"name": robot.name, "config": str(hand_cfg), "config_yaml": hand_cfg.read_text(),
-                         "urdf": str(urdf), "urdf_sha256": hashlib.sha256(urdf.read_bytes()).hexdigest(),
-                         "joints": list(robot.actuated), "filter_lag_ms": retargeter.lag_ms}}
-    if tracker.basis is not None:
-        b = tracker.basis
-        md["synergies"] = {"pcs": int(b.pcs), "eigenvalues": [float(x) for x in b.eigenvalues],
-                           "provenance": b.provenance, "file": str(tracker.config.synergies or "default")}
-    if args.record:
-        log.info("recording to %s", args.record)
-    return Recorder(args.record or None, cfg, md, live)  # no --record: the live view only, no file
+        def status_line(hs, st, robot) -> None:
+            lat = f"{robot.last_latency_ms:5.1f} ms" if robot is not None else "   -    "
+            state = robot.state if robot is not None else "?"
+            prog.update(task, advance=1, description=f"{hs.status:8s} robot {state:5s} e2e {lat} {st.fps():4.1f} fps")
 
-
-def _run_teleop(args, source_spec: str, in_process_source: bool) -> int:
-    """The pipeline with a robot bridge process on loopback: shared by `teleop demo` and `teleop run`."""
-    import signal
-    import threading
-
-    from retarget.retargeter import Retargeter
-    from tracker.sources.pacing import Pacer
-    from tracker.sources.process import SourceProcess
-    from tracker.sources import open_source
-    from tracker.fit.tracker import HandTracker, TrackerConfig
-
-    from .bus import BusConfig
-    from .command_sender import CommandSender
-    from .pipeline import BridgeProcess, await_delivery, delivery, run_pipeline, wait_for_robot
-
-    bus = _bus_from_args(args) if getattr(args, "bus", None) else BusConfig(session=f"demo{os.getpid()}")
-    external = bool(getattr(args, "no_bridge", False))
-    if external and not bus.connect and not bus.listen:
-        raise InputError("--no-bridge needs a bus config (--bus FILE) that connects to the robot's bridge")
-    cpu_latency = _cpu_latency(args)  # checked before anything starts; released with the bridge below
-    bridge = None if external else BridgeProcess(args.hand, bus)
-    stop = threading.Event()
-    old = signal.signal(signal.SIGINT, lambda *_: stop.set())
-    try:
-        tracker = HandTracker(config=TrackerConfig(mode=getattr(args, "mode", None) or "hierarchical",
-                                                   defer_verify=True))
-        retargeter = Retargeter(args.hand)
-        sender = CommandSender(bus if bridge is None else bridge.client_bus(bus), retargeter.robot.name,
-                               retargeter.robot.actuated, name="pipeline", ros2_topic=getattr(args, "ros2_topic", None),
-                               ros2_domain=getattr(args, "ros2_domain", 0))
-        wait_for_robot(sender, bridge)
-        frames = SourceProcess(source_spec) if in_process_source is False else open_source(source_spec)
-        pacer = Pacer(0 if getattr(args, "fast", False) else args.rate)
-        recorder = _open_recorder(args, tracker, retargeter)
-        n_total = None if not args.seconds else int(args.seconds * args.rate)
-        with _progress() as prog:
-            task = prog.add_task("teleop", total=n_total)
-
-            def on_frame(fr, hs, rr, st):
-                robot = sender.status
-                lat = f"{robot.last_latency_ms:5.1f} ms" if robot is not None else "   -    "
-                state = robot.state if robot is not None else "?"
-                prog.update(task, advance=1, description=f"{hs.status:8s} robot {state:5s} e2e {lat} "
-                                                         f"{st.fps():4.1f} fps")
-
-            try:
-                stats = run_pipeline(frames, tracker, retargeter, sender, pacer, args.seconds, on_frame, stop,
-                                     recorder)
-            except BaseException:
-                if recorder is not None:
-                    recorder.close()  # what was recorded so far stays readable
-                raise
-        info = await_delivery(sender, stats.commands_sent)
-        if recorder is not None:
-            recorder.add_metadata("robot_info", info)
-            rec_stats = recorder.close()
-        sender.close()
-    finally:
-        signal.signal(signal.SIGINT, old)
-        if bridge is not None:
-            bridge.stop()
-        cpu_latency.release()
-    lat = info.get("latency_ms", {})
-    summary = {"frames": stats.frames, "fps": round(stats.fps(), 1),
-               "tracking_fraction": stats.tracking_fraction(), **delivery(stats.commands_sent, info),
-               "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "stages_ms": stats.stages(),
-               "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1),
-               "cpu_latency": cpu_latency.to_json()}
-    if recorder is not None:
-        summary["recording"] = rec_stats.to_json()
+        summary = run_session(opts, status_line)
     _print_result(summary, args.json)
     return 0
 
@@ -510,14 +279,14 @@ def cmd_demo(args) -> int:
     """The main job: synthetic Kinect frames at 30 Hz (a camera process) → tracker (hierarchical) →
     retargeter (the default hand) → Zenoh on loopback → a robot bridge process; a live status line
     and a closing summary; Ctrl-C stops both."""
-    n = int(args.seconds * args.rate) + 5 if args.seconds else 100000
-    spec = f"synthetic:frames={n},seed={args.seed},motion=mixed,exit_every=300"
-    return _run_teleop(args, spec, in_process_source=False)
+    from .session import demo_source
+
+    return _session(args, demo_source(args.seconds, args.rate, args.seed), source_process=True)
 
 
 def cmd_run(args) -> int:
     """Any frame source through the pipeline to a robot bridge."""
-    return _run_teleop(args, args.source, in_process_source=True)
+    return _session(args, args.source, source_process=False)
 
 
 # ----------------------------------------------------------------------------- recordings
@@ -661,12 +430,17 @@ def _add_cpu_latency_args(p: argparse.ArgumentParser) -> None:
                    help="leave the CPUs' idle states alone (less power, slower frames after idle)")
 
 
+def _cpu_latency_us(args) -> int | None:
+    """The CPU latency request of ``--cpu-latency-us`` / ``--no-cpu-latency`` (None: none)."""
+    if args.cpu_latency_us < 0:
+        raise InputError(f"--cpu-latency-us must be >= 0 µs, got {args.cpu_latency_us}")
+    return None if args.no_cpu_latency else args.cpu_latency_us
+
+
 def _cpu_latency(args):
     from .realtime import request_cpu_latency
 
-    if args.cpu_latency_us < 0:
-        raise InputError(f"--cpu-latency-us must be >= 0 µs, got {args.cpu_latency_us}")
-    return request_cpu_latency(None if args.no_cpu_latency else args.cpu_latency_us)
+    return request_cpu_latency(_cpu_latency_us(args))
 
 
 def build_parser() -> argparse.ArgumentParser:

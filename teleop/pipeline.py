@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import logging
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,21 +14,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
-from .bus import BusConfig
+from .bus import BusConfig, free_port
 from tracker.stats import summary
 
 from .command_sender import CommandSender
 from .realtime import FrameGc
 
 log = logging.getLogger(__name__)
-
-
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class BridgeProcess:

@@ -259,3 +259,15 @@ class RobotBridge:
             if collector is not None:
                 collector.stop()
             session.close()
+
+
+def serve(bridge: RobotBridge, seconds: float = 0.0, exit_with_parent: bool = False) -> dict:
+    """Run the bridge until SIGINT/SIGTERM, ``seconds`` or (``exit_with_parent``) the death of the
+    process that started it; returns its final info (counts, latency, state)."""
+    import signal
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    bridge.run(stop, seconds=seconds, parent_pid=os.getppid() if exit_with_parent else None)
+    return bridge.info()

@@ -2,7 +2,6 @@
 (and one in a process of its own, to be killed)."""
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -12,23 +11,16 @@ import pytest
 
 from retarget.robot_hand import RobotHand, RobotHandConfig
 from teleop.bus import BusConfig
+from teleop.bus import free_port
 from teleop.command_sender import CommandSender
 from tracker.paths import REPO_ROOT
 
 HAND = REPO_ROOT / "configs" / "hands" / "default.yaml"
 
 
-def _free_port():
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
-
-
 @pytest.fixture(scope="module")
 def bridge():
-    port = _free_port()
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     proc = subprocess.Popen([sys.executable, "-m", "teleop.cli", "robot", "--hand", str(HAND), "--listen", endpoint,
                              "--timeout-ms", "200", "--session", "test", "--exit-with-parent"],

@@ -177,3 +177,26 @@ def test_retarget_cli_bad_input_and_held_frames(tmp_path, capsys):
     assert summary["frames"] == 3 and summary["held"] == 2
     rows = [json.loads(x) for x in (tmp_path / "q.jsonl").read_text().splitlines()]
     assert [r["status"] for r in rows] == ["ok", "held", "held"] and rows[1]["q"] == rows[0]["q"]
+
+
+def test_meshes_resolve_under_package_dir(tmp_path):
+    """``package_dir`` is where a URDF's meshes are looked up: relative names and package:// URIs."""
+    from retarget.robot_hand import RobotHandConfig, mesh_files
+
+    src = REPO_ROOT / "configs" / "hands" / "default_hand" / "default_hand.urdf"
+    urdf = src.read_text().replace(
+        "</robot>", '<link name="deco"><visual><geometry><mesh filename="package://myhand/meshes/a.obj"/></geometry>'
+                    '</visual><collision><geometry><mesh filename="meshes/b.stl"/></geometry></collision></link>'
+                    "</robot>")
+    (tmp_path / "hand.urdf").write_text(urdf)
+    (tmp_path / "assets" / "meshes").mkdir(parents=True)
+    (tmp_path / "assets" / "meshes" / "a.obj").write_text("v 0 0 0\n")
+    cfg_text = (REPO_ROOT / "configs" / "hands" / "default.yaml").read_text().replace(
+        "urdf: default_hand/default_hand.urdf", "urdf: hand.urdf\npackage_dir: assets")
+    (tmp_path / "hand.yaml").write_text(cfg_text)
+    found = {m.filename: m for m in mesh_files(RobotHandConfig.load(tmp_path / "hand.yaml"))}
+    assert found["package://myhand/meshes/a.obj"].path == (tmp_path / "assets" / "meshes" / "a.obj").resolve()
+    assert found["meshes/b.stl"].path is None and found["meshes/b.stl"].kind == "collision"
+    if shared_path("data", "urdf").is_dir():
+        meshes = mesh_files(RobotHandConfig.load(REPO_ROOT / "configs" / "hands" / "allegro_right.yaml"))
+        assert meshes and all(m.path is not None and m.path.is_file() for m in meshes)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from teleop.bus import BusConfig
-from teleop.pipeline import free_port
+from teleop.bus import free_port
 from teleop.ros2 import JOINT_STATE_HASH, Ros2JointStatePublisher, joint_state_cdr, topic_key
 
 rosbags = pytest.importorskip("rosbags.typesys", reason="rosbags (the test oracle) is not installed")

@@ -119,3 +119,26 @@ def plausibility(thetas: np.ndarray, basis, model, limit_tol_deg: float = 0.5) -
     return {"mahalanobis": {"mean": round(float(maha.mean()), 3), "p95": round(float(np.percentile(maha, 95)), 3)},
             "joint_limit_fraction": round(float(at_limit.mean()), 4),
             "interpenetration_mm": {"mean": round(float(np.mean(pen)), 3), "p95": round(float(np.percentile(pen, 95)), 3)}}
+
+
+def evaluate_source(frames: Iterable[Frame], tracker: HandTracker, keep_frames: int = 0,
+                    progress: Callable | None = None) -> tuple[dict, list[EvalRecord], dict]:
+    """``evaluate`` plus the per-stage medians and recovery frames (``teleop eval``); keeps up to
+    about ``keep_frames`` (frame, state) pairs for plots, thinned evenly over long runs."""
+    keep: dict = {}
+
+    def on_frame(fr, st):
+        if progress:
+            progress()
+        if keep_frames:
+            keep[fr.index] = (fr, st)
+            if len(keep) > keep_frames:  # bound memory: keep every other frame of the older ones
+                for k in list(keep)[:-keep_frames:2]:
+                    keep.pop(k, None)
+
+    summary, records, _ = evaluate(frames, tracker, on_frame)
+    summary["stages_ms"] = stage_times(records)
+    rec = recovery_frames(records)
+    if rec:
+        summary["recovery_frames"] = rec
+    return summary, records, keep

@@ -249,3 +249,38 @@ def load_postures(path: str | Path) -> tuple[np.ndarray, dict]:
     if not np.all(np.isfinite(X)):
         raise InputError(f"{path}: holds NaN or inf")
     return X, info
+
+
+def posture_data(data: str) -> tuple[np.ndarray, dict]:
+    """Postures (N, 22) and their provenance for ``teleop synergies fit DATA``: ``corpus`` (the
+    project's grasp taxonomy, ``tracker.model.posture_corpus``) or a posture file (``load_postures``)."""
+    if data == "corpus":
+        from tracker.model.posture_corpus import CORPUS_NAME, grasp_corpus
+
+        return grasp_corpus(), {"data": f"corpus:{CORPUS_NAME}", "seed": 0}
+    X, info = load_postures(data)
+    return X, {"data": info.pop("source"), **info}
+
+
+def fit_basis_file(data: str, out: str | Path, pcs: int | None = None, variance: float | None = None,
+                   command: str | None = None) -> tuple["SynergyBasis", np.ndarray, dict]:
+    """Fit a basis to ``data`` (see ``posture_data``), save it to ``out`` with its provenance; returns
+    the basis, the postures and a summary (cumulative variance, reconstruction RMS)."""
+    X, prov = posture_data(data)
+    prov.update(digest=data_digest(X), command=command or f"teleop synergies fit {data} --out {out}")
+    basis = SynergyBasis.fit(X, pcs=pcs, variance=variance, provenance=prov)
+    basis.save(out)
+    cum = np.cumsum(basis.explained_variance_ratio)
+    summary = {"out": str(out), "samples": len(X), "pcs": basis.pcs,
+               "cumulative_variance": {str(k): round(float(cum[k - 1]), 4) for k in (1, 2, 3, 6, 10)},
+               "reconstruction_rms_deg": round(float(np.degrees(basis.reconstruction_error(X).mean())), 3)}
+    return basis, X, summary
+
+
+def compare_bases(a: "SynergyBasis", b: "SynergyBasis", pcs: int | None = None) -> dict:
+    """Explained variance of both and the principal angles (degrees) between their first ``pcs`` PCs."""
+    k = pcs or min(a.pcs, b.pcs)
+    return {"pcs": k,
+            "cumulative_variance_a": [round(float(x), 4) for x in np.cumsum(a.explained_variance_ratio)[:k]],
+            "cumulative_variance_b": [round(float(x), 4) for x in np.cumsum(b.explained_variance_ratio)[:k]],
+            "principal_angles_deg": [round(float(x), 2) for x in principal_angles(a, b, k)]}

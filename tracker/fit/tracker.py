@@ -446,6 +446,3 @@ class HandTracker:
             theta[3:6] = log_so3(R)
             theta[0:3] = fit.R @ theta[0:3] + fit.t
         return theta
-
-    def run(self, frames) -> "list[HandState]":
-        return [self.step(f) for f in frames]

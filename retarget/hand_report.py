@@ -1,0 +1,44 @@
+"""What a robot hand config holds, for a person checking it (``teleop hands list`` / ``check``):
+joints, limits, fingertips, mimic joints, meshes, the robot synergy basis and the mapping's error."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from tracker.errors import InputError
+
+from retarget.retargeter import Retargeter
+from retarget.robot_hand import RobotHand, RobotHandConfig, mesh_files
+
+
+def list_hands(hands_dir: Path, relative_to: Path | None = None) -> list[dict]:
+    """One row per ``*.yaml`` in ``hands_dir``: name and joint counts, or the error that stops it loading."""
+    rows = []
+    for p in sorted(Path(hands_dir).glob("*.yaml")):
+        name = str(p.relative_to(relative_to)) if relative_to else str(p)
+        try:
+            cfg = RobotHandConfig.load(p)
+            h = RobotHand(cfg)
+            rows.append({"config": name, "name": cfg.name, "joints": len(h.joint_names), "actuated": h.n,
+                         "mimic": len(h.mimic), "fingers": h.finger_names, "ok": True})
+        except InputError as e:
+            rows.append({"config": name, "ok": False, "error": str(e)})
+    return rows
+
+
+def check_hand(config: str | Path, cache: bool = True) -> dict:
+    """The hand's model and mapping as ``teleop hands check`` reports them."""
+    rt = Retargeter(config, method="synergy", cache=cache)
+    h = rt.robot
+    meshes = mesh_files(h.config)
+    return {"config": str(config), "name": h.name, "urdf": str(h.config.urdf), "joints": h.joint_names,
+            "actuated": h.actuated,
+            "mimic": {j: {"joint": s, "multiplier": m, "offset": o} for j, (s, m, o) in h.mimic.items()},
+            "limits": {j: [round(float(lo), 4), round(float(hi), 4)] for j, lo, hi in zip(h.actuated, h.lower, h.upper)},
+            "fingers": {f: {"tip_frame": h.config.fingers[f][0], "human": h.config.fingers[f][1]}
+                        for f in h.finger_names},
+            "meshes": {"package_dir": str(h.config.package_dir), "found": sum(m.path is not None for m in meshes),
+                       "missing": sorted({m.filename for m in meshes if m.path is None})},
+            "scale": round(rt.targets.scale, 4),
+            "robot_synergies_explained_variance": [round(float(x), 4) for x in rt.map.explained_variance[:6]],
+            "synergy_map_fingertip_error_mm": round(rt.map.fingertip_error_mm, 2),
+            "filter_lag_ms": round(rt.lag_ms, 1)}
