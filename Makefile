@@ -6,7 +6,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEBS := libusb-1.0-0 libfreenect0.5
 
-.PHONY: demo test bench setup debs clean synergies bench-env
+.PHONY: demo test bench setup debs clean synergies bench-env certs
 
 setup: debs $(STAMP)
 
@@ -48,3 +48,7 @@ bench-env:
 	$(PY) -m venv .venv-bench
 	.venv-bench/bin/python -m pip install -q --upgrade pip
 	.venv-bench/bin/python -m pip install -q torch==2.13.0 dex-retargeting six
+
+# Test certificates for the secure bus example (configs/bus/secure.yaml): a CA, robot, pipeline, operator.
+certs:
+	bash scripts/make-test-certs.sh certs robot pipeline operator

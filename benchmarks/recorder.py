@@ -22,7 +22,6 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
-import numpy as np  # noqa: E402
 
 from teleop.latency import latency_run  # noqa: E402
 from teleop.messages import JointCommand, joint_states  # noqa: E402
@@ -30,6 +29,7 @@ from teleop.recorder import Recorder, RecorderConfig  # noqa: E402
 from tracker.sources.pacing import Pacer  # noqa: E402
 from tracker.sources import open_source  # noqa: E402
 from tracker.paths import REPO_ROOT  # noqa: E402
+from tracker.stats import summary  # noqa: E402
 from tracker.fit.tracker import HandTracker, TrackerConfig  # noqa: E402
 
 HAND = REPO_ROOT / "configs" / "hands" / "default.yaml"
@@ -72,8 +72,7 @@ def overhead(material, compression: str, color: str, seconds: float, folder: Pat
             "cpu_fraction_of_core": round(st.cpu_s / wall, 4),
             "mb_per_frame": round(size / max(st.frames, 1) / 1e6, 3),
             "gb_per_minute": round(size / max(st.frames, 1) * 1800 / 1e9, 3), "max_queue": st.max_queue,
-            "handoff_ms": {"median": round(float(np.median(handoff_ms)), 4),
-                           "p99": round(float(np.percentile(handoff_ms, 99)), 4)}}
+            "handoff_ms": summary(handoff_ms, ("median", "p99"), digits=4)}
 
 
 def replay_fast(seconds: float, folder: Path) -> dict:

@@ -16,6 +16,7 @@ import numpy as np
 from tracker.fit.evaluation import BENCHMARK_SPEC, evaluate, recovery_frames, stage_times
 from tracker.sources import open_source
 from tracker.paths import REPO_ROOT, shared_path
+from tracker.stats import summary as stats_summary  # `summary` names the evaluation results here
 from tracker.fit.tracker import HandTracker, TrackerConfig
 
 
@@ -36,7 +37,7 @@ def bench_synthetic(spec: str, label: str) -> None:
     stages = stage_times([r for r in records if r.status == "tracking"])
     ms = np.array([r.ms for r in records if r.status == "tracking"])
     print(json.dumps({"bench": "tracking.speed", "label": label, "frames_tracking": len(ms),
-                      "ms_per_frame": {"median": round(float(np.median(ms)), 3), "p95": round(float(np.percentile(ms, 95)), 3)},
+                      "ms_per_frame": stats_summary(ms, ("median", "p95")),
                       "stages_ms_median": stages, "init_ms_median": stage_times(records).get("init"),
                       "machine": platform.processor() or platform.machine(), "cores": __import__("os").cpu_count()}))
 
@@ -63,9 +64,8 @@ def bench_sr305(out_dir: Path) -> None:
             if st.theta is not None:
                 save_png(out_dir / d.name / f"{Path(fr.meta['path']).stem}.png", model_overlay(fr, tracker.model, st.theta))
         print(json.dumps({"bench": "tracking.sr305", "sequence": d.name, "frames": sum(status.values()),
-                          "status": status, "residual_mm": {"median": round(float(np.median(residual)), 3),
-                                                            "max": round(float(np.max(residual)), 3)},
-                          "iterations_median": float(np.median(iters)), "scale": round(tracker.scale, 3),
+                          "status": status, "residual_mm": stats_summary(residual, ("median", "max")),
+                          "iterations_median": stats_summary(iters, ("median",), 1)["median"], "scale": round(tracker.scale, 3),
                           "overlays": str(out_dir / d.name)}))
 
 
@@ -91,9 +91,7 @@ def bench_correspondences() -> None:
         diffs.append(np.abs(d_exact - np.abs(cs.closest(pose, P, front_only=False).distance)) * 1000)
     d = np.concatenate(diffs)
     print(json.dumps({"bench": "tracking.correspondences", "scheme": "round cones vs exact point-to-triangle",
-                      "points": len(d), "abs_distance_difference_mm": {"median": round(float(np.median(d)), 3),
-                                                                       "p95": round(float(np.percentile(d, 95)), 3),
-                                                                       "max": round(float(d.max()), 3)}}))
+                      "points": len(d), "abs_distance_difference_mm": stats_summary(d, ("median", "p95", "max"))}))
 
 
 def bench_modes(spec: str, label: str, modes=("full", "pc", "hierarchical")) -> None:
@@ -115,7 +113,7 @@ def bench_modes(spec: str, label: str, modes=("full", "pc", "hierarchical")) -> 
                           "keypoint_error_mm": summary["keypoint_error_mm"],
                           "fingertip_error_mm": summary["fingertip_error_mm"],
                           "tracking_fraction": summary["tracking_fraction"],
-                          "ms_per_frame": {"median": round(float(np.median([r.ms for r in tracked])), 3)},
+                          "ms_per_frame": stats_summary([r.ms for r in tracked], ("median",)),
                           "solve_ms_median": stage_times(tracked).get("solve"),
                           "plausibility": plausibility(thetas, basis, tracker.model)}))
 

@@ -15,6 +15,7 @@ Config (one file per hand, see docs/adding-a-robot-hand.md)::
     joint_overrides: {joint_0.0: {lower: -0.4, upper: 0.4}}   # optional, within the URDF's limits
     safe_posture: {joint_1.0: 0.2}        # optional, radians; default: the middle of each range
     refine_iterations: 2                  # optional: fingertip IK iterations after the synergy map
+    driver: {type: dynamixel, ...}        # optional: the robot side's driver (teleop.drivers); default sim
 
 Mimic joints (``<mimic joint= multiplier= offset=>`` in the URDF) are not commanded: q_full =
 expand(q_actuated), and Jacobians are reduced to the actuated joints by the chain rule.
@@ -36,7 +37,7 @@ from tracker.model.hand_model import FINGERS
 log = logging.getLogger(__name__)
 
 CONFIG_KEYS = {"name", "urdf", "package_dir", "palm_frame", "fingers", "scale", "hand_axes", "joint_overrides",
-               "safe_posture", "description", "refine_iterations"}
+               "safe_posture", "description", "refine_iterations", "driver"}
 FINGER_KEYS = {"tip_frame", "human"}
 
 
@@ -53,6 +54,7 @@ class RobotHandConfig:
     joint_overrides: dict = field(default_factory=dict)
     safe_posture: dict = field(default_factory=dict)
     refine_iterations: int = 2  # fingertip IK iterations after the synergy map
+    driver: dict = field(default_factory=dict)  # the robot side's driver (teleop.drivers); {}: simulated
 
     @staticmethod
     def load(path: str | Path) -> "RobotHandConfig":
@@ -112,8 +114,11 @@ class RobotHandConfig:
         refine = doc.get("refine_iterations", 2)
         if isinstance(refine, bool) or not isinstance(refine, int) or not 0 <= refine <= 20:
             raise InputError(f"{path}: field 'refine_iterations' must be an integer 0..20, got {refine!r}")
+        driver = doc.get("driver") or {}
+        if not isinstance(driver, dict):
+            raise InputError(f"{path}: field 'driver' must be a mapping with a 'type' (sim, dynamixel, modbus)")
         return RobotHandConfig(path, str(doc.get("name", path.stem)), urdf, pkg, str(doc["palm_frame"]), fingers,
-                               None if scale is None else float(scale), axes, overrides, safe, refine)
+                               None if scale is None else float(scale), axes, overrides, safe, refine, driver)
 
     def digest(self) -> str:
         """Changes whenever the config or the URDF changes (cache invalidation)."""

@@ -1,8 +1,12 @@
 """The Zenoh bus: sessions from config, the key expressions of a teleop session.
 
 Defaults: peer mode on explicit loopback TCP endpoints, multicast scouting off. ``mode: client`` or
-``router`` and other endpoints for several machines; a ``tls`` mapping is passed through to Zenoh's
-``transport/link/tls`` settings unchanged.
+``router`` and other endpoints for several machines. Security (``configs/bus/secure.yaml``,
+docs/configuration.md): a ``tls`` mapping goes to Zenoh's ``transport/link/tls`` (with
+``enable_mtls: true`` both sides prove who they are by certificate), ``auth`` to
+``transport/auth/usrpwd``, and ``acl`` (roles → identities, ``teleop.access``) or a raw
+``access_control`` mapping to Zenoh's access control. Relative file names in ``tls`` and ``auth``
+are relative to the config file.
 """
 from __future__ import annotations
 
@@ -12,7 +16,8 @@ from dataclasses import dataclass, field
 from tracker.errors import InputError, load_yaml_mapping
 
 BUS_KEYS = {"mode", "listen", "connect", "prefix", "session", "scouting", "tls", "lease_ms", "realtime_queue",
-            "drop_wait_us"}
+            "drop_wait_us", "auth", "acl", "access_control"}
+AUTH_KEYS = {"user", "password", "dictionary_file"}
 
 
 @dataclass
@@ -31,11 +36,36 @@ class BusConfig:
     # a burst whole; a truly stuck link still drops instead of stalling the pipeline.
     realtime_queue: int = 4  # batches
     drop_wait_us: int = 5000
+    auth: dict = field(default_factory=dict)  # transport/auth/usrpwd: user, password, dictionary_file
+    acl: dict = field(default_factory=dict)  # roles → identities (teleop.access)
+    access_control: dict = field(default_factory=dict)  # Zenoh's own form, passed through
 
     @staticmethod
     def load(path) -> "BusConfig":
+        from pathlib import Path
+
         doc = load_yaml_mapping(path, "bus config", BUS_KEYS)
+        base = Path(path).resolve().parent
+        for k in ("tls", "auth", "acl", "access_control"):
+            if k in doc and not isinstance(doc[k], dict):
+                raise InputError(f"{path}: field '{k}' must be a mapping")
+        bad = sorted(set(doc.get("auth") or {}) - AUTH_KEYS)
+        if bad:
+            raise InputError(f"{path}: auth: unknown key(s) {bad} (known: {sorted(AUTH_KEYS)})")
+        for section, keys in (("tls", None), ("auth", ("dictionary_file",))):
+            for k, v in list((doc.get(section) or {}).items()):
+                if isinstance(v, str) and (k.endswith(("_certificate", "_private_key")) if keys is None else k in keys):
+                    f = Path(v) if Path(v).is_absolute() else base / v
+                    if not f.is_file():
+                        raise InputError(f"{path}: field '{section}.{k}': file not found: {f}")
+                    doc[section][k] = str(f)
         cfg = BusConfig(**{k: v for k, v in doc.items()})
+        if cfg.acl and cfg.access_control:
+            raise InputError(f"{path}: give 'acl' (roles) or 'access_control' (Zenoh's form), not both")
+        if cfg.acl:
+            from .access import access_control
+
+            access_control(cfg.acl, cfg.prefix, str(path))  # checked here, with the file's name
         if cfg.mode not in ("peer", "client", "router"):
             raise InputError(f"{path}: field 'mode' must be peer, client or router, got {cfg.mode!r}")
         for k in ("listen", "connect"):
@@ -54,12 +84,24 @@ class BusConfig:
         c = zenoh.Config()
         c.insert_json5("mode", json.dumps(self.mode))
         c.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.scouting)))
-        if self.listen:
-            c.insert_json5("listen/endpoints", json.dumps(self.listen))
+        # Only the listeners asked for: a Zenoh peer otherwise listens on every interface (tcp/[::]:0)
+        # with none of the config's TLS or authentication, and learns other peers by gossip and links
+        # to them directly, around the robot bridge's access control.
+        c.insert_json5("listen/endpoints", json.dumps(self.listen))
+        if not self.scouting:
+            c.insert_json5("scouting/gossip/enabled", "false")
         if self.connect:
             c.insert_json5("connect/endpoints", json.dumps(self.connect))
         if self.tls:
             c.insert_json5("transport/link/tls", json.dumps(self.tls))
+        if self.auth:
+            c.insert_json5("transport/auth/usrpwd", json.dumps(self.auth))
+        if self.acl:
+            from .access import access_control
+
+            c.insert_json5("access_control", json.dumps(access_control(self.acl, self.prefix)))
+        elif self.access_control:
+            c.insert_json5("access_control", json.dumps(self.access_control))
         if self.lease_ms:
             c.insert_json5("transport/link/tx/lease", json.dumps(int(self.lease_ms)))
         c.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(int(self.realtime_queue)))

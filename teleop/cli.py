@@ -8,8 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from tracker.errors import InputError
 from tracker.fit.evaluation import BENCHMARK_SPEC  # `teleop eval synthetic` alone
 
@@ -79,23 +77,9 @@ def cmd_frames_fakenect(args) -> int:
 
 # ----------------------------------------------------------------------------- mesh
 def cmd_mesh(args) -> int:
-    from tracker.model.hand_mesh import build_hand_mesh
-    from tracker.model.hand_model import N_POSE, HandModel
-    from tracker.model.postures import GESTURES
+    from tracker.model.hand_mesh import export_hand
 
-    model = HandModel(side=args.side)
-    mesh = build_hand_mesh(model)
-    pose = None
-    if args.gesture:
-        if args.gesture not in GESTURES:
-            raise SystemExit(f"unknown gesture '{args.gesture}' (known: {', '.join(GESTURES)})")
-        th = np.zeros(28)
-        th[N_POSE:] = GESTURES[args.gesture]
-        pose = model.forward(model.clamp(th))
-    path = mesh.export(args.out, pose)
-    tm = mesh.trimesh(pose)
-    print(json.dumps({"out": str(path), "vertices": len(tm.vertices), "faces": len(tm.faces),
-                      "watertight": bool(mesh.trimesh().is_watertight)}))
+    print(json.dumps(export_hand(args.out, args.side, args.gesture)))
     return 0
 
 
@@ -175,7 +159,8 @@ DEFAULT_SYNERGIES_COMMAND = "teleop synergies fit corpus --out tracker/data/syne
 def cmd_synergies_fit(args) -> int:
     from tracker.fit.synergies import fit_basis_file
 
-    basis, X, summary = fit_basis_file(args.data, args.out, args.pcs, args.variance)
+    basis, X, summary = fit_basis_file(args.data, args.out, args.pcs, args.variance,
+                                       command=f"teleop synergies fit {args.data} --out {args.out}")
     if args.plot:
         from .plots import plot_synergies
 
@@ -240,12 +225,14 @@ def _bus_from_args(args):
 
 
 def cmd_robot(args) -> int:
-    from .robot_bridge import RobotBridge, serve
+    from .robot_bridge import RobotBridge, SafetyConfig, serve
 
     bus = _bus_from_args(args)
     if not bus.listen and not bus.connect:
         bus.listen = ["tcp/127.0.0.1:7447"]
-    bridge = RobotBridge(args.hand, bus, timeout_ms=args.timeout_ms, safe=args.safe)
+    safety = SafetyConfig(timeout_ms=args.timeout_ms, safe=args.safe, max_velocity=args.max_velocity,
+                          resume_speed=args.resume_speed, safe_speed=args.safe_speed, jump=args.jump)
+    bridge = RobotBridge(args.hand, bus, safety, ros2_topic=args.ros2_topic, ros2_domain=args.ros2_domain)
     print(json.dumps(serve(bridge, args.seconds, args.exit_with_parent)))
     return 0
 
@@ -261,7 +248,7 @@ def _session(args, source: str, source_process: bool) -> int:
                           getattr(args, "mode", None) or "hierarchical",
                           _bus_from_args(args) if getattr(args, "bus", None) else None,
                           not getattr(args, "no_bridge", False), source_process, args.ros2_topic, args.ros2_domain,
-                          record, _cpu_latency_us(args))
+                          record, _cpu_latency_us(args), getattr(args, "takeover", False))
     with _progress() as prog:
         task = prog.add_task("teleop", total=int(args.seconds * args.rate) if args.seconds else None)
 
@@ -341,47 +328,24 @@ def cmd_replay(args) -> int:
                 raise InputError("--republish needs --hand CONFIG (a bridge is started) or --bus FILE")
             out = republish(args.file, args.hand, bus, rate, tick)
         else:
-            live = None
-            if args.foxglove:
-                from .recorder import LiveServer
-
-                live = LiveServer(port=args.foxglove_port)
-            try:
-                out = play(args.file, rate, live, tick)
-            finally:
-                if live is not None:
-                    live.close()
+            out = play(args.file, rate, args.foxglove_port if args.foxglove else None, tick)
     _print_result(out, args.json)
     return 0
 
 
 def cmd_latency(args) -> int:
     """Latency test on a recording: replayed through the whole pipeline to a robot bridge process."""
-    from .latency import latency_test
+    from .latency import latency_report
 
-    from .mcap_read import check_mcap
-
-    check_mcap(args.file)
     if args.stall_check < 0:
         raise InputError(f"--stall-check must be >= 0 s (0: skip it), got {args.stall_check:g}")
     modes = ("hierarchical", "pc", "full") if args.compare else (args.mode or "hierarchical",)
     with _progress() as prog:
         task = prog.add_task("latency", total=None)
-        with _cpu_latency(args) as cpu_latency:
-            stalls = None
-            if args.stall_check > 0:
-                from .realtime import machine_stalls
-
-                prog.update(task, description=f"machine check ({args.stall_check:g} s)")
-                stalls = machine_stalls(args.stall_check)
-                prog.update(task, description="latency")
-            out = latency_test(args.file, args.hand, modes, 0.0 if args.fast else args.rate, args.frames, args.plot,
-                               lambda: prog.update(task, advance=1))
-    out["cpu_latency"] = cpu_latency.to_json()
-    if stalls is not None:
-        out["machine_stalls"] = stalls
-    if args.plot:
-        out["plot"] = args.plot
+        out = latency_report(args.file, args.hand, modes, 0.0 if args.fast else args.rate, args.frames, args.plot,
+                             _cpu_latency_us(args), args.stall_check,
+                             progress=lambda: prog.update(task, advance=1),
+                             phase=lambda text: prog.update(task, description=text))
     _print_result(out, args.json)
     return 0
 
@@ -404,8 +368,9 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
 
 def _add_ros2_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ros2-topic", metavar="TOPIC",
-                   help="also publish the commands as ROS 2 sensor_msgs/JointState on TOPIC, as rmw_zenoh does "
-                        "(a ROS 2 driver reaches it through the bus config's router or endpoints)")
+                   help="the robot bridge also publishes what it applies (validated, rate-limited) as ROS 2 "
+                        "sensor_msgs/JointState on TOPIC, as rmw_zenoh does (a ROS 2 driver reaches it through the "
+                        "bus config's router or endpoints)")
     p.add_argument("--ros2-domain", type=int, default=0, help="ROS_DOMAIN_ID for --ros2-topic")
 
 
@@ -435,12 +400,6 @@ def _cpu_latency_us(args) -> int | None:
     if args.cpu_latency_us < 0:
         raise InputError(f"--cpu-latency-us must be >= 0 µs, got {args.cpu_latency_us}")
     return None if args.no_cpu_latency else args.cpu_latency_us
-
-
-def _cpu_latency(args):
-    from .realtime import request_cpu_latency
-
-    return request_cpu_latency(_cpu_latency_us(args))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -565,7 +524,16 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--connect", action="append", help="endpoint to connect to")
     rb.add_argument("--session", help="teleop session name (key prefix)")
     rb.add_argument("--timeout-ms", type=float, default=200.0, help="watchdog timeout")
-    rb.add_argument("--safe", choices=("hold", "safe"), default="hold", help="when stale: hold, or move to the safe posture")
+    rb.add_argument("--safe", choices=("hold", "safe"), default="hold",
+                    help="when stale: hold, or move to the safe posture and switch torque off there")
+    rb.add_argument("--max-velocity", type=float, default=8.0, metavar="RAD_S",
+                    help="the applied target never moves faster (rad/s, by the bridge's clock)")
+    rb.add_argument("--resume-speed", type=float, default=1.0, metavar="RAD_S",
+                    help="speed from the measured position after a start, a silence, a new sender or a takeover")
+    rb.add_argument("--safe-speed", type=float, default=0.5, metavar="RAD_S", help="speed towards the safe posture")
+    rb.add_argument("--jump", choices=("ramp", "reject"), default="ramp",
+                    help="a command beyond the speed limit: accept and move at the limit, or reject it (too_fast)")
+    _add_ros2_args(rb)
     rb.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds (0: until Ctrl-C)")
     rb.add_argument("--exit-with-parent", action="store_true", help="stop when the starting process dies")
     rb.set_defaults(func=cmd_robot)
@@ -593,6 +561,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rate", type=float, default=30.0, help="frame rate, Hz (0: as fast as possible)")
     r.add_argument("--mode", choices=("full", "pc", "hierarchical"), help="tracking space (default hierarchical)")
     r.add_argument("--bus", help="bus config (YAML)")
+    r.add_argument("--takeover", action="store_true",
+                   help="become the robot's active sender even while another sender still commands it")
     r.add_argument("--no-bridge", action="store_true",
                    help="do not start a bridge: send to the one the bus config connects to (another machine)")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")

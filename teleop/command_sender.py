@@ -1,5 +1,11 @@
 """The pipeline's side of the robot link: publishes joint commands, holds a liveliness token, and
-keeps the latest robot status (latest-value semantics: a ring channel of one)."""
+keeps the latest robot status (latest-value semantics: a ring channel of one).
+
+Every command carries the sender's identity (``name``) and epoch (this run of it: the start time
+in ns), and so does its liveliness token (``.../alive/pipeline/NAME/EPOCH``): the robot bridge
+counts sequence numbers per (name, epoch) and lets one sender command at a time
+(``teleop.robot_bridge``). ``takeover=True`` asks the bridge to make this sender the active one
+while another is still live."""
 from __future__ import annotations
 
 import json
@@ -14,9 +20,7 @@ from .messages import InvalidMessage, JointCommand, RobotStatus, decode, joint_s
 
 class CommandSender:
     def __init__(self, bus: BusConfig, hand: str, joint_names: list[str], session=None, name: str | None = None,
-                 liveliness: bool = True, ros2_topic: str | None = None, ros2_domain: int = 0) -> None:
-        """``ros2_topic``: also publish every command as a ROS 2 sensor_msgs/JointState on that
-        topic, the way rmw_zenoh does (teleop/ros2.py), for a ROS 2 hand driver."""
+                 liveliness: bool = True, takeover: bool = False, epoch: int | None = None) -> None:
         import zenoh
 
         self.bus = bus
@@ -25,17 +29,16 @@ class CommandSender:
         self.session = session or bus.open()
         self._own = session is None
         self.name = name or f"pid{os.getpid()}"
+        if "/" in self.name or not self.name:
+            raise ValueError(f"sender name must be non-empty and hold no '/': {self.name!r}")
+        self.epoch = int(epoch if epoch is not None else time.time_ns())
+        self.takeover = bool(takeover)
         # the robot watches this token: when it vanishes (the pipeline died), the robot goes stale
-        self.token = self.session.liveliness().declare_token(bus.alive_key(f"pipeline/{self.name}")) \
+        self.token = self.session.liveliness().declare_token(bus.alive_key(f"pipeline/{self.name}/{self.epoch}")) \
             if liveliness else None
         self.pub = self.session.declare_publisher(bus.command_key(hand), priority=zenoh.Priority.REAL_TIME,
                                                   congestion_control=zenoh.CongestionControl.DROP, express=True)
         self.status_sub = self.session.declare_subscriber(bus.status_key(hand), zenoh.handlers.RingChannel(1))
-        self.ros2 = None
-        if ros2_topic:
-            from .ros2 import Ros2JointStatePublisher
-
-            self.ros2 = Ros2JointStatePublisher(self.session, ros2_topic, ros2_domain, node=f"teleop_{hand}")
         self.seq = 0
         self.status = None
         self.last_payload: bytes | None = None  # the last command as sent (for the recorder)
@@ -45,20 +48,19 @@ class CommandSender:
         """Publish one command; returns its sequence number.
 
         ``sample_t_ns``: the time the posture ``q`` refers to (the retargeter's clock, wall time in ns),
-        written as the JointStates timestamp; the robot checks joint velocity against these times, so a
-        stall between retargeting and sending does not make a smooth command look too fast.
+        written as the JointStates timestamp, for latency figures and logs; the robot judges speed on its
+        own clock and never trusts it.
         """
         now = time.time_ns()
         cmd = JointCommand(seq=self.seq, source_t_ns=int(source_t_ns or now), sent_t_ns=now, hand=self.hand,
-                           tracking_status=tracking_status)
+                           tracking_status=tracking_status, sender=self.name, epoch=self.epoch,
+                           takeover=self.takeover)
         cmd.joints.CopyFrom(joint_states(names or self.joint_names, np.asarray(q, dtype=float),
                                          int(sample_t_ns or now)))
         if synergy is not None:
             cmd.synergy.extend(float(x) for x in synergy)
         self.last_payload = cmd.SerializeToString()
         self.pub.put(self.last_payload)
-        if self.ros2 is not None:
-            self.ros2.publish(names or self.joint_names, q, int(sample_t_ns or now))
         self.seq += 1
         return self.seq - 1
 
@@ -102,8 +104,6 @@ class CommandSender:
         return any(r.ok is not None for r in replies)
 
     def close(self) -> None:
-        if self.ros2 is not None:
-            self.ros2.close()
         if self.token is not None:
             self.token.undeclare()
         if self._own:

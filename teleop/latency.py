@@ -114,3 +114,32 @@ def latency_test(path: str | Path, hand: str | Path, modes=("hierarchical",), ra
     if len(modes) > 1:
         out["modes"] = {m: {k: v for k, v in r.items() if k != "samples"} for m, r in runs.items()}
     return out
+
+
+def latency_report(path: str | Path, hand: str | Path, modes=("hierarchical",), rate: float = 1.0,
+                   frames: int | None = None, plot: str | Path | None = None, cpu_latency_us: int | None = 0,
+                   stall_check_s: float = 2.0, progress=None, phase=None) -> dict:
+    """``teleop latency``: the recording checked, the CPU latency request held, a hiccup meter's
+    check of this machine first (``stall_check_s``; 0: none: the floor under the p99, reported as
+    ``machine_stalls``), then ``latency_test``. ``phase(text)``: what is running now."""
+    from .mcap_read import check_mcap
+    from .realtime import machine_stalls, request_cpu_latency
+
+    check_mcap(path)
+    if stall_check_s < 0:
+        raise ValueError(f"stall_check_s must be >= 0, got {stall_check_s}")
+    stalls = None
+    with request_cpu_latency(cpu_latency_us) as cpu_latency:
+        if stall_check_s > 0:
+            if phase:
+                phase(f"machine check ({stall_check_s:g} s)")
+            stalls = machine_stalls(stall_check_s)
+            if phase:
+                phase("latency")
+        out = latency_test(path, hand, modes, rate, frames, plot, progress)
+    out["cpu_latency"] = cpu_latency.to_json()
+    if stalls is not None:
+        out["machine_stalls"] = stalls
+    if plot:
+        out["plot"] = str(plot)
+    return out

@@ -37,11 +37,14 @@ def _build():
         ("joints", _F.TYPE_MESSAGE, {"type_name": ".foxglove.JointStates"}),
         ("synergy", _F.TYPE_DOUBLE, {"repeated": True}),
         ("tracking_status", _F.TYPE_STRING, {}),
+        ("sender", _F.TYPE_STRING, {}),  # the sender's identity (its name), checked against the active one
+        ("epoch", _F.TYPE_UINT64, {}),  # the sender's run: sequence numbers count within (sender, epoch)
+        ("takeover", _F.TYPE_BOOL, {}),  # ask to become the active sender while another is still live
     ])
     msg("RobotStatus", [
         ("t_ns", _F.TYPE_INT64, {}),
         ("hand", _F.TYPE_STRING, {}),
-        ("state", _F.TYPE_STRING, {}),  # "idle" | "ok" | "stale"
+        ("state", _F.TYPE_STRING, {}),  # "idle" | "ok" | "stale" | "fault"
         ("reason", _F.TYPE_STRING, {}),
         ("last_seq", _F.TYPE_UINT64, {}),
         ("accepted", _F.TYPE_UINT64, {}),
@@ -49,6 +52,8 @@ def _build():
         ("rejected_reasons", _F.TYPE_STRING, {"repeated": True}),  # "reason=count"
         ("measured", _F.TYPE_MESSAGE, {"type_name": ".foxglove.JointStates"}),
         ("last_latency_ms", _F.TYPE_DOUBLE, {}),  # source frame → command received, for the last command
+        ("sender", _F.TYPE_STRING, {}),  # the active sender ("" when none)
+        ("applied", _F.TYPE_MESSAGE, {"type_name": ".foxglove.JointStates"}),  # the rate-limited target sent to the driver
     ])
     msg("HandState", [
         ("frame", _F.TYPE_UINT64, {}),

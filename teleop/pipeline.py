@@ -26,10 +26,15 @@ log = logging.getLogger(__name__)
 class BridgeProcess:
     """A robot bridge (`teleop robot`) in a child process that exits with its parent."""
 
-    def __init__(self, hand_config: str | Path, bus: BusConfig, timeout_ms: float = 200.0) -> None:
+    def __init__(self, hand_config: str | Path, bus: BusConfig, timeout_ms: float = 200.0,
+                 ros2_topic: str | None = None, ros2_domain: int = 0, extra_args: list[str] | None = None) -> None:
+        """``ros2_topic``: the bridge mirrors what it applies as ROS 2 JointState on that topic."""
         self.endpoint = bus.listen[0] if bus.listen else f"tcp/127.0.0.1:{free_port()}"
         args = [sys.executable, "-m", "teleop.cli", "robot", "--hand", str(hand_config), "--listen", self.endpoint,
                 "--session", bus.session, "--timeout-ms", str(timeout_ms), "--exit-with-parent"]
+        if ros2_topic:
+            args += ["--ros2-topic", ros2_topic, "--ros2-domain", str(ros2_domain)]
+        args += list(extra_args or [])
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
     def client_bus(self, bus: BusConfig) -> BusConfig:

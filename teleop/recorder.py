@@ -224,6 +224,9 @@ class Recorder:
 
     # ------------------------------------------------------------------ producer side (cheap)
     def _put(self, kind: str, item) -> None:
+        if self._error is not None:  # the writer is dead: nothing will take the item
+            self.stats.dropped[kind] = self.stats.dropped.get(kind, 0) + 1
+            return
         try:
             self._queue.put_nowait(item)
         except queue.Full:
@@ -388,12 +391,29 @@ class Recorder:
         self.stats.messages += n
 
     # ------------------------------------------------------------------ end
-    def close(self) -> RecorderStats:
-        """Drain the queue, write the closing metadata, finish the file(s)."""
+    def close(self, timeout_s: float = 10.0) -> RecorderStats:
+        """Drain the queue, write the closing metadata, finish the file(s). Bounded in time: a
+        writer that died (a full disk, an I/O error) is reported at once, one that does not drain
+        within ``timeout_s`` is left behind (the file is then readable with ``teleop recover``);
+        both raise InputError naming the file."""
         if self._sink is None:
             return self.stats
-        self._queue.put(None)  # blocks only while the queue is full: the recorder is draining it
-        self._thread.join()
+        deadline = time.monotonic() + timeout_s
+        while self._thread.is_alive():  # a dead writer would never take the end marker
+            try:
+                self._queue.put(None, timeout=0.1)
+                break
+            except queue.Full:
+                if time.monotonic() > deadline:
+                    break
+        self._thread.join(timeout=max(deadline - time.monotonic(), 0.0))
+        if self._thread.is_alive():
+            path = self._sink.path
+            self._sink = None
+            if self.live is not None:
+                self.live.close()
+            raise InputError(f"recorder: writing '{path}' did not finish within {timeout_s:g} s; the file "
+                             f"lacks its summary: `teleop recover` reads its complete chunks")
         self.stats.wall_s = time.monotonic() - (self._t_first or self._t0)
         s, self._sink = self._sink, None
         try:

@@ -1,8 +1,8 @@
 """Recordings replayed: as frame sources, through the current tracker, to a robot, to Foxglove.
 
 ``McapSource`` yields the recorded frames (depth exactly as the tracker saw it, colour, intrinsics,
-ground truth when recorded) from a recording and the files it rolled over into; ``paced`` releases
-them at their recorded times (or ``rate`` times faster). ``retrack`` runs them through the current
+ground truth when recorded) from a recording and the files it rolled over into;
+``tracker.sources.pacing.paced`` releases them at their recorded times (or ``rate`` times faster). ``retrack`` runs them through the current
 tracker and retargeter and compares with what was recorded; ``republish`` sends the recorded
 commands to a robot bridge with their original timing; ``play`` sends every message to a live
 Foxglove server at its recorded time.
@@ -220,12 +220,15 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
     return out
 
 
-def _shift_times(payload: bytes, offset_ns: int, sample_offset_ns: int) -> bytes:
-    """A recorded command with its source and send times moved by ``offset_ns`` and its posture's
-    sample time (the JointStates timestamp) by ``sample_offset_ns``."""
+def _shift_times(payload: bytes, offset_ns: int, sample_offset_ns: int, sender=None) -> bytes:
+    """A recorded command with its source and send times moved by ``offset_ns``, its posture's
+    sample time (the JointStates timestamp) by ``sample_offset_ns``, and (``sender``) the identity
+    of the sender that republishes it (the bridge counts sequences per sender run)."""
     from .messages import JointCommand
 
     c = JointCommand.FromString(payload)
+    if sender is not None:
+        c.sender, c.epoch = sender.name, sender.epoch
     c.source_t_ns += offset_ns
     c.sent_t_ns += offset_ns
     ts = c.joints.timestamp
@@ -262,14 +265,14 @@ def republish(path: str | Path, hand: str | Path | None, bus=None, rate: float =
     sender = CommandSender(bus, first.hand, names, name="republish")
     try:
         wait_for_robot(sender, bridge)
-        # sample times keep their recorded spacing: the robot checks joint velocity on the motion as
-        # it was recorded, whatever the replay's rate or its sleep jitter
+        # sample times keep their recorded spacing (logs and latency figures read them; the robot
+        # judges speed on its own clock)
         sample_offset = time.time_ns() - first.sent_t_ns
         timed = ((JointCommand.FromString(c.payload).sent_t_ns, c) for c in cmds)
         # each command at its original send time (sped up by ``rate``)
         for sent, c in paced(timed, rate, time_ns=lambda item: item[0]):
             # its times moved to now: the robot then sees the original pipeline delay + transport
-            sender.send_raw(_shift_times(c.payload, time.time_ns() - sent, sample_offset))
+            sender.send_raw(_shift_times(c.payload, time.time_ns() - sent, sample_offset, sender))
             if progress:
                 progress()
         info = await_delivery(sender, len(cmds))
@@ -284,11 +287,22 @@ def republish(path: str | Path, hand: str | Path | None, bus=None, rate: float =
             "robot_state": info.get("state")}
 
 
-def play(path: str | Path, rate: float = 1.0, live=None, progress=None) -> dict:
-    """Every recorded message at its recorded time (sped up by ``rate``), to the live Foxglove
-    server when one is given."""
-    from .mcap_read import Recording, check_mcap, continuation_files
+def play(path: str | Path, rate: float = 1.0, foxglove_port: int | None = None, progress=None) -> dict:
+    """Every recorded message at its recorded time (sped up by ``rate``), to a live Foxglove
+    server on ``foxglove_port`` (None: none; 0: any free port) while it plays."""
+    live = None
+    if foxglove_port is not None:
+        from .recorder import LiveServer
 
+        live = LiveServer(port=foxglove_port)
+    try:
+        return _play(path, rate, live, progress)
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _play(path, rate: float, live, progress) -> dict:
     def messages(problems: list):
         for p in continuation_files(check_mcap(path)):
             rec = Recording(p)

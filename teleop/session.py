@@ -42,10 +42,11 @@ class SessionOptions:
     bus: BusConfig | None = None  # None: a private loopback session with a bridge of its own
     start_bridge: bool = True  # False: send to the bridge the bus config connects to
     source_process: bool = False  # run the source in its own process (a camera driver's place)
-    ros2_topic: str | None = None
+    ros2_topic: str | None = None  # the bridge this session starts mirrors what it applies (ROS 2 JointState)
     ros2_domain: int = 0
     record: RecordOptions | None = None
     cpu_latency_us: int | None = 0  # PM QoS request while running; None: leave the CPUs alone
+    takeover: bool = False  # become the robot's active sender even while another is live
 
 
 def demo_source(seconds: float, rate: float, seed: int = 0) -> str:
@@ -97,8 +98,12 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
     bus = opts.bus or BusConfig(session=f"demo{os.getpid()}")
     if not opts.start_bridge and not bus.connect and not bus.listen:
         raise InputError("--no-bridge needs a bus config (--bus FILE) that connects to the robot's bridge")
+    if not opts.start_bridge and opts.ros2_topic:
+        raise InputError("--ros2-topic is the robot bridge's mirror of what it applies: with --no-bridge, give "
+                         "it to `teleop robot` on the robot's side")
     cpu_latency = request_cpu_latency(opts.cpu_latency_us)  # checked before anything starts
-    bridge = BridgeProcess(opts.hand, bus) if opts.start_bridge else None
+    bridge = BridgeProcess(opts.hand, bus, ros2_topic=opts.ros2_topic, ros2_domain=opts.ros2_domain) \
+        if opts.start_bridge else None
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: stop.set())
     recorder = None
@@ -106,8 +111,7 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         tracker = HandTracker(config=TrackerConfig(mode=opts.mode or "hierarchical", defer_verify=True))
         retargeter = Retargeter(opts.hand)
         sender = CommandSender(bus if bridge is None else bridge.client_bus(bus), retargeter.robot.name,
-                               retargeter.robot.actuated, name="pipeline", ros2_topic=opts.ros2_topic,
-                               ros2_domain=opts.ros2_domain)
+                               retargeter.robot.actuated, name="pipeline", takeover=opts.takeover)
         wait_for_robot(sender, bridge)
         frames = SourceProcess(opts.source) if opts.source_process else open_source(opts.source)
         if opts.record is not None and (opts.record.path or opts.record.foxglove):
@@ -118,7 +122,10 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
                                  recorder)
         except BaseException:
             if recorder is not None:
-                recorder.close()  # what was recorded so far stays readable
+                try:
+                    recorder.close()  # what was recorded so far stays readable
+                except InputError as e:  # the original error matters more; this one is logged
+                    log.error("%s", e)
             raise
         info = await_delivery(sender, stats.commands_sent)
         rec_stats = None

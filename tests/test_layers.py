@@ -12,9 +12,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: the tracker's core: it must work with no sensor and no synthetic world present
-CORE = ("tracker.model", "tracker.fit", "tracker.frame", "tracker.camera", "tracker.hand_state", "tracker.errors",
-        "tracker.paths", "tracker.stats", "tracker")
+#: the tracker's edges and tools over the core; every other module of ``tracker`` (a new one too) is
+#: core and must work with no sensor and no synthetic world present
+NOT_CORE = ("tracker.sources", "tracker.sim", "tracker.preview", "tracker.track_file", "tracker.pointcloud")
 #: (importer prefix, forbidden prefixes)
 RULES = [
     ("tracker", ("teleop", "retarget", "tests", "benchmarks")),
@@ -32,10 +32,17 @@ def module_name(path: Path) -> str:
 
 
 def imports_of(source: str, module: str, is_package: bool) -> set[str]:
-    """Absolute names of every module that ``source`` (the module ``module``) imports."""
+    """Absolute names of every module that ``source`` (the module ``module``) imports, with the
+    import statement or by a constant string given to ``importlib.import_module`` / ``__import__``."""
     out = set()
     package = module if is_package else module.rpartition(".")[0]
     for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant) \
+                and isinstance(node.args[0].value, str):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+            if name in ("import_module", "__import__"):
+                out.add(node.args[0].value)
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -55,7 +62,7 @@ def _under(name: str, prefix: str) -> bool:
 
 
 def is_core(module: str) -> bool:
-    return module == "tracker" or any(_under(module, c) for c in CORE if c != "tracker")
+    return _under(module, "tracker") and not any(_under(module, c) for c in NOT_CORE)
 
 
 def violations(module: str, imported: set[str]) -> list[str]:
@@ -97,6 +104,9 @@ def test_the_core_is_where_the_docs_say():
     ("tracker.model", "from . import sim\n", True, None),  # tracker.model.sim: no such layer, allowed
     ("tracker.frame", "from tracker import sim\n", False, "(tracker core) imports tracker.sim"),
     ("retarget.retargeter", "import teleop.bus\n", False, "imports teleop.bus"),
+    ("tracker.fit.solver", "import importlib\nm = importlib.import_module('teleop.replay')\n", False,
+     "imports teleop.replay"),
+    ("tracker.newcore", "import tracker.sources.kinect\n", False, "(tracker core) imports tracker.sources"),
     ("tracker.sources.kinect", "from tracker.sim.kinect_noise import RAW_INVALID\n", False, None),
     ("teleop.cli", "from retarget.retargeter import Retargeter\n", False, None),
 ])

@@ -418,3 +418,49 @@ def test_live_view_alone_writes_no_file(tmp_path, synthetic_frames, monkeypatch)
     st = rec.close()
     assert st.frames == 4 and st.files == [] and st.bytes == 0
     assert list(tmp_path.rglob("*.mcap")) == []
+
+
+def test_a_recorder_whose_writer_died_closes_at_once_and_says_why(tmp_path, synthetic_frames, monkeypatch):
+    """A full disk kills the writer thread; the pipeline goes on feeding frames until the queue is
+    full. close() must not wait for ever (``teleop demo --record`` hung at exit and at Ctrl-C)."""
+    import errno
+    import time
+
+    from teleop import recorder as recorder_mod
+
+    def disk_full(self, *a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    rec = Recorder(tmp_path / "s.mcap", RecorderConfig(queue_items=4))
+    monkeypatch.setattr(recorder_mod.Recorder, "_write_frame", disk_full)
+    for _ in range(3):
+        for fr in synthetic_frames:  # more frames than the queue holds
+            rec.frame(fr, None, _command(fr.index), {"seq": fr.index})
+    t = time.monotonic()
+    with pytest.raises(InputError, match="No space left on device") as e:
+        rec.close()
+    assert time.monotonic() - t < 2.0
+    assert "s.mcap" in str(e.value)
+    assert sum(rec.stats.dropped.values()) >= len(synthetic_frames)  # reported, not waited on
+
+
+def test_a_recorder_that_cannot_drain_in_time_is_left_behind(tmp_path, synthetic_frames, monkeypatch):
+    import threading
+    import time
+
+    from teleop import recorder as recorder_mod
+
+    release = threading.Event()
+
+    def stuck(self, *a, **k):  # a writer stuck in I/O (a hung network disk)
+        release.wait(10)
+
+    rec = Recorder(tmp_path / "s.mcap", RecorderConfig(queue_items=4))
+    monkeypatch.setattr(recorder_mod.Recorder, "_write_frame", stuck)
+    for fr in synthetic_frames[:6]:
+        rec.frame(fr, None, _command(fr.index), {"seq": fr.index})
+    t = time.monotonic()
+    with pytest.raises(InputError, match="did not finish within 0.5 s.*teleop recover"):
+        rec.close(timeout_s=0.5)
+    assert time.monotonic() - t < 1.5
+    release.set()

@@ -77,25 +77,59 @@ def test_published_over_zenoh_with_rmw_zenoh_key_attachment_and_tokens(typestore
         a.close()
 
 
-def test_command_sender_mirrors_each_command_as_a_joint_state(typestore):
-    from teleop.command_sender import CommandSender
+def test_the_bridge_mirrors_what_it_applied_never_a_raw_command(typestore):
+    """The ROS 2 mirror sits behind the robot bridge: a ROS 2 driver sees the validated,
+    rate-limited targets, so a command out of limits never reaches it and a jump arrives ramped."""
+    import threading
 
+    from retarget.robot_hand import RobotHand, RobotHandConfig
+    from teleop.command_sender import CommandSender
+    from teleop.robot_bridge import RobotBridge, SafetyConfig
+    from tracker.paths import REPO_ROOT
+
+    cfg = RobotHandConfig.load(REPO_ROOT / "configs" / "hands" / "default.yaml")
+    hand = RobotHand(cfg)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    b = BusConfig(listen=[endpoint]).open()
+    bridge = RobotBridge(cfg, BusConfig(listen=[endpoint], session="ros2mirror"), SafetyConfig(max_velocity=4.0),
+                         ros2_topic="/robot/joint_command")
+    stop = threading.Event()
+    th = threading.Thread(target=bridge.run, args=(stop,), daemon=True)
+    th.start()
+    b = BusConfig(connect=[endpoint], session="ros2mirror").open()
     got = []
-    sub = b.declare_subscriber(topic_key("/robot/joint_command"), lambda s: got.append(s.payload.to_bytes()))
-    sender = CommandSender(BusConfig(connect=[endpoint]), "hand", ["a", "b"], liveliness=False,
-                           ros2_topic="/robot/joint_command")
+    sub = b.declare_subscriber(topic_key("/robot/joint_command"),
+                               lambda s: got.append((time.monotonic(), s.payload.to_bytes())))
+    sender = CommandSender(BusConfig(connect=[endpoint], session="ros2mirror"), hand.name, hand.actuated,
+                           liveliness=False)
     try:
-        time.sleep(0.5)
-        sender.send(np.array([0.25, -0.5]), sample_t_ns=5_000_000_007)
-        deadline = time.monotonic() + 3
-        while not got and time.monotonic() < deadline:
-            time.sleep(0.02)
-        m = typestore.deserialize_cdr(got[0], "sensor_msgs/msg/JointState")
-        assert m.name == ["a", "b"] and np.allclose(m.position, [0.25, -0.5])
-        assert (m.header.stamp.sec, m.header.stamp.nanosec) == (5, 7)  # the retargeter's sample time
+        t0 = time.monotonic()
+        while not sender.robot_ready():
+            assert time.monotonic() - t0 < 20
+            time.sleep(0.05)
+        j = 1  # index_flex1: -0.3 .. 1.6 rad
+        q = hand.safe.copy()
+        q[j] = -0.2
+        bad = q.copy()
+        bad[j] = hand.upper[j] + 0.5
+        far = q.copy()
+        far[j] = 1.5
+        for k in range(60):  # 2 s at 30 Hz: settle, one command out of limits, then a 1.7 rad jump
+            sender.send(bad if k == 30 else (q if k < 31 else far))
+            time.sleep(1 / 30)
+        time.sleep(0.3)
+        msgs = [(t, typestore.deserialize_cdr(p, "sensor_msgs/msg/JointState")) for t, p in got]
+        assert len(msgs) > 100  # every servo tick (100 Hz) while commanded
+        pos = np.array([m.position for _, m in msgs])
+        assert msgs[-1][1].name == hand.actuated
+        assert pos[:, j].max() <= hand.upper[j] + 1e-9  # the out-of-limits command never came out
+        assert abs(pos[-1, j] - 1.5) < 0.05  # the jump was applied, ramped
+        stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in msgs])
+        v = np.abs(np.diff(pos[:, j])) / np.maximum(np.diff(stamps), 1e-6)
+        assert v.max() <= 4.0 * 1.05, v.max()  # the bridge's clock: never faster than its limit
+        assert bridge.info()["rejected"].get("out_of_limits") == 1
     finally:
         sender.close()
         sub.undeclare()
         b.close()
+        stop.set()
+        th.join(timeout=5)

@@ -77,7 +77,7 @@ def summarize(records: list[EvalRecord]) -> dict:
     }
     residuals = [r.residual_mm for r in records if r.residual_mm is not None and np.isfinite(r.residual_mm)]
     if residuals:
-        out["residual_mm"] = {"median": round(float(np.median(residuals)), 3)}
+        out["residual_mm"] = summary(residuals, ("median",))
     return out
 
 
@@ -96,7 +96,7 @@ def recovery_frames(records: list[EvalRecord]) -> list[int]:
 def stage_times(records: list[EvalRecord]) -> dict:
     """Median milliseconds per stage over frames that have the stage."""
     keys = sorted({k for r in records for k in r.stages})
-    return {k: round(float(np.median([r.stages[k] for r in records if k in r.stages])), 3) for k in keys}
+    return {k: summary([r.stages[k] for r in records if k in r.stages], ("median",))["median"] for k in keys}
 
 
 def plausibility(thetas: np.ndarray, basis, model, limit_tol_deg: float = 0.5) -> dict:
@@ -116,9 +116,8 @@ def plausibility(thetas: np.ndarray, basis, model, limit_tol_deg: float = 0.5) -
         _, _, _, p, hit = coll._penetration(model, model.forward(t))
         pen.append(float(p[hit].sum()) * 1000)
     maha = basis.mahalanobis(post, floor=1e-3)
-    return {"mahalanobis": {"mean": round(float(maha.mean()), 3), "p95": round(float(np.percentile(maha, 95)), 3)},
-            "joint_limit_fraction": round(float(at_limit.mean()), 4),
-            "interpenetration_mm": {"mean": round(float(np.mean(pen)), 3), "p95": round(float(np.percentile(pen, 95)), 3)}}
+    return {"mahalanobis": summary(maha, ("mean", "p95")), "joint_limit_fraction": round(float(at_limit.mean()), 4),
+            "interpenetration_mm": summary(pen, ("mean", "p95"))}
 
 
 def evaluate_source(frames: Iterable[Frame], tracker: HandTracker, keep_frames: int = 0,
@@ -136,9 +135,9 @@ def evaluate_source(frames: Iterable[Frame], tracker: HandTracker, keep_frames: 
                 for k in list(keep)[:-keep_frames:2]:
                     keep.pop(k, None)
 
-    summary, records, _ = evaluate(frames, tracker, on_frame)
-    summary["stages_ms"] = stage_times(records)
+    result, records, _ = evaluate(frames, tracker, on_frame)
+    result["stages_ms"] = stage_times(records)
     rec = recovery_frames(records)
     if rec:
-        summary["recovery_frames"] = rec
-    return summary, records, keep
+        result["recovery_frames"] = rec
+    return result, records, keep

@@ -267,7 +267,7 @@ def fit_basis_file(data: str, out: str | Path, pcs: int | None = None, variance:
     """Fit a basis to ``data`` (see ``posture_data``), save it to ``out`` with its provenance; returns
     the basis, the postures and a summary (cumulative variance, reconstruction RMS)."""
     X, prov = posture_data(data)
-    prov.update(digest=data_digest(X), command=command or f"teleop synergies fit {data} --out {out}")
+    prov.update(digest=data_digest(X), command=command or f"fit_basis_file({data!r}, {str(out)!r})")
     basis = SynergyBasis.fit(X, pcs=pcs, variance=variance, provenance=prov)
     basis.save(out)
     cum = np.cumsum(basis.explained_variance_ratio)

@@ -186,3 +186,24 @@ def _build(shape: HandShape, voxel: float, blend: float):
     w /= w.sum(axis=1, keepdims=True)
     log.debug("hand mesh: %d vertices, %d faces", len(verts), len(faces))
     return verts, faces, bone, local, order, w
+
+
+def export_hand(out: str | Path, side: str = "right", gesture: str | None = None) -> dict:
+    """The default hand's surface at rest or in a named gesture (``tracker.model.postures``) to
+    ``out`` (the extension picks the format: OBJ, GLB, PLY, STL); returns what was written."""
+    from tracker.errors import InputError
+    from tracker.model.postures import GESTURES
+
+    model = HandModel(side=side)
+    mesh = build_hand_mesh(model)
+    pose = None
+    if gesture:
+        if gesture not in GESTURES:
+            raise InputError(f"unknown gesture '{gesture}' (known: {', '.join(GESTURES)})")
+        th = np.zeros(28)
+        th[6:] = GESTURES[gesture]
+        pose = model.forward(model.clamp(th))
+    path = mesh.export(out, pose)
+    tm = mesh.trimesh(pose)
+    return {"out": str(path), "vertices": len(tm.vertices), "faces": len(tm.faces),
+            "watertight": bool(mesh.trimesh().is_watertight)}

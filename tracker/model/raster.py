@@ -1,6 +1,6 @@
 """Z-buffer triangle rasteriser (numba): depth, per-pixel triangle label and view-angle cosine.
 
-Used by the synthetic Kinect renderer. Pixel centres are at integer coordinates, as in
+Used by the synthetic Kinect renderer and by the previews that draw the fitted model over real frames. Pixel centres are at integer coordinates, as in
 ``Intrinsics.project``; depth is interpolated perspective-correctly (1/z is linear in screen space).
 """
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Each release sleeps until ``spin`` seconds before its deadline and spins the rest, for an exact
 release time. (Work right after a long sleep runs slower on these machines, because the idle vCPU
 halts: the tracker's median was 3.0 ms back to back and 5.7 ms paced at 30 Hz, and spinning
-longer did not help. The pipeline's CPU latency request, ``teleop.realtime``, keeps idle CPUs
+longer did not help. The pipeline's PM QoS CPU latency request (docs/configuration.md) keeps idle CPUs
 polling: paced, 3.4 ms.)
 """
 from __future__ import annotations

@@ -50,8 +50,14 @@ _SCHEMES: dict[str, SourceScheme] = {s.name: s for s in _BUILTIN}
 
 def register_source(name: str, opener: Callable, suffix: str | None = None) -> None:
     """Add (or replace) a scheme; ``opener`` must be a module-level function."""
+    import pickle
+
     if not callable(opener):
         raise TypeError(f"frame source scheme '{name}': opener must be callable")
+    try:  # SourceProcess carries the registry into its child: a lambda would break every spec there
+        pickle.dumps(opener)
+    except (pickle.PicklingError, AttributeError, TypeError) as e:
+        raise TypeError(f"frame source scheme '{name}': the opener must be a module-level function ({e})") from e
     _SCHEMES[name] = SourceScheme(name, opener, suffix)
 
 
