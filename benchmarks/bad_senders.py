@@ -91,14 +91,35 @@ def motion_attacks(hand) -> list[dict]:
         parked = bool(not rig.bridge.torque)
         rig.run(1.0, lambda t: rig.cmd(q1))
         out.append(_line("safe_mode_resume", rig, t, {"parked_with_torque_off": parked}))
-    # 5. a forged sequence number (the real sender's identity and epoch)
+    # 5. forged sequence numbers (the real sender's identity and epoch): one huge, two huge in a
+    # row, one inside the gap; after each, how many commands until the real sender is accepted again
+    key = ("pipeline", 1)
+    for label, forged_seqs in (("huge", [2 ** 63]), ("huge_twice", [2 ** 63, 2 ** 63 + 1]), ("inside_gap", [None])):
+        rig = SimulatedBridge(hand)
+        rig.run(0.5, lambda t: rig.cmd(q0))
+        real = rig.bridge.arbiter.last_seq[key]
+        verdicts = [rig.send(rig.cmd(q1, seq=s if s is not None else real + rig.bridge.cfg.max_sequence_gap))
+                    for s in forged_seqs]
+        rig.seq[key] = real
+        recovered = next((k for k in range(1, 11) if rig.send(rig.cmd(q0)) == ""), None)
+        out.append(_line(f"forged_sequence_{label}", rig, 0.0, {"forged_verdicts": verdicts,
+                                                                  "real_sender_recovered_after_commands": recovered,
+                                                                  "missed": rig.bridge.missed}))
+    # 5b. a takeover while the hand moves fast: the target must go on, not jump back to the hand
     rig = SimulatedBridge(hand)
-    rig.run(0.5, lambda t: rig.cmd(q0))
-    forged = rig.send(rig.cmd(q0, seq=2 ** 63))
-    rig.seq[("pipeline", 1)] = rig.bridge.arbiter.last_seq[("pipeline", 1)]
-    recovered = next((k for k in range(1, 11) if rig.send(rig.cmd(q0)) == ""), None)
-    out.append(_line("forged_sequence", rig, 0.0, {"forged": forged, "real_sender_recovered_after_commands": recovered,
-                                                   "missed": rig.bridge.missed}))
+
+    def moving(t):
+        q = q0.copy()
+        q[j] = q0[j] + 0.9 * (1 - np.cos(6.67 * (t - 100.0))) / 2  # up to 6 rad/s
+        return rig.cmd(q, sender="a")
+
+    rig.run(1.2, moving)
+    t = _mark(rig)
+    here = rig.bridge.guard.applied.copy()
+    reanchors = rig.bridge.guard.reanchors
+    rig.run(0.5, lambda t: rig.cmd(here, sender="b", epoch=9, takeover=True))
+    out.append(_line("takeover_during_motion", rig, t, {"reanchors": rig.bridge.guard.reanchors - reanchors,
+                                                        "takeovers": rig.bridge.arbiter.takeovers}))
     # 6. a second pipeline interleaving with the first
     rig = SimulatedBridge(hand)
     got = {"a": 0, "b": 0}

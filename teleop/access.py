@@ -5,7 +5,7 @@ common name (with mTLS) or a ``transport/auth/usrpwd`` user name (both are match
 
     acl:
       pipelines: [pipeline]        # may command the robot (put on .../robot/*/command)
-      robots: [robot]              # may publish robot status and answer info queries
+      robots: [robot]              # may publish robot status and answer info queries (not command)
       viewers: [operator]          # may watch (subscribe, query), never command
 
 This becomes Zenoh's ``access_control`` configuration with ``default_permission: deny``: a session
@@ -52,6 +52,8 @@ def access_control(acl: dict, prefix: str, source: str = "bus config") -> dict:
          "messages": ["liveliness_token"], "key_exprs": [f"{p}/*/alive/robot/**"]},
         {"id": "robot-everything", "permission": "allow", "flows": ["ingress", "egress"],
          "messages": ALL_MESSAGES, "key_exprs": [f"{p}/**", "@ros2_lv/**", "*/**"]},
+        {"id": "robot-no-commands", "permission": "deny", "flows": ["ingress"],  # one robot must not command another
+         "messages": ["put", "delete"], "key_exprs": [f"{p}/*/robot/*/command"]},
         {"id": "viewer-watch", "permission": "allow", "flows": ["ingress", "egress"],
          "messages": ["declare_subscriber", "query", "declare_queryable", "reply", "put",
                       "declare_liveliness_subscriber", "liveliness_query", "liveliness_token"],
@@ -62,7 +64,7 @@ def access_control(acl: dict, prefix: str, source: str = "bus config") -> dict:
     subjects, policies = [], []
     for role, rule_ids in (("pipelines", ["pipeline-commands", "pipeline-watch", "no-status-but-the-robots",
                                           "no-robot-token-but-the-robots"]),
-                           ("robots", ["robot-everything"]),
+                           ("robots", ["robot-everything", "robot-no-commands"]),
                            ("viewers", ["viewer-watch", "viewer-no-commands"])):
         names = acl.get(role) or []
         if not names:

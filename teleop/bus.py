@@ -60,6 +60,9 @@ class BusConfig:
                         raise InputError(f"{path}: field '{section}.{k}': file not found: {f}")
                     doc[section][k] = str(f)
         cfg = BusConfig(**{k: v for k, v in doc.items()})
+        if cfg.mode == "router" and not cfg.listen:
+            raise InputError(f"{path}: field 'listen': a router must listen somewhere (e.g. [tcp/0.0.0.0:7447]); "
+                             f"a session listens only on the endpoints its config gives")
         if cfg.acl and cfg.access_control:
             raise InputError(f"{path}: give 'acl' (roles) or 'access_control' (Zenoh's form), not both")
         if cfg.acl:

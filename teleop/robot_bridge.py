@@ -9,14 +9,19 @@ serve latency figures alone).
 - **Senders** (``SenderArbiter``): each command carries its sender's identity and epoch (one run of
   a sender); one sender is active at a time. Another is rejected (``not_active_sender``) until the
   active one goes silent (the watchdog's timeout) or its liveliness token vanishes, or it asks for
-  a takeover (``teleop run --takeover``). Sequence numbers are checked per (sender, epoch): an old
-  one is ``old_sequence``; one that leaps more than ``max_sequence_gap`` ahead is
-  ``sequence_jump`` and does not move the count, so a forged number locks nobody out (a stream that
-  goes on from the leap is taken up again: a real outage longer than the gap).
+  a takeover (``teleop run --takeover``, honoured once per sender run). Sequence numbers are checked
+  per (sender, epoch): an old one is ``old_sequence``; one that leaps more than ``max_sequence_gap``
+  ahead is ``sequence_jump`` and moves no count unless the sender's stream has been silent for the
+  watchdog's timeout (a real outage); a smaller leap is accepted, but the stream it left may go on
+  (``sequence_recovered``). So a forged number locks nobody out. (Name and epoch are what the sender
+  claims: on an open bus anyone can claim them; access control, ``teleop.access``, decides who may
+  send at all.)
 - **Motion** (``MotionGuard``): the target written to the driver moves at most ``max_velocity``
   rad/s by the bridge's clock, each servo tick. After a start, a silence, a new sender or a
-  takeover it starts from where the hand *is* (the driver's measured position) and moves at
-  ``resume_speed``; it never steps. A command further from the applied target than the speed
+  takeover it moves at ``resume_speed``, from the applied target, or from where the hand *is* (the
+  driver's measured position) after a start, after torque was off, or when the hand is far from the
+  applied target (``reanchors``: the target is set to the measured position, which commands no
+  motion); it never steps. A command further from the applied target than the speed
   allows since the last one (plus ``jitter_s`` of arrival jitter) is a jump: by ``jump: ramp``
   accepted and ramped (counted ``ramped``), by ``jump: reject`` rejected (``too_fast``).
 - **Watchdog**: no command for ``timeout_ms`` (default 200), or the active sender's liveliness
@@ -120,10 +125,13 @@ class SenderArbiter:
         self.active: SenderKey | None = None
         self.last_time: float | None = None  # the active sender's last accepted command (bridge clock)
         self.last_seq: dict = {}  # (sender, epoch) -> last accepted sequence number
-        self.pending: dict = {}  # (sender, epoch) -> the last sequence number rejected as a leap
         self.gone: set = set()  # senders whose liveliness token vanished
+        self.prev_seq: dict = {}  # (sender, epoch) -> the count before its last forward leap (> 1)
+        self.seq_time: dict = {}  # (sender, epoch) -> when its count last moved (bridge clock)
+        self.took_over: set = set()  # sender runs that used their one takeover
         self.takeovers = 0
         self.handovers = 0  # a new active sender after the last one went silent or gone
+        self.recovered = 0  # commands that went on from before a leap (a forged number, or reordering)
 
     def active_lapsed(self, now: float) -> bool:
         """The active sender is silent beyond the timeout, or gone."""
@@ -133,29 +141,54 @@ class SenderArbiter:
     def admit(self, key: SenderKey, seq: int, takeover: bool, now: float) -> tuple[str, bool]:
         """("", switched) when ``key``'s command may go on to the motion check (``switched``: it
         makes ``key`` the active sender), else (reason, False). Changes nothing: see ``commit``."""
+        if not key[0]:
+            return "no_sender", False
         switched = key != self.active
-        if switched and not (takeover or self.active_lapsed(now)):
+        if switched and not (self.active_lapsed(now) or (takeover and key not in self.took_over)):
             return "not_active_sender", False
         last = self.last_seq.get(key, -1)
         if seq <= last:
+            prev = self.prev_seq.get(key)
+            if prev is not None and prev < seq <= prev + self.max_gap:
+                return "", switched  # the stream from before the last leap goes on: believed
             return "old_sequence", False
-        if last >= 0 and seq > last + self.max_gap and self.pending.get(key) != seq - 1:
-            self.pending[key] = seq  # a stream that goes on from here is believed
-            return "sequence_jump", False
+        if last >= 0 and seq > last + self.max_gap:
+            silent = now - self.seq_time.get(key, now) > self.timeout
+            if not silent:  # the stream is live: a leap beyond the gap is not believed
+                return "sequence_jump", False
         return "", switched
 
     def commit(self, key: SenderKey, seq: int, takeover: bool, now: float, switched: bool) -> None:
         if switched:
             if takeover and not self.active_lapsed(now):
                 self.takeovers += 1
+                self.took_over.add(key)
                 log.warning("sender %s/%s takes over from %s", key[0], key[1], self.active)
             elif self.active is not None:
                 self.handovers += 1
             self.active = key
+            self._forget_old_runs(keep=key)
+        last = self.last_seq.get(key, -1)
+        if seq <= last:  # went on from before a leap
+            self.recovered += 1
+            self.prev_seq.pop(key, None)
+        elif last >= 0 and seq > last + 1:
+            self.prev_seq[key] = last
         self.gone.discard(key)
-        self.pending.pop(key, None)
         self.last_seq[key] = seq
+        self.seq_time[key] = now
         self.last_time = now
+
+    def _forget_old_runs(self, keep: SenderKey, most: int = 64) -> None:
+        """Bound the per-run tables (a bridge runs for days; every restart of a sender is a run)."""
+        if len(self.last_seq) <= most:
+            return
+        old = sorted((k for k in self.last_seq if k != keep), key=lambda k: self.seq_time.get(k, 0.0))
+        for k in old[:len(self.last_seq) - most]:
+            for table in (self.last_seq, self.prev_seq, self.seq_time):
+                table.pop(k, None)
+            self.gone.discard(k)
+            self.took_over.discard(k)
 
 
 class MotionGuard:
@@ -167,8 +200,9 @@ class MotionGuard:
         self.cfg = cfg
         self.goal: np.ndarray | None = None
         self.applied: np.ndarray | None = None
-        self.resuming = True  # the next tick starts from the measured position
-        self.resume_from_measured = True
+        self.resuming = True  # at the resume speed until caught up
+        self.resume_from_measured = True  # the next tick starts from the measured position
+        self.reanchors = 0  # times the target was set to the measured position
         self.last_goal_t: float | None = None
         self.last_tick: float | None = None
         self.max_velocity_seen = 0.0  # rad/s of the applied target, over all ticks
@@ -181,11 +215,15 @@ class MotionGuard:
         dt = min(max(now - self.last_goal_t, 0.0), 0.1) + self.cfg.jitter_s
         return float(np.max(np.abs(q - self.applied))) > self.cfg.max_velocity * dt + 1e-9
 
+    #: a hand further than this (rad) from the applied target at a resume is not where the target
+    #: says (it was moved, blocked, or sagged): the ramp starts from where it is
+    REANCHOR_RAD = 0.15
+
     def set_goal(self, q: np.ndarray, now: float, resume: bool) -> None:
         self.goal = q
         self.last_goal_t = now
         if resume:
-            self.resuming = self.resume_from_measured = True
+            self.resuming = True
 
     def hold(self) -> None:
         """Stop where the applied target is (stale, ``safe: hold``)."""
@@ -199,9 +237,14 @@ class MotionGuard:
         goal = self.hand.safe if toward_safe else self.goal
         if goal is None:
             return None
-        if self.applied is None or self.resume_from_measured:
-            self.applied = np.asarray(measured, dtype=float).copy()
+        measured = np.asarray(measured, dtype=float)
+        far = self.applied is not None and self.resuming and \
+            float(np.max(np.abs(measured - self.applied))) > self.REANCHOR_RAD
+        if self.applied is None or self.resume_from_measured or far:
+            # a target on the measured position commands no motion; from there the ramp starts
+            self.applied = measured.copy()
             self.resume_from_measured = False
+            self.reanchors += 1
             dt = 0.0  # the first step of a ramp starts next tick
         if toward_safe:
             speed = self.cfg.safe_speed
@@ -252,6 +295,7 @@ class RobotBridge:
         self.reason = "no command yet"
         self.fault: str | None = None
         self.torque = False
+        self._ticks = 0
         self.last_cmd_time: float | None = None
         self.last_latency_ms = 0.0
         self.latencies: deque = deque(maxlen=100000)  # ms, source frame → command received
@@ -334,22 +378,27 @@ class RobotBridge:
 
     # ------------------------------------------------------------------ state
     def info(self, samples: bool = False) -> dict:
-        with self.lock:
-            extra = {"latency_samples_ms": [round(x, 4) for x in self.latencies]} if samples else {}
-            active = self.arbiter.active
-            return {"hand": self.hand.name, "joints": self.hand.actuated,
-                    "lower": self.hand.lower.tolist(), "upper": self.hand.upper.tolist(),
-                    "state": self.state, "reason": self.reason, "accepted": self.accepted, "missed": self.missed,
-                    "rejected": dict(self.rejected), "ramped": self.ramped, "resumes": self.resumes,
-                    "takeovers": self.arbiter.takeovers, "handovers": self.arbiter.handovers,
-                    "active_sender": None if active is None else {"name": active[0], "epoch": active[1]},
-                    "timeout_ms": self.cfg.timeout_ms, "safe": self.cfg.safe, "safety": asdict(self.cfg),
-                    "applied_velocity_max": round(self.guard.max_velocity_seen, 4),
-                    "applied_ticks_over_limit": self.guard.ticks_over_limit,
-                    "driver": self.driver.info(), "fault": self.fault, "torque": self.torque,
-                    "latency_ms": summary(self.latencies),
-                    "latency_steady_ms": summary(self.latencies_steady),
-                    "transport_ms": summary(self.transport), **extra}
+        with self.lock:  # copies only: the servo loop and the command callback wait on this lock
+            lat, steady, transport = list(self.latencies), list(self.latencies_steady), list(self.transport)
+            counts = self._counts()
+        extra = {"latency_samples_ms": [round(x, 4) for x in lat]} if samples else {}
+        return {**counts, "latency_ms": summary(lat), "latency_steady_ms": summary(steady),
+                "transport_ms": summary(transport), **extra}
+
+    def _counts(self) -> dict:
+        """Configuration, state and counters (called with the lock held)."""
+        active = self.arbiter.active
+        return {"hand": self.hand.name, "joints": self.hand.actuated,
+                "lower": self.hand.lower.tolist(), "upper": self.hand.upper.tolist(),
+                "state": self.state, "reason": self.reason, "accepted": self.accepted, "missed": self.missed,
+                "rejected": dict(self.rejected), "ramped": self.ramped, "resumes": self.resumes,
+                "takeovers": self.arbiter.takeovers, "handovers": self.arbiter.handovers,
+                "sequence_recovered": self.arbiter.recovered, "reanchors": self.guard.reanchors,
+                "active_sender": None if active is None else {"name": active[0], "epoch": active[1]},
+                "timeout_ms": self.cfg.timeout_ms, "safe": self.cfg.safe, "safety": asdict(self.cfg),
+                "applied_velocity_max": round(self.guard.max_velocity_seen, 4),
+                "applied_ticks_over_limit": self.guard.ticks_over_limit,
+                "driver": self.driver.info(), "fault": self.fault, "torque": self.torque}
 
     def _status(self) -> bytes:
         with self.lock:
@@ -393,21 +442,28 @@ class RobotBridge:
         self._torque_off()
 
     def _torque_off(self) -> None:
+        self.torque = False  # no target goes out from here on, whether the device confirms or not
         try:
             self.driver.disable()
         except Exception as e:  # noqa: BLE001 - a dead device must not stop the shutdown
             log.warning("driver disable failed: %s", e)
-        self.torque = False
 
     def servo_tick(self, now: float) -> np.ndarray | None:
         """One servo period: read the hand, apply the watchdog, move the target, write it."""
         if self.fault is not None:
             return None
+        self._ticks += 1
         try:
             measured = self.driver.read()
         except DriverFault as e:
             self._go_fault(str(e))
             return None
+        poll = self.driver.fault_poll_ticks
+        if poll and self._ticks % poll == 0:
+            faults = self.driver.faults()  # the device's own error reports (e.g. Modbus error registers)
+            if faults:
+                self._go_fault("; ".join(faults))
+                return None
         with self.lock:
             self.measured = measured
             toward_safe = self._update_state(now)

@@ -114,3 +114,40 @@ def test_the_bridge_drives_the_hand_and_faults_when_it_goes_silent(hand, make):
         th.join(timeout=5)
         close_sim()
     assert not th.is_alive()
+
+
+def test_a_modbus_hand_reporting_an_error_takes_the_bridge_to_fault(hand):
+    """The hand answers, but its error registers report a fault: the bridge polls them (every half
+    second) and goes to ``fault`` with torque off."""
+    sim, drv, _, torque_on, close_sim, _ = _modbus(hand)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bridge = RobotBridge(HAND, BusConfig(listen=[endpoint], session="err"), SafetyConfig(), driver=drv)
+    stop = threading.Event()
+    th = threading.Thread(target=bridge.run, args=(stop,), daemon=True)
+    th.start()
+    try:
+        t0 = time.monotonic()
+        while not bridge.torque and time.monotonic() - t0 < 10:
+            time.sleep(0.02)
+        assert torque_on()
+        sim.set_error(2, 0x08)
+        t_err = time.monotonic()
+        while bridge.info()["state"] != "fault" and time.monotonic() - t_err < 3:
+            time.sleep(0.02)
+        info = bridge.info()
+        assert info["state"] == "fault" and "error code 0x0008" in info["fault"], info
+        assert time.monotonic() - t_err < 1.5
+        assert not torque_on()  # the hand heard the torque-off (it still answers)
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        close_sim()
+
+
+def test_the_reach_of_a_goal_widens_to_where_the_hand_is():
+    from teleop.drivers import HandDriver
+
+    lo, hi = HandDriver.reach(np.array([0.0, 0.0]), np.array([1.0, 1.0]), np.array([-0.5, 1.4]))
+    assert lo.tolist() == [-0.5, 0.0] and hi.tolist() == [1.0, 1.4]
+    lo, hi = HandDriver.reach(np.array([0.0]), np.array([1.0]), None)
+    assert lo.tolist() == [0.0] and hi.tolist() == [1.0]

@@ -162,9 +162,33 @@ def test_a_real_outage_longer_than_the_sequence_gap_is_taken_up_again(hand):
     q0 = _near_lower(hand)
     rig.run(0.3, lambda t: rig.cmd(q0))
     last = rig.bridge.arbiter.last_seq[("pipeline", 1)]
-    assert rig.send(rig.cmd(q0, seq=last + 100)) == "sequence_jump"
-    assert rig.send(rig.cmd(q0, seq=last + 101)) == ""  # the stream goes on from the leap: believed
-    assert rig.send(rig.cmd(q0, seq=last + 102)) == ""
+    rig.run(1.0)  # 100 commands lost on the way: the bridge hears nothing for a second
+    assert rig.send(rig.cmd(q0, seq=last + 100)) == ""  # after a silence, the leap is the stream
+    assert rig.send(rig.cmd(q0, seq=last + 101)) == ""
+    assert rig.bridge.missed == 99
+
+
+def test_forged_numbers_in_a_row_or_inside_the_gap_lock_nobody_out(hand):
+    rig = Rig(hand, max_sequence_gap=30)
+    q0 = _near_lower(hand)
+    rig.run(0.3, lambda t: rig.cmd(q0))
+    key = ("pipeline", 1)
+    # two forged numbers in a row beyond the gap, while the real stream is live: neither believed
+    assert rig.send(rig.cmd(q0, seq=2 ** 63)) == "sequence_jump"
+    assert rig.send(rig.cmd(q0, seq=2 ** 63 + 1)) == "sequence_jump"
+    rig.seq[key] = rig.bridge.arbiter.last_seq[key]
+    assert rig.send(rig.cmd(q0)) == ""
+    # one forged number inside the gap is accepted, but the real stream goes on at once
+    real = rig.bridge.arbiter.last_seq[key]
+    assert rig.send(rig.cmd(q0, seq=real + 30)) == ""
+    assert rig.send(rig.cmd(q0, seq=real + 1)) == ""  # recovered within one command
+    assert rig.send(rig.cmd(q0, seq=real + 2)) == ""
+    assert rig.bridge.arbiter.recovered == 1
+
+
+def test_a_command_without_a_sender_name_is_refused(hand):
+    rig = Rig(hand)
+    assert rig.send(rig.cmd(_near_lower(hand), sender="", epoch=0)) == "no_sender"
 
 
 def test_one_sender_at_a_time_and_an_explicit_takeover(hand):
@@ -221,3 +245,44 @@ def test_bad_safety_settings_are_refused():
                {"max_sequence_gap": 0}):
         with pytest.raises(ValueError):
             SafetyConfig(**kw)
+
+
+def test_a_takeover_during_motion_does_not_step_the_target(hand):
+    """A moves the hand fast; B takes over mid-motion: the target goes on from where it was, at
+    the resume speed, instead of jumping back to the lagging measured position."""
+    rig = Rig(hand)
+    q0 = _near_lower(hand)
+    j = int(np.argmax(hand.upper - hand.lower))
+
+    def moving(t):  # 6 rad/s on one joint, under the 8 rad/s limit
+        q = q0.copy()
+        q[j] = q0[j] + 0.9 * (1 - np.cos(6.67 * (t - 100.0))) / 2
+        return rig.cmd(q, sender="a")
+
+    rig.run(1.0, moving)
+    rig.run(0.2, moving)
+    t_take = rig.clock.t
+    reanchors = rig.bridge.guard.reanchors
+    q1 = rig.bridge.guard.applied.copy()
+    assert rig.send(rig.cmd(q1, sender="b", epoch=9, takeover=True)) == ""
+    rig.run(0.5, lambda t: rig.cmd(q1, sender="b", epoch=9, takeover=True))
+    assert rig.bridge.guard.reanchors == reanchors  # the hand was near the target: no re-anchoring
+    pts = [(t, q) for t, q in rig.applied if t >= t_take - 0.02]
+    v = [np.max(np.abs(b - a)) / (tb - ta) for (ta, a), (tb, b) in zip(pts, pts[1:])]
+    assert max(v) <= rig.bridge.cfg.max_velocity + 1e-6
+
+
+def test_two_senders_asking_for_takeovers_do_not_fight(hand):
+    rig = Rig(hand)
+    qa = _near_lower(hand)
+    qb = qa.copy()
+    qb[0] = min(qa[0] + 0.2, hand.upper[0])
+
+    def both(t):
+        rig.send(rig.cmd(qa, sender="a", takeover=True))
+        rig.send(rig.cmd(qb, sender="b", epoch=2, takeover=True))
+        return None
+
+    rig.run(2.0, both)
+    assert rig.bridge.arbiter.takeovers <= 2  # each run takes over once, then waits its turn
+    assert rig.bridge.rejected["not_active_sender"] >= 55

@@ -126,29 +126,47 @@ def test_an_unauthorised_session_moves_nothing(secure_bridge, who):
         bad.close()
 
 
-def test_only_the_robot_may_publish_status(secure_bridge):
-    """A viewer's forged status never reaches the pipeline through the bridge."""
-    from teleop.messages import RobotStatus
+def test_through_a_router_only_the_robot_publishes_status_and_only_the_pipeline_commands(certs):
+    """A Zenoh router with mTLS and the ACL (peers do not forward, routers do: this is where the
+    rules on status matter): each identity puts on the command and the status key; what arrives?"""
+    d, _ = certs
+    ep = f"tls/127.0.0.1:{free_port()}"
 
-    hand, buses, pipeline = secure_bridge
-    session = buses["operator"].open()
+    def tls(side, name):
+        t = {"root_ca_certificate": str(d / "ca.pem"), f"{side}_certificate": str(d / f"{name}.pem"),
+             f"{side}_private_key": str(d / f"{name}.key"), "enable_mtls": True}
+        if side == "connect":
+            t["verify_name_on_connect"] = False
+        return t
+
+    router = BusConfig(mode="router", listen=[ep], session="s", tls=tls("listen", "robot"),
+                       acl={"pipelines": ["pipeline"], "viewers": ["operator"], "robots": ["robot"]}).open()
+    names = ("robot", "pipeline", "operator", "intruder")
+    s = {n: BusConfig(mode="client", connect=[ep], session="s", tls=tls("connect", n)).open() for n in names}
+    # the listeners are sessions of their own: a session's own puts reach its own subscribers locally
+    s["bridge"] = BusConfig(mode="client", connect=[ep], session="s", tls=tls("connect", "robot")).open()
+    s["watcher"] = BusConfig(mode="client", connect=[ep], session="s", tls=tls("connect", "pipeline")).open()
+    bus = BusConfig(session="s")
+    cmd, st = bus.command_key("h"), bus.status_key("h")
+    seen = {("bridge", cmd): set(), ("watcher", st): set(), ("operator", st): set()}
+    subs = [s[who].declare_subscriber(key, lambda x, k=(who, key): seen[k].add(x.payload.to_bytes().decode()))
+            for who, key in seen]
     try:
+        time.sleep(1.5)
+        for who in names:
+            for key in (cmd, st):
+                s[who].put(key, who.encode())
+                time.sleep(0.05)
         time.sleep(1.0)
-        seen = []
-        sub = BusConfig(**{**buses["pipeline"].__dict__}).open()
-        sub.declare_subscriber(buses["pipeline"].status_key(hand.name),
-                               lambda s: seen.append(RobotStatus.FromString(s.payload.to_bytes()).reason))
-        time.sleep(1.0)
-        for _ in range(10):
-            session.put(buses["operator"].status_key(hand.name),
-                        RobotStatus(hand=hand.name, state="ok", reason="forged").SerializeToString())
-            time.sleep(0.02)
-        time.sleep(0.3)
-        sub.close()
-        assert seen, "the pipeline's side saw no status at all"
-        assert "forged" not in seen
+        assert seen[("bridge", cmd)] == {"pipeline"}  # not the operator, the intruder, nor another robot
+        assert seen[("watcher", st)] == {"robot"}  # a forged status from anyone else never arrives
+        assert seen[("operator", st)] - {"operator"} == {"robot"}  # a viewer watches (its own put is local)
     finally:
-        session.close()
+        for sub in subs:
+            sub.undeclare()
+        for x in s.values():
+            x.close()
+        router.close()
 
 
 def test_secure_config_errors_name_the_file_and_field(tmp_path):
@@ -157,7 +175,8 @@ def test_secure_config_errors_name_the_file_and_field(tmp_path):
                        ({"acl": {"pipelines": []}}, "acl.pipelines must name at least one identity"),
                        ({"acl": {"drivers": ["x"]}}, r"unknown role\(s\) \['drivers'\]"),
                        ({"acl": {"pipelines": ["p"]}, "access_control": {"enabled": True}}, "not both"),
-                       ({"auth": {"user": "a", "pass": "b"}}, r"auth: unknown key\(s\) \['pass'\]")):
+                       ({"auth": {"user": "a", "pass": "b"}}, r"auth: unknown key\(s\) \['pass'\]"),
+                       ({"mode": "router"}, "a router must listen somewhere")):
         p.write_text(yaml.safe_dump(doc))
         with pytest.raises(InputError, match=match) as e:
             BusConfig.load(p)

@@ -197,12 +197,15 @@ def test_limits_are_clipped_before_the_bytes_go_out(hand, sim, drv):
     drv.enable()
     q = hand.safe.copy()
     q[0], q[1] = hand.upper[0] + 1.0, hand.lower[1] - 2.0  # joint 1 has direction -1
+    measured = drv.read()
     sim.clear()
     drv.write(q)
     assert sim.wait_until(lambda s: len(s.packets(ds.SYNC_WRITE)) == 1)
     _, _, items = ds.decode_sync_write(sim.packets(ds.SYNC_WRITE)[0].params)
     sent = {i: int.from_bytes(v, "little", signed=True) for i, v in items.items()}
-    assert sent == expected_ticks(hand, hand.clamp(q))
+    # the limits, widened to where the hand was last measured (a hand outside them is not stepped)
+    lo, hi = np.minimum(hand.lower, measured), np.maximum(hand.upper, measured)
+    assert sent == expected_ticks(hand, np.clip(q, lo, hi))
     assert sent != expected_ticks(hand, q)
     for bad in (np.zeros(hand.n - 1), np.full(hand.n, np.nan)):
         with pytest.raises(ValueError):

@@ -47,6 +47,9 @@ class HandDriver:
     """Base class: a driver of ``n`` actuated joints (``names`` in ``RobotHand.actuated`` order)."""
 
     kind = "base"
+    #: servo ticks between the bridge's calls of ``faults()`` (0: never; a driver whose reads already
+    #: raise on the device's error reports, as the Dynamixel one does, needs none)
+    fault_poll_ticks = 0
 
     def __init__(self, names: list[str]) -> None:
         self.names = list(names)
@@ -69,6 +72,15 @@ class HandDriver:
 
     def faults(self) -> list[str]:
         return []
+
+    @staticmethod
+    def reach(lower: np.ndarray, upper: np.ndarray, measured: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The range a goal may be clipped to: the hand's limits, widened to the last measured
+        position. A hand outside its limits (a narrowed override, sagging with torque off) is brought
+        back by the bridge's ramp; clipping to the bare limits here would make the servo step there."""
+        if measured is None:
+            return lower, upper
+        return np.minimum(lower, measured), np.maximum(upper, measured)
 
     def info(self) -> dict:
         """What the bridge reports about its driver (``teleop robot`` info, status)."""

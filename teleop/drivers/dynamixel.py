@@ -364,11 +364,12 @@ class DynamixelDriver(HandDriver):
             return self._q.copy()
 
     def write(self, q: np.ndarray) -> None:
-        """Goal positions (rad, hand.actuated order), clipped to the hand's limits, as ONE sync write."""
+        """Goal positions (rad, hand.actuated order), clipped to the hand's limits (widened to the last
+        measured position: ``HandDriver.reach``), as ONE sync write."""
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n,) or not np.all(np.isfinite(q)):
             raise ValueError(f"dynamixel: write needs {self.n} finite joint positions, got shape {q.shape}")
-        ticks = to_ticks(np.clip(q, self.lower, self.upper), self._offset, self._direction)
+        ticks = to_ticks(np.clip(q, *self.reach(self.lower, self.upper, self._q)), self._offset, self._direction)
         # the config check keeps the limits inside one turn; this only guards the rounding at the ends
         ticks = np.clip(ticks, *POSITION_TICKS)
         with self._lock:

@@ -270,6 +270,7 @@ class ModbusDriver(HandDriver):
     """The hand's actuated joints through a Modbus register map (``ModbusConfig``)."""
 
     kind = "modbus"
+    fault_poll_ticks = 50  # the error registers, every half second at 100 Hz (one more request then)
 
     def __init__(self, hand, config: ModbusConfig, source: str = "hand config") -> None:
         super().__init__(hand.actuated)
@@ -393,7 +394,8 @@ class ModbusDriver(HandDriver):
         return self._q.copy()
 
     def write(self, q: np.ndarray) -> None:
-        """Goal positions (n,), radians: clipped to the hand's limits and the raw range, one write of
+        """Goal positions (n,), radians: clipped to the hand's limits (widened to the last measured
+        position: ``HandDriver.reach``) and the raw range, one write of
         the goal block. Refused (DriverFault) while disabled: without an enable register, a goal would
         move the hand."""
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -403,7 +405,7 @@ class ModbusDriver(HandDriver):
             raise ValueError("modbus driver: joint positions must be finite")
         if not self._enabled:
             raise DriverFault(f"modbus {self.cfg.endpoint}: write() while disabled (call enable() first)")
-        self._write_goal(self.cfg.joints.to_raw(np.clip(q, self.lower, self.upper)))
+        self._write_goal(self.cfg.joints.to_raw(np.clip(q, *self.reach(self.lower, self.upper, self._q))))
 
     def disable(self) -> None:
         """Torque off (the enable register 0), or without one: the present positions as goals (stop).

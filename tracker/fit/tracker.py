@@ -24,6 +24,7 @@ from tracker.frame import Frame
 from tracker.model.hand_model import N_POSE, HandModel, HandShape
 from tracker.hand_state import HandState
 from tracker.fit.horn import horn_rigid_fit
+from tracker.fit.monitor import FreeSpaceConfig, fingers_in_free_space
 from tracker.model.postures import GESTURES
 from tracker.model.rotations import exp_so3, log_so3
 from tracker.fit.segmentation import HandSegmenter, SegmentationConfig, window_candidates
@@ -76,6 +77,9 @@ class TrackerConfig:
     refine_iterations: int = 2  # full-DoF iterations of the second stage of "hierarchical"
     synergy_prior_weight: float = 5e-8  # energy per (rad² / eigenvalue) outside the PC subspace
     synergy_floor: float = 0.0076  # rad² added to each eigenvalue of the prior, (5 deg)²
+    # The fit must not put a finger where the depth image shows free space (tracker.fit.monitor):
+    # such a fit is not ``tracking``, and initialisation prefers hypotheses without one. None: off.
+    free_space: FreeSpaceConfig | None = FreeSpaceConfig()
 
 
 class HandTracker:
@@ -273,20 +277,26 @@ class HandTracker:
         if cfg.calibrate_scale and self.frames_since_init < cfg.scale_frames:
             self._calibrate_scale(theta, data)
         self.frames_since_init += 1
-        ms["monitor"] = (time.perf_counter() - t) * 1000
         lost = residual > cfg.lost_residual_mm or outliers > cfg.lost_outlier_fraction
+        keypoints = self.model.keypoints(theta)
+        ghosts = self._ghost_fingers(theta, frame)
+        ms["monitor"] = (time.perf_counter() - t) * 1000
+        if ghosts and not lost:
+            lost = True
+            reason = f"model {', '.join(ghosts)} where the depth shows none"
+        else:
+            reason = f"residual {residual:.1f} mm, {100 * outliers:.0f}% unexplained points"
         if lost and status == "tracking":
             self.tracking = False
             ms["total"] = sum(ms.values())
-            reason = f"residual {residual:.1f} mm, {100 * outliers:.0f}% unexplained points"
-            return HandState(frame.index, frame.t_ns, "lost", self.model.keypoints(theta), theta, None, residual,
+            return HandState(frame.index, frame.t_ns, "lost", keypoints, theta, None, residual,
                              iterations, ms, reason, len(data.points), self.scale)
         self.theta = theta
         self.tracking = not lost
         ms["total"] = sum(ms.values())
         alpha = self.basis.to_alpha(theta) if self.basis is not None else None
-        return HandState(frame.index, frame.t_ns, status if not lost else "lost", self.model.keypoints(theta), theta,
-                         alpha, residual, iterations, ms, "" if not lost else "initialisation did not fit",
+        return HandState(frame.index, frame.t_ns, status if not lost else "lost", keypoints, theta,
+                         alpha, residual, iterations, ms, "" if not lost else f"initialisation did not fit: {reason}",
                          len(data.points), self.scale)
 
     # ------------------------------------------------------------------ target points while tracking
@@ -376,15 +386,21 @@ class HandTracker:
         ranked.sort(key=lambda x: x[0])
         # The best few are refined for a few iterations each; the one with the least energy then
         # gets the rest (its rivals rarely overtake it later, and each full refinement costs ~20 ms).
+        # A hypothesis that puts a finger where the depth shows free space (fingers one slot off)
+        # loses to any that does not, whatever its energy; when all of the best few do, the next
+        # few are tried.
         best = None
         screen = min(cfg.init_screen_iterations, cfg.init_iterations) if len(ranked) > 1 else cfg.init_iterations
-        for _, theta_r in ranked[:cfg.init_refine]:
+        for k, (_, theta_r) in enumerate(ranked[:2 * cfg.init_refine]):
+            if k >= cfg.init_refine and best is not None and not best[3]:
+                break
             data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
             terms = self._terms(data, sil, frame.intrinsics, None)
             res = self._solve(theta_r, terms, screen, init=True)
-            if best is None or res.energy < best[0].energy:
-                best = (res, data, terms)
-        res, data, terms = best
+            ghosts = self._ghost_fingers(res.theta, frame)
+            if best is None or (bool(ghosts), res.energy) < (bool(best[3]), best[0].energy):
+                best = (res, data, terms, ghosts)
+        res, data, terms, _ = best
         if cfg.init_iterations > screen:
             more = self._continue(res.theta, terms, cfg.init_iterations - screen)
             res = more._replace(iterations=res.iterations + more.iterations, halvings=res.halvings + more.halvings)
@@ -392,6 +408,11 @@ class HandTracker:
         ms["init"] = (time.perf_counter() - t) * 1000
         state = self._finish(frame, res.theta, data, res.iterations, ms, "init")
         return state
+
+    def _ghost_fingers(self, theta: np.ndarray, frame: Frame) -> list[str]:
+        if self.config.free_space is None:
+            return []
+        return fingers_in_free_space(self.model.keypoints(theta), frame.depth, frame.intrinsics, self.config.free_space)
 
     def _hypotheses(self, pts: np.ndarray, palm_center: np.ndarray,
                     arm_direction: np.ndarray | None = None) -> list[np.ndarray]:
