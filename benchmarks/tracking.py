@@ -1,4 +1,6 @@
-"""Benchmark: tracking accuracy and speed (per stage) on the synthetic Kinect benchmark, a few more
+"""Benchmark: tracking accuracy and speed (per stage) on the synthetic Kinect benchmark (the
+project's own renderer and surface: labelled ``synthetic``), the held-out suites (another renderer,
+motion and postures the tracker was not built on; dev and test splits, each suite apart), a few more
 seeds, the real SR305 frames (residual, PNG overlays), and how far the fast round-cone
 correspondences depart from exact point-to-triangle distances.
 
@@ -118,12 +120,23 @@ def bench_modes(spec: str, label: str, modes=("full", "pc", "hierarchical")) -> 
                           "plausibility": plausibility(thetas, basis, tracker.model)}))
 
 
+def bench_heldout(splits=("dev", "test")) -> None:
+    """The held-out suites (tracker.sim.heldout: another renderer, real motion as made, posed
+    gestures, scenes with a person), a cold start per sequence; one line per suite and split."""
+    from tracker.sim.heldout import evaluate_suites
+
+    for split in splits:
+        for suite, figures in evaluate_suites(HandTracker, split).items():
+            print(json.dumps({"bench": "tracking.heldout", "suite": suite, "split": split, **figures}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="the benchmark sequence only")
     ap.add_argument("--out", default=str(REPO_ROOT / "out" / "bench"), help="folder for PNG overlays")
     args = ap.parse_args()
     bench_synthetic(BENCHMARK_SPEC, "benchmark")
+    bench_heldout(("test",) if args.quick else ("dev", "test"))
     if not args.quick:
         for seed in (1, 2):
             bench_synthetic(f"synthetic:frames=300,seed={seed},motion=mixed,exit_every=150", f"seed {seed}")

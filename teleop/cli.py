@@ -32,7 +32,8 @@ def _print_result(obj: dict, as_json: bool) -> None:
 
 def _source_help() -> str:
     return ("frame source: a frames directory, 'synthetic[:frames=N,seed=S,motion=gestures|real|mixed,"
-            "side=right|left,noise=1|0,exit_every=N,exit_frames=N,shape=render|default]' or "
+            "side=right|left,noise=1|0,exit_every=N,exit_frames=N,shape=render|default]', "
+            "'heldout:suite=motion|gestures|scenes,split=dev|test[,sequences=N,frames=N,color=...]' or "
             "'kinect[:frames=N,fakenect=DUMP_DIR,timeout=S]'")
 
 
@@ -130,9 +131,34 @@ def cmd_track(args) -> int:
     return 0
 
 
+def _eval_heldout(args) -> int:
+    """``teleop eval heldout[:split=dev|test,sequences=N,frames=N]``: every held-out suite, one key
+    each; ``heldout:suite=NAME,...``: that suite alone (a cold start per sequence either way)."""
+    from tracker.fit.evaluation import evaluate_sequences
+    from tracker.sim.heldout import evaluate_suites
+    from tracker.sources.registry import parse_spec_options
+
+    def make():
+        return _tracker_from_args(args)
+
+    with _progress() as prog:
+        task = prog.add_task("evaluating", total=None)
+        if "suite=" in args.source:
+            out, _ = evaluate_sequences(_open(args, args.source), make, progress=lambda: prog.advance(task))
+            out = {"source": args.source, **out}
+        else:
+            opts = parse_spec_options(args.source, {"split": str, "sequences": int, "frames": int})
+            out = evaluate_suites(make, opts.get("split", "dev"), opts.get("sequences"), opts.get("frames"),
+                                  progress=lambda: prog.advance(task))
+    _print_result(out, args.json)
+    return 0
+
+
 def cmd_eval(args) -> int:
     from tracker.fit.evaluation import evaluate_source
 
+    if args.source == "heldout" or args.source.startswith(("heldout:", "heldout_")):
+        return _eval_heldout(args)
     spec = BENCHMARK_SPEC if args.source == "synthetic" else args.source
     src = _open(args, spec)
     tracker = _tracker_from_args(args)
@@ -461,7 +487,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run the tracker over a source with ground truth and report keypoint, fingertip "
                                    "and joint-angle errors, tracking fraction and speed. 'synthetic' alone is the "
                                    f"seeded synthetic Kinect benchmark ({BENCHMARK_SPEC}).")
-    e.add_argument("source", help=_source_help() + "; 'synthetic' alone: the benchmark")
+    e.add_argument("source", help=_source_help() + "; 'synthetic' alone: the benchmark; 'heldout[:split=dev|test,"
+                   "sequences=N,frames=N]': the held-out suites (another renderer, real motion as made, scenes), "
+                   "one key each")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.add_argument("--plot", help="PNG: error over time and a keypoint overlay on one frame")
     _add_tracker_args(e)

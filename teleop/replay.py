@@ -117,7 +117,8 @@ class McapSource:
         gt = None
         if "/groundtruth/hand" in msgs:
             g = HandState.FromString(msgs["/groundtruth/hand"].data)
-            gt = GroundTruth(np.array(g.theta), np.array(g.keypoints_m).reshape(21, 3), g.status != "lost")
+            gt = GroundTruth(np.array(g.theta) if len(g.theta) else None, np.array(g.keypoints_m).reshape(21, 3),
+                             g.status != "lost")
         if self.with_topics:
             meta["recorded"] = {t: msgs[t].data for t in self.with_topics if t in msgs}
         m = msgs["/camera/calibration"]

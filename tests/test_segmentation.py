@@ -102,3 +102,25 @@ def test_sr305_frames_load_and_segment_to_one_hand():
             ext = np.ptp(s.points, axis=0)
             assert ext.max() < 0.33, fr.meta["path"]
     assert n == 19
+
+
+def test_a_convex_blob_is_not_a_hand_but_a_fist_is():
+    """The rounded end of a forearm (or a head) fills its convex hull; a hand's outline, even a
+    fist's, has knuckles and a thumb. Frames of the held-out renderer, which the tracker was not
+    built on."""
+    from tracker.camera import KINECT_V1
+    from tracker.fit.segmentation import solidity
+    from tracker.frame import Frame as F
+    from tracker.sources import open_source
+
+    yy, xx = np.mgrid[:480, :640]
+    depth = np.where((yy - 240) ** 2 + (xx - 320) ** 2 < 45 ** 2, 0.7, 1.8).astype(np.float32)
+    s = HandSegmenter()(F(0, depth, KINECT_V1))
+    assert s.status == "no_hand" and "convex blob" in s.reason
+    fists = [fr for fr in open_source("heldout:suite=gestures,split=dev,sequences=8,frames=30")
+             if fr.meta.get("gesture") == "fist" and fr.groundtruth.visible and fr.meta.get("hand_pixels", 0) > 1500]
+    assert fists
+    for fr in fists[:5]:
+        seg = HandSegmenter()(fr)
+        assert seg.status == "hand", seg.reason
+        assert solidity(seg.mask) < HandSegmenter().config.max_solidity

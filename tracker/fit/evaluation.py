@@ -141,3 +141,69 @@ def evaluate_source(frames: Iterable[Frame], tracker: HandTracker, keep_frames: 
     if rec:
         result["recovery_frames"] = rec
     return result, records, keep
+
+
+#: the held-out suites (tracker.sim.heldout): made by another renderer from motion and postures the
+#: tracker was not built on; ``dev`` to tune on, ``test`` to report
+HELDOUT_SUITES = ("motion", "gestures", "scenes")
+
+
+def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandTracker],
+                       progress: Callable | None = None) -> tuple[dict, list[EvalRecord]]:
+    """Each sequence (``frame.meta["sequence"]``) from a cold start with a tracker of its own, and
+    the figures that judge a tracker on data it was not built on: accuracy on the frames it calls
+    ``tracking``, how honest that status is, how soon it tracks after the hand enters, whether it
+    claims a hand where there is none."""
+    records: list[EvalRecord] = []
+    entry, init_ms, elsewhere = [], [], 0
+    tracker, current, entered, tracked_once = None, object(), None, False
+    nohand_tracking = nohand_frames = with_hand = 0
+    for fr in frames:
+        seq = fr.meta.get("sequence")
+        if tracker is None or seq != current:
+            tracker, current, entered, tracked_once = make_tracker(), seq, None, False
+        t = time.perf_counter()
+        st = tracker.step(fr)
+        ms = (time.perf_counter() - t) * 1000
+        gt = fr.groundtruth
+        vis = gt is not None and bool(gt.visible)
+        kerr = None
+        if vis and st.keypoints_m is not None:
+            kerr = np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1) * 1000
+        if "init" in st.ms:
+            init_ms.append(st.ms["init"])
+        if not vis:
+            nohand_frames += 1
+            nohand_tracking += st.status == "tracking"
+        else:
+            if entered is None:
+                entered = fr.index
+                with_hand += 1
+            if st.status == "tracking" and not tracked_once:
+                entry.append(fr.index - entered)
+                tracked_once = True
+            if kerr is not None and st.status == "tracking" and kerr.mean() > 80:
+                elsewhere += 1
+        records.append(EvalRecord(fr.index, st.status, vis, kerr, None, ms, dict(st.ms), st.residual_mm))
+        if progress:
+            progress()
+    visible = [r for r in records if r.visible]
+    tracking = [r for r in visible if r.status == "tracking" and r.keypoint_error_mm is not None]
+    kp = np.concatenate([r.keypoint_error_mm for r in tracking]) if tracking else np.zeros(0)
+    tips = np.concatenate([r.keypoint_error_mm[list(FINGERTIP_KEYPOINTS)] for r in tracking]) if tracking else np.zeros(0)
+    means = np.array([r.keypoint_error_mm.mean() for r in tracking])
+    out = {
+        "frames": len(records), "frames_with_hand": len(visible),
+        "tracking_fraction": round(len(tracking) / max(len(visible), 1), 4),
+        "keypoint_error_mm": summary(kp, ("mean", "p95")),  # over the frames reported tracking
+        "fingertip_error_mm": summary(tips, ("mean", "p95")),
+        "tracking_over_25mm": round(float(np.mean(means > 25)), 4) if len(means) else None,  # status honesty
+        "tracking_elsewhere": round(elsewhere / max(len(tracking), 1), 4),  # > 80 mm: another object
+        "no_hand_frames": nohand_frames, "no_hand_frames_reported_tracking": nohand_tracking,
+        "sequences_with_hand": with_hand, "sequences_never_tracking": with_hand - len(entry),
+        "frames_to_tracking_after_entry": summary(entry, ("n", "median", "max")),
+        "within_3_frames": round(float(np.mean(np.asarray(entry) <= 3)), 4) if entry else None,
+        "init_ms": summary(init_ms, ("median", "p95")),
+        "ms_per_frame": summary([r.ms for r in tracking], ("median", "p95")),
+    }
+    return out, records

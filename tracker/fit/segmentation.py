@@ -37,6 +37,11 @@ class SegmentationConfig:
     hand_radius: float = 0.16  # metres around the palm centre
     palm_search_radius: float = 0.13  # metres from the hand's nearest point to its palm centre, at most
     max_hand_pixels: int = 60000
+    # A hand's outline has fingers or knuckles: its area fills at most this fraction of its convex
+    # hull (``solidity``; measured on segmented hands: 0.56-0.84 on the synthetic benchmark and the
+    # held-out dev split, fists up to 0.90; the rounded end of a forearm 0.91-0.97, a head or a patch
+    # of the body up to 0.96). 1.0: off.
+    max_solidity: float = 0.93
 
 
 class Segmentation(NamedTuple):
@@ -104,6 +109,23 @@ def window_candidates(frame: Frame, v0: int, v1: int, u0: int, u1: int, z_lo: fl
                            float(config.cr_range[0]), float(config.cr_range[1]),
                            float(config.cb_range[0]), float(config.cb_range[1]), mask, vs, us)
     return mask, vs[:n], us[:n]
+
+
+def solidity(mask: np.ndarray) -> float:
+    """The fraction of its convex hull that a mask fills (1: convex). The hull of the boundary
+    pixels' corners, so that a one-pixel-wide part counts as area."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    edge = mask & ~ndimage.binary_erosion(mask)
+    ys, xs = np.nonzero(edge)
+    if len(ys) < 3:
+        return 1.0
+    corners = np.concatenate([np.stack([xs + dx, ys + dy], axis=1) for dx in (0, 1) for dy in (0, 1)]).astype(float)
+    try:
+        hull = ConvexHull(corners).volume  # 2-D: the area
+    except QhullError:
+        return 1.0
+    return float(mask.sum()) / max(hull, 1.0)
 
 
 def _no_hand(shape, reason: str) -> Segmentation:
@@ -244,6 +266,8 @@ class HandSegmenter:
             return _no_hand((H, W), "hand candidate too small")
         if keep.sum() > cfg.max_hand_pixels:
             return _no_hand((H, W), "candidate too large to be a hand")
+        if cfg.max_solidity < 1.0 and solidity(final) > cfg.max_solidity:
+            return _no_hand((H, W), "a convex blob, no fingers or knuckles (a forearm's end, a head, the body)")
         full = np.zeros((H, W), dtype=bool)
         full[r0:r1, c0:c1] = final
         # The forearm: the chosen component beyond the hand's radius. Where it lies tells which

@@ -44,7 +44,15 @@ def _open_synthetic(spec: str, **overrides):
     return open_synthetic(spec, **overrides)
 
 
-_BUILTIN = (SourceScheme("synthetic", _open_synthetic), SourceScheme("kinect", _open_kinect))
+def _open_heldout(spec: str, **overrides):
+    from tracker.sim.heldout import open_heldout
+
+    return open_heldout(spec, **overrides)
+
+
+_BUILTIN = (SourceScheme("synthetic", _open_synthetic), SourceScheme("kinect", _open_kinect),
+            SourceScheme("heldout", _open_heldout), SourceScheme("heldout_motion", _open_heldout),
+            SourceScheme("heldout_gestures", _open_heldout), SourceScheme("heldout_scenes", _open_heldout))
 _SCHEMES: dict[str, SourceScheme] = {s.name: s for s in _BUILTIN}
 
 
@@ -91,7 +99,8 @@ def parse_spec_options(spec: str, allowed: dict[str, type]) -> dict:
 
 
 def open_source(spec: str, **overrides):
-    """Open a frame source by spec: a registered scheme (``synthetic[:...]``, ``kinect[:...]``, and
+    """Open a frame source by spec: a registered scheme (``synthetic[:...]``, ``kinect[:...]``, the
+    held-out suites ``heldout[:suite=motion|gestures|scenes,split=dev|test,...]``, and
     what higher layers add, e.g. ``*.mcap``) or else a frames directory path."""
     for scheme in _SCHEMES.values():
         if scheme.matches(spec):

@@ -1,0 +1,75 @@
+"""The figures that judge the tracker on held-out data (tracker.fit.evaluation.evaluate_sequences),
+checked with a scripted stand-in for the tracker whose every answer is known, and the held-out
+suites through `teleop eval` (one key per suite)."""
+import json
+
+import numpy as np
+
+from tracker.camera import KINECT_V1
+from tracker.fit.evaluation import evaluate_sequences
+from tracker.frame import Frame, GroundTruth
+from tracker.hand_state import HandState
+
+KP = np.tile([0.0, 0.0, 0.7], (21, 1))
+
+
+def _frames():
+    """Two sequences of 6 frames: the hand absent for the first 2 of each."""
+    out = []
+    for seq in range(2):
+        for k in range(6):
+            i = 6 * seq + k
+            gt = GroundTruth(None, KP.copy(), visible=k >= 2)
+            out.append(Frame(i, np.zeros((480, 640), np.float32), KINECT_V1, t_ns=i, groundtruth=gt,
+                             meta={"sequence": seq}))
+    return out
+
+
+class Scripted:
+    """Answers from a script keyed by frame index: (status, error in mm along x)."""
+    made = 0
+
+    def __init__(self, script):
+        Scripted.made += 1
+        self.script = script
+
+    def step(self, fr):
+        status, err = self.script[fr.index]
+        kp = None if err is None else KP + np.array([err / 1000, 0, 0])
+        return HandState(fr.index, fr.t_ns, status, kp, None if kp is None else np.zeros(28),
+                         ms={"init": 10.0} if status == "init" else {})
+
+
+def test_status_honesty_entry_and_no_hand_frames_are_counted():
+    script = {0: ("lost", None), 1: ("tracking", 5.0),  # a hand claimed where there is none
+              2: ("init", 40.0), 3: ("tracking", 5.0), 4: ("tracking", 30.0), 5: ("tracking", 100.0),
+              6: ("lost", None), 7: ("lost", None), 8: ("init", 50.0), 9: ("init", 50.0), 10: ("lost", None),
+              11: ("lost", None)}
+    Scripted.made = 0
+    out, records = evaluate_sequences(_frames(), lambda: Scripted(script))
+    assert Scripted.made == 2  # a cold start per sequence
+    assert out["frames_with_hand"] == 8 and out["no_hand_frames"] == 4
+    assert out["no_hand_frames_reported_tracking"] == 1
+    assert out["tracking_fraction"] == round(3 / 8, 4)
+    assert out["tracking_over_25mm"] == round(2 / 3, 4)  # 30 mm and 100 mm of the three tracked
+    assert out["tracking_elsewhere"] == round(1 / 3, 4)  # 100 mm: not the hand at all
+    assert out["keypoint_error_mm"]["mean"] == round((5 + 30 + 100) / 3, 3)
+    assert out["sequences_with_hand"] == 2 and out["sequences_never_tracking"] == 1
+    assert out["frames_to_tracking_after_entry"] == {"n": 1, "median": 1.0, "max": 1.0}
+    assert out["init_ms"]["median"] == 10.0
+
+
+def test_teleop_eval_reports_each_held_out_suite_apart(capsys):
+    import pytest
+
+    from teleop.cli import main
+    from tracker.sim.motion import real_motion_available
+
+    if not real_motion_available():
+        pytest.skip("the real motion of the motion suite lives in ../shared, which is absent")
+    assert main(["eval", "heldout:split=test,sequences=1,frames=12", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) == {"motion", "gestures", "scenes"}
+    for suite, figures in out.items():
+        assert figures["source"].startswith(f"heldout:suite={suite},split=test")
+        assert figures["frames"] == 12 and "tracking_over_25mm" in figures
