@@ -41,3 +41,25 @@ def test_a_finger_hidden_behind_a_nearer_surface_is_not_free_space(frames):
     empty = np.zeros_like(fr.depth)  # nothing seen at all: every finger is in free space
     assert set(fingers_in_free_space(fr.groundtruth.keypoints_m, empty, fr.intrinsics, FreeSpaceConfig())) == \
         {"thumb", "index", "middle", "ring", "pinky"}
+
+
+def test_the_compiled_check_matches_a_plain_reference(frames):
+    """free_space (one compiled pass) against a plain numpy reading of the same definition."""
+    from tracker.fit.monitor import finger_samples
+
+    cfg = FreeSpaceConfig()
+    for fr in frames:
+        for kp in (fr.groundtruth.keypoints_m, _slid(fr.groundtruth.keypoints_m, fr.groundtruth.theta, 20)):
+            P, owner = finger_samples(kp, cfg.samples)
+            intr, w = fr.intrinsics, cfg.window_px
+            u = np.rint(P[:, 0] / P[:, 2] * intr.fx + intr.cx).astype(int)
+            v = np.rint(P[:, 1] / P[:, 2] * intr.fy + intr.cy).astype(int)
+            free = []
+            for k in range(len(P)):
+                win = fr.depth[v[k] - w:v[k] + w + 1, u[k] - w:u[k] + w + 1]
+                seen = win[win > 0]
+                free.append(seen.size == 0 or seen.min() > P[k, 2] + cfg.margin)
+            free = np.array(free)
+            ref = {f: float(free[owner == i].mean()) for i, f in enumerate(("thumb", "index", "middle", "ring", "pinky"))}
+            got = free_space(kp, fr.depth, fr.intrinsics, cfg)
+            assert got == pytest.approx(ref)

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from tracker.model.hand_model import FINGERS
 
@@ -28,6 +29,40 @@ class FreeSpaceConfig:
     samples: tuple = (0.5, 1.0)  # along each of the finger's three segments (0: its base joint)
 
 
+_CHAIN = np.array([FINGER_CHAINS[f] for f in FINGERS], dtype=np.int64)  # (5, 4)
+
+
+@njit(cache=True, nogil=True)
+def _free_space(kp, chain, samples, depth, fx, fy, cx, cy, w, margin, out):
+    """Per finger: the fraction of its samples (in the image) in free space (``free_space``)."""
+    H, W = depth.shape
+    for f in range(chain.shape[0]):
+        seen_n = 0
+        free_n = 0
+        for j in range(chain.shape[1] - 1):
+            a, b = chain[f, j], chain[f, j + 1]
+            for s in samples:
+                x = kp[a, 0] + s * (kp[b, 0] - kp[a, 0])
+                y = kp[a, 1] + s * (kp[b, 1] - kp[a, 1])
+                z = kp[a, 2] + s * (kp[b, 2] - kp[a, 2])
+                if z <= 0.05:
+                    continue
+                u = int(np.rint(x / z * fx + cx))
+                v = int(np.rint(y / z * fy + cy))
+                if u < w or u >= W - w or v < w or v >= H - w:
+                    continue
+                seen_n += 1
+                nearest = np.inf
+                for vv in range(v - w, v + w + 1):
+                    for uu in range(u - w, u + w + 1):
+                        d = depth[vv, uu]
+                        if d > 0 and d < nearest:
+                            nearest = d
+                if nearest > z + margin:  # nothing seen near, or only what lies behind the finger
+                    free_n += 1
+        out[f] = free_n / seen_n if seen_n > 0 else 0.0
+
+
 def finger_samples(keypoints: np.ndarray, samples: tuple = (0.5, 1.0)) -> tuple[np.ndarray, np.ndarray]:
     """Points along each finger's three segments (base → tip), camera frame, and their finger index."""
     pts, owner = [], []
@@ -42,27 +77,13 @@ def finger_samples(keypoints: np.ndarray, samples: tuple = (0.5, 1.0)) -> tuple[
 
 def free_space(keypoints: np.ndarray, depth: np.ndarray, intr, config: FreeSpaceConfig = FreeSpaceConfig()) -> dict:
     """{finger: fraction of its samples (in the image) where the nearest surface the camera sees
-    within a small window lies more than ``margin`` behind the sample, or nothing is seen at all}."""
-    P, owner = finger_samples(keypoints, config.samples)
-    z = P[:, 2]
-    ok = z > 0.05
-    u = np.full(len(P), -1, dtype=int)
-    v = np.full(len(P), -1, dtype=int)
-    u[ok] = np.rint(P[ok, 0] / z[ok] * intr.fx + intr.cx).astype(int)
-    v[ok] = np.rint(P[ok, 1] / z[ok] * intr.fy + intr.cy).astype(int)
-    H, W = depth.shape
-    w = config.window_px
-    inside = ok & (u >= w) & (u < W - w) & (v >= w) & (v < H - w)
-    out = {}
-    free = np.zeros(len(P), dtype=bool)
-    for k in np.nonzero(inside)[0]:
-        win = depth[v[k] - w:v[k] + w + 1, u[k] - w:u[k] + w + 1]
-        seen = win[win > 0]
-        free[k] = seen.size == 0 or float(seen.min()) > z[k] + config.margin
-    for fi, f in enumerate(FINGERS):
-        m = inside & (owner == fi)
-        out[f] = float(free[m].mean()) if m.any() else 0.0
-    return out
+    within a small window lies more than ``margin`` behind the sample, or nothing is seen at all}
+    (samples: ``finger_samples``; one compiled pass)."""
+    out = np.zeros(len(FINGERS))
+    _free_space(np.ascontiguousarray(keypoints, dtype=np.float64), _CHAIN, np.asarray(config.samples, dtype=np.float64),
+                depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), int(config.window_px),
+                float(config.margin), out)
+    return {f: float(x) for f, x in zip(FINGERS, out)}
 
 
 def fingers_in_free_space(keypoints: np.ndarray, depth: np.ndarray, intr,
