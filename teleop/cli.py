@@ -9,7 +9,9 @@ import time
 from pathlib import Path
 
 from tracker.errors import InputError
-from tracker.fit.evaluation import BENCHMARK_SPEC  # `teleop eval synthetic` alone
+from tracker.fit import BENCHMARK_SPEC  # `teleop eval synthetic` alone (a string: no tracker import)
+
+from . import session as _session_clock  # noqa: F401 - the start-up figure counts from this import
 
 log = logging.getLogger("teleop")
 

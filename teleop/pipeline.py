@@ -53,18 +53,23 @@ class BridgeProcess:
                 self.proc.kill()
 
 
-def wait_for_robot(sender: CommandSender, bridge: "BridgeProcess | None" = None, timeout: float = 30.0) -> None:
-    """Until the robot bridge is alive and subscribed to our commands; an InputError when the
-    bridge process died or nothing answered within ``timeout`` s."""
+def wait_for_robot(sender: CommandSender, bridge: "BridgeProcess | None" = None, timeout: float = 30.0,
+                   stop=None) -> bool:
+    """Until the robot bridge is alive and subscribed to our commands (True), or ``stop`` is set
+    (False: Ctrl-C while starting); an InputError when the bridge process died or nothing answered
+    within ``timeout`` s."""
     from tracker.errors import InputError
 
     t0 = time.monotonic()
     while not sender.robot_ready():
+        if stop is not None and stop.is_set():
+            return False
         if bridge is not None and not bridge.alive():
             raise InputError(f"the robot bridge did not start: {bridge.proc.stderr.read()[-500:]}")
         if time.monotonic() - t0 > timeout:
             raise InputError(f"no robot bridge answered within {timeout:.0f} s")
         time.sleep(0.05)
+    return True
 
 
 def commands_received(info: dict) -> int:
@@ -98,6 +103,11 @@ class PipelineStats:
     visible: int = 0
     commands_sent: int = 0
     stage_ms: dict = field(default_factory=lambda: {"track": [], "retarget": [], "publish": [], "total": []})
+    #: the capture time the commands carry: "camera" (a sensor's clock mapped to this host),
+    #: "host_receive" (its arrival on this host) or "release" (when the frame was released to the
+    #: pipeline: a synthetic camera or a replay, whose pacing is the camera)
+    capture_clock: str = ""
+    skipped: int = 0  # frames of a live camera the pipeline never saw (it was behind; the newest won)
     t_first: float | None = None
     t_last: float | None = None
     gc: dict = field(default_factory=dict)  # the garbage collections between frames (FrameGc.summary)
@@ -145,6 +155,12 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
             if pacer is not None:
                 pacer.wait()
             t_avail = time.time_ns()  # the frame is available to the pipeline
+            # end to end from capture: a sensor's capture time on this host's clock when it has one;
+            # the time before the pipeline took the frame is its own stage ("queue")
+            t_capture = fr.host_capture_ns if getattr(fr, "host_capture_ns", 0) else t_avail
+            st.capture_clock = (fr.clock or "camera") if t_capture != t_avail else "release"
+            if t_capture != t_avail:
+                st.stage_ms.setdefault("queue", []).append((t_avail - t_capture) / 1e6)
             a = time.perf_counter()
             hs = tracker.step(fr)
             b = time.perf_counter()
@@ -152,7 +168,7 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
             t_sample = time.time_ns()  # one clock for the retargeter's rate limit and the robot's check
             rr = retargeter.step(theta, hs.alpha, t=t_sample / 1e9)
             c = time.perf_counter()
-            sender.send(rr.q, source_t_ns=t_avail, synergy=rr.alpha_r, tracking_status=hs.status,
+            sender.send(rr.q, source_t_ns=t_capture, synergy=rr.alpha_r, tracking_status=hs.status,
                         sample_t_ns=t_sample)
             d = time.perf_counter()
             if pause:
@@ -164,6 +180,7 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
             for k, v in (("track", b - a), ("retarget", c - b), ("publish", d - c), ("total", d - a)):
                 st.stage_ms[k].append(v * 1000)
             st.t_avail_ns.append(t_avail)
+            st.skipped = int(getattr(frames, "skipped", 0))
             if recorder is not None:
                 recorder.frame(fr, hs, sender.last_payload,
                                {"source_t_ns": t_avail, "seq": sender.seq - 1, "track_ms": (b - a) * 1000,

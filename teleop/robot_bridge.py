@@ -383,7 +383,8 @@ class RobotBridge:
             counts = self._counts()
         extra = {"latency_samples_ms": [round(x, 4) for x in lat]} if samples else {}
         return {**counts, "latency_ms": summary(lat), "latency_steady_ms": summary(steady),
-                "transport_ms": summary(transport), **extra}
+                # the least transport time: one-way latency plus the sender's clock offset (across hosts)
+                "transport_ms": summary(transport, ("n", "min", "p50", "p95", "p99", "max")), **extra}
 
     def _counts(self) -> dict:
         """Configuration, state and counters (called with the lock held)."""

@@ -8,6 +8,7 @@ import logging
 import os
 import signal
 import threading
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
@@ -17,6 +18,10 @@ from tracker.errors import InputError
 from .bus import BusConfig
 
 log = logging.getLogger(__name__)
+
+#: when this process started the teleop command line (``teleop.cli`` imports this module first
+#: thing): the start-up figure counts from here
+started_at = time.monotonic()
 
 
 @dataclass
@@ -92,7 +97,7 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
     from tracker.sources.process import SourceProcess
 
     from .command_sender import CommandSender
-    from .pipeline import BridgeProcess, await_delivery, delivery, run_pipeline, wait_for_robot
+    from .pipeline import BridgeProcess, PipelineStats, await_delivery, delivery, run_pipeline, wait_for_robot
     from .realtime import request_cpu_latency
 
     bus = opts.bus or BusConfig(session=f"demo{os.getpid()}")
@@ -102,6 +107,9 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         raise InputError("--ros2-topic is the robot bridge's mirror of what it applies: with --no-bridge, give "
                          "it to `teleop robot` on the robot's side")
     cpu_latency = request_cpu_latency(opts.cpu_latency_us)  # checked before anything starts
+    # The camera process first: its start (imports, the scene) is the longest and runs beside
+    # the bridge's and the tracker's.
+    camera = SourceProcess(opts.source) if opts.source_process else None
     bridge = BridgeProcess(opts.hand, bus, ros2_topic=opts.ros2_topic, ros2_domain=opts.ros2_domain) \
         if opts.start_bridge else None
     stop = threading.Event()
@@ -112,14 +120,29 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         retargeter = Retargeter(opts.hand)
         sender = CommandSender(bus if bridge is None else bridge.client_bus(bus), retargeter.robot.name,
                                retargeter.robot.actuated, name="pipeline", takeover=opts.takeover)
-        wait_for_robot(sender, bridge)
-        frames = SourceProcess(opts.source) if opts.source_process else open_source(opts.source)
+        ready = wait_for_robot(sender, bridge, stop=stop)
+        frames = camera if camera is not None else open_source(opts.source)
+        live = bool(getattr(frames, "live", False))
+        if live:  # a live camera paces itself: take frames as they come, the newest when behind
+            from tracker.sources.newest import NewestFrames
+
+            frames = NewestFrames(frames)
         if opts.record is not None and (opts.record.path or opts.record.foxglove):
             recorder = session_recorder(opts.record, opts.hand, tracker, retargeter)
-        callback = None if on_frame is None else (lambda fr, hs, rr, st: on_frame(hs, st, sender.status))
+        first = []
+
+        def callback(fr, hs, rr, st):
+            if not first:
+                first.append(time.monotonic())
+            if on_frame is not None:
+                on_frame(hs, st, sender.status)
+
         try:
-            stats = run_pipeline(frames, tracker, retargeter, sender, Pacer(opts.rate), opts.seconds, callback, stop,
-                                 recorder)
+            if ready:
+                stats = run_pipeline(frames, tracker, retargeter, sender, Pacer(0 if live else opts.rate),
+                                     opts.seconds, callback, stop, recorder)
+            else:  # Ctrl-C before the robot was ready: the summary of nothing
+                stats = PipelineStats()
         except BaseException:
             if recorder is not None:
                 try:
@@ -135,15 +158,22 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         sender.close()
     finally:
         signal.signal(signal.SIGINT, old)
+        if camera is not None:
+            camera.close()
         if bridge is not None:
             bridge.stop()
         cpu_latency.release()
     lat = info.get("latency_ms", {})
     summary = {"frames": stats.frames, "fps": round(stats.fps(), 1),
                "tracking_fraction": stats.tracking_fraction(), **delivery(stats.commands_sent, info),
-               "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "stages_ms": stats.stages(),
+               "e2e_ms": {"p50": lat.get("p50"), "p99": lat.get("p99")}, "e2e_from": stats.capture_clock,
+               "stages_ms": stats.stages(), "frames_skipped": stats.skipped,
                "robot": retargeter.robot.name, "filter_lag_ms": round(retargeter.lag_ms, 1),
                "cpu_latency": cpu_latency.to_json()}
     if rec_stats is not None:
         summary["recording"] = rec_stats.to_json()
+    if first:  # from the start of the command line (teleop.cli's import) to the first command out
+        summary["first_command_s"] = round(first[0] - started_at, 3)
+    if stop.is_set():
+        summary["interrupted"] = True
     return summary

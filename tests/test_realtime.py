@@ -203,3 +203,52 @@ def test_the_stall_watcher_marks_intervals_that_met_a_stop():
     assert not w.overlapping(*before)
     assert not w.overlapping(t1 + 60_000_000, t1 + 80_000_000)
     assert w.proc.returncode == 0
+
+
+def test_end_to_end_runs_from_capture_with_the_queue_as_its_own_stage():
+    """A sensor's frame carries its capture time on the host clock: the command carries that time
+    (the robot's e2e is from capture) and the wait before the pipeline took it is the queue stage."""
+    import time
+    from types import SimpleNamespace
+
+    from teleop import pipeline
+
+    sent = []
+    Tracker, Retargeter, Sender = _fake_pipeline_parts([])
+
+    class Recording(Sender):
+        def send(self, q, source_t_ns=0, **k):
+            sent.append(source_t_ns)
+            super().send()
+
+    now = time.time_ns()
+    frames = [SimpleNamespace(groundtruth=None, host_capture_ns=now - 20_000_000, clock="camera")]
+    st = pipeline.run_pipeline(frames, Tracker(), Retargeter(), Recording(), None)
+    assert sent == [now - 20_000_000] and st.capture_clock == "camera"
+    assert 20.0 <= st.stage_ms["queue"][0] < 1000.0
+    sent.clear()
+    st = pipeline.run_pipeline([SimpleNamespace(groundtruth=None)], Tracker(), Retargeter(), Recording(), None)
+    assert st.capture_clock == "release" and "queue" not in st.stage_ms and abs(sent[0] - time.time_ns()) < 1e9
+
+
+def test_a_live_camera_gives_the_newest_frame_and_counts_the_skipped():
+    import time
+    from types import SimpleNamespace
+
+    from tracker.sources.newest import NewestFrames
+
+    class Camera:  # 100 frames at 200 Hz
+        live = True
+
+        def __iter__(self):
+            for i in range(100):
+                time.sleep(0.005)
+                yield SimpleNamespace(index=i, arrival_ns=0)
+
+    src = NewestFrames(Camera())
+    got = []
+    for fr in src:
+        got.append(fr.index)
+        time.sleep(0.03)  # a consumer six times slower than the camera
+    assert got[-1] == 99 and got == sorted(got)
+    assert src.skipped == 100 - len(got) and src.skipped > 50

@@ -25,7 +25,14 @@ class GroundTruth:
 @dataclass
 class Frame:
     """One depth frame: ``depth`` (H, W) float32 metres, 0 = no measurement; ``color`` (H, W, 3) uint8
-    registered to depth, or None; ``t_ns`` the capture time in integer nanoseconds."""
+    registered to depth, or None; ``t_ns`` the capture time in integer nanoseconds on the source's
+    own clock (a camera's clock unwrapped to 64 bits, a recording's time, i·period when synthetic).
+
+    For latency from capture: ``host_capture_ns`` is the capture time on this host's wall clock
+    (``time.time_ns()``), and ``clock`` says what it is: ``"camera"`` (the device's own timestamp
+    mapped onto the host clock), ``"host_receive"`` (the host's time of receipt: the sensor gives no
+    usable clock) or ``""`` (unknown: 0). ``arrival_ns`` (host wall clock) is when the frame
+    reached the process that consumes it; 0 until then."""
 
     index: int
     depth: np.ndarray
@@ -34,6 +41,9 @@ class Frame:
     t_ns: int = 0
     groundtruth: GroundTruth | None = None
     meta: dict = field(default_factory=dict)
+    host_capture_ns: int = 0
+    clock: str = ""
+    arrival_ns: int = 0
 
     def __post_init__(self) -> None:
         d = np.asarray(self.depth)

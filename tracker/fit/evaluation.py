@@ -10,12 +10,11 @@ import numpy as np
 from tracker.frame import Frame
 from tracker.model.hand_model import FINGERTIP_KEYPOINTS, N_POSE
 from tracker.hand_state import HandState
+from tracker.fit import BENCHMARK_SPEC  # noqa: F401 - re-exported
 from tracker.stats import summary
 from tracker.fit.tracker import HandTracker
 
 #: The synthetic Kinect benchmark (`teleop eval synthetic`, benchmarks/tracking.py): seeded, the same
-#: frames every run; gestures, then the real human motion; the hand leaves the view twice.
-BENCHMARK_SPEC = "synthetic:frames=330,seed=0,motion=mixed,exit_every=120,exit_frames=10"
 
 
 @dataclass

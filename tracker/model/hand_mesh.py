@@ -9,6 +9,7 @@ used for display and rendering).
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -134,13 +135,43 @@ def build_hand_mesh(model: HandModel, voxel: float = 0.002, blend: float = 0.004
     if key not in _CACHE:
         if len(_CACHE) >= 8:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = _build(unit, voxel, blend)
+        _CACHE[key] = _cached_build(unit, voxel, blend)
     verts, faces, bone, local, order, w = _CACHE[key]
     rest_pose = model.forward(np.zeros(28))
     return HandMesh(model, verts * s, faces, bone, local * s, order, w, rest_pose)
 
 
 _CACHE: dict = {}
+_ARRAYS = ("verts", "faces", "bone", "local", "order", "w")
+
+
+def _cached_build(shape: HandShape, voxel: float, blend: float):
+    """``_build`` through a file cache: the mesh of a shape costs ~2 s (the distance field, marching
+    cubes, trimesh's clean-up), loading it ~5 ms; every process that renders or exports pays it
+    (the demo's camera process did, before its first frame). The key holds the shape, the grid and a
+    digest of the code that builds it, so a change to either builds anew."""
+    import hashlib
+
+    from tracker.paths import cache_dir
+
+    here = Path(__file__).resolve()
+    code = here.read_bytes() + (here.parent / "hand_model.py").read_bytes()
+    digest = hashlib.sha1(repr((repr(shape), voxel, blend)).encode() + code).hexdigest()[:16]
+    path = cache_dir() / "hand_mesh" / f"{digest}.npz"
+    try:
+        with np.load(path) as z:
+            return tuple(z[k] for k in _ARRAYS)
+    except (OSError, KeyError, ValueError):
+        pass  # not built yet, or unreadable: build it
+    arrays = _build(shape, voxel, blend)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+        np.savez(tmp, **dict(zip(_ARRAYS, arrays)))
+        os.replace(tmp, path)  # atomic: a concurrent reader sees the whole file or none
+    except OSError as e:
+        log.warning("hand mesh cache not written (%s): it is rebuilt next time", e)
+    return arrays
 
 
 def _build(shape: HandShape, voxel: float, blend: float):

@@ -7,6 +7,7 @@ benchmarks set different from the tracker's.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -53,11 +54,36 @@ class RenderResult(NamedTuple):
     part: np.ndarray | None = None  # (H, W) int16 hand bone of each hand pixel (-1 elsewhere)
 
 
-def _ellipsoid(center, radii, subdivisions=3):
+def _icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
+    """trimesh's unit icosphere, kept in the file cache: importing trimesh costs the camera
+    process 0.6 s before its first frame, loading two arrays a millisecond."""
+    from importlib import metadata
+
+    from tracker.paths import cache_dir
+
+    path = cache_dir() / "icosphere" / f"{subdivisions}-trimesh{metadata.version('trimesh')}.npz"
+    try:
+        with np.load(path) as z:
+            return z["vertices"], z["faces"]
+    except (OSError, KeyError, ValueError):
+        pass
     import trimesh
 
-    s = trimesh.creation.icosphere(subdivisions=subdivisions)
-    return np.asarray(s.vertices) * np.asarray(radii) + np.asarray(center), np.asarray(s.faces)
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+        np.savez(tmp, vertices=v, faces=f)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # built again next time
+    return v, f
+
+
+def _ellipsoid(center, radii, subdivisions=3):
+    v, f = _icosphere(subdivisions)
+    return v * np.asarray(radii) + np.asarray(center), f
 
 
 def truncated_cone(length: float, r0: float, r1: float, segments: int = 24, rings: int = 6):

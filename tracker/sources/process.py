@@ -59,7 +59,8 @@ def _source_process_main(spec: str, schemes: dict, shm_name: str, slots: int, sh
             has_raw = r is not None and r.shape == (H, W)
             if has_raw:
                 raw[slot] = r
-            ready.put((slot, fr.index, fr.intrinsics, (has_color, has_raw), fr.t_ns, fr.groundtruth, fr.meta))
+            ready.put((slot, fr.index, fr.intrinsics, (has_color, has_raw), (fr.t_ns, fr.host_capture_ns, fr.clock),
+                       fr.groundtruth, fr.meta))
         ready.put(None)
     except BaseException as e:  # noqa: BLE001 - reported to the consumer
         ready.put(InputError(f"frame source '{spec}' failed: {type(e).__name__}: {e}"))
@@ -118,21 +119,30 @@ class SourceProcess:
                     return
                 if isinstance(item, BaseException):
                     raise item
-                slot, index, intr, (has_color, has_raw), t_ns, gt, meta = item
+                slot, index, intr, (has_color, has_raw), (t_ns, host_capture_ns, clock), gt, meta = item
                 depth = self._depth[slot].copy()
                 color = self._color[slot].copy() if has_color else None
                 if has_raw:
                     meta["raw"] = self._raw[slot].copy()
                 self._free.put(slot)
-                yield Frame(index, depth, intr, color, t_ns, gt, meta)
+                yield Frame(index, depth, intr, color, t_ns, gt, meta, host_capture_ns, clock, time.time_ns())
         finally:
-            self._stop.set()
-            self._proc.join(timeout=3.0)
-            if self._proc.is_alive():
-                self._proc.kill()
-            del self._depth, self._color, self._raw  # views must go before the mapping closes
-            self._shm.close()
-            try:
-                self._shm.unlink()
-            except FileNotFoundError:
-                pass
+            self.close()
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Stop the camera process (killed when it does not end within ``timeout_s``) and release
+        the shared memory; idempotent. Iterating to the end closes it too."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
+        self._stop.set()
+        self._proc.join(timeout=timeout_s)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(timeout=1.0)
+        del self._depth, self._color, self._raw  # views must go before the mapping closes
+        self._shm.close()
+        try:
+            self._shm.unlink()
+        except FileNotFoundError:
+            pass
