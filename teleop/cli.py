@@ -269,6 +269,7 @@ def cmd_robot(args) -> int:
 def _session(args, source: str, source_process: bool) -> int:
     """`teleop demo` and `teleop run`: options from the arguments, a status line, the summary."""
     from .session import RecordOptions, SessionOptions, run_session
+    from .status_line import StatusLine
 
     record = RecordOptions(args.record, args.foxglove, args.foxglove_port, args.compression, args.color_compression,
                            args.rollover_mb, args.rollover_s)
@@ -277,15 +278,8 @@ def _session(args, source: str, source_process: bool) -> int:
                           _bus_from_args(args) if getattr(args, "bus", None) else None,
                           not getattr(args, "no_bridge", False), source_process, args.ros2_topic, args.ros2_domain,
                           record, _cpu_latency_us(args), getattr(args, "takeover", False))
-    with _progress() as prog:
-        task = prog.add_task("teleop", total=int(args.seconds * args.rate) if args.seconds else None)
-
-        def status_line(hs, st, robot) -> None:
-            lat = f"{robot.last_latency_ms:5.1f} ms" if robot is not None else "   -    "
-            state = robot.state if robot is not None else "?"
-            prog.update(task, advance=1, description=f"{hs.status:8s} robot {state:5s} e2e {lat} {st.fps():4.1f} fps")
-
-        summary = run_session(opts, status_line)
+    with StatusLine(quiet=args.quiet) as line:  # on stderr, only when it is a terminal
+        summary = run_session(opts, line.update)
     _print_result(summary, args.json)
     return 0
 
@@ -364,16 +358,14 @@ def cmd_replay(args) -> int:
 def cmd_latency(args) -> int:
     """Latency test on a recording: replayed through the whole pipeline to a robot bridge process."""
     from .latency import latency_report
+    from .status_line import StatusLine
 
     if args.stall_check < 0:
         raise InputError(f"--stall-check must be >= 0 s (0: skip it), got {args.stall_check:g}")
     modes = ("hierarchical", "pc", "full") if args.compare else (args.mode or "hierarchical",)
-    with _progress() as prog:
-        task = prog.add_task("latency", total=None)
+    with StatusLine(quiet=args.quiet, label="latency") as line:
         out = latency_report(args.file, args.hand, modes, 0.0 if args.fast else args.rate, args.frames, args.plot,
-                             _cpu_latency_us(args), args.stall_check,
-                             progress=lambda: prog.update(task, advance=1),
-                             phase=lambda text: prog.update(task, description=text))
+                             _cpu_latency_us(args), args.stall_check, progress=line.update, phase=line.set_label)
     _print_result(out, args.json)
     return 0
 
@@ -413,6 +405,12 @@ def _add_record_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--foxglove", action="store_true",
                    help="serve the recorded channels live over the Foxglove WebSocket protocol on loopback")
     p.add_argument("--foxglove-port", type=int, default=8765, help="port of the live Foxglove server (0: any)")
+
+
+def _add_quiet_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no live status line (it is drawn on stderr only when that is a terminal); the summary "
+                        "on stdout is the same")
 
 
 def _add_cpu_latency_args(p: argparse.ArgumentParser) -> None:
@@ -581,6 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_record_args(d)
     _add_ros2_args(d)
     _add_cpu_latency_args(d)
+    _add_quiet_arg(d)
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("run", help="a frame source → tracker → retargeter → robot bridge over Zenoh",
@@ -599,6 +598,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_record_args(r)
     _add_ros2_args(r)
     _add_cpu_latency_args(r)
+    _add_quiet_arg(r)
     r.set_defaults(func=cmd_run)
 
     mc = sub.add_parser("mcap", help="inspect session recordings (MCAP)", description="Inspect MCAP recordings.")
@@ -656,6 +656,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="first measure for S seconds how often this machine stalls a running thread (a "
                          "hiccup meter: the floor under the p99; reported as machine_stalls; 0: skip)")
     _add_cpu_latency_args(la)
+    _add_quiet_arg(la)
     la.set_defaults(func=cmd_latency)
     return p
 

@@ -82,7 +82,8 @@ def latency_run(path: str | Path, hand: str | Path, mode: str = "hierarchical", 
                 src = islice(src, frames)
             # paced by the recording's own timing (not a Pacer): the hand-off pause as in real time
             stats = run_pipeline(paced(src, rate), tracker, retargeter, sender,
-                                 on_frame=(lambda *a: progress()) if progress else None,
+                                 on_frame=(lambda fr, hs, rr, st: progress(hs, st, sender.status))
+                                 if progress else None,
                                  handoff_pause_s=HANDOFF_PAUSE_S if rate > 0 else 0.0)
             info = await_delivery(sender, stats.commands_sent, samples=True)
         finally:
