@@ -33,7 +33,7 @@ class SourceScheme:
 def _open_kinect(spec: str, **overrides):
     from tracker.sources.kinect import KinectSource
 
-    opts = parse_spec_options(spec, {"frames": int, "index": int, "timeout": float, "fakenect": str})
+    opts = parse_spec_options(spec, {"frames": int, "index": int, "timeout": float, "fakenect": str, "camera": str})
     opts.update(overrides)
     return KinectSource(**opts)
 
