@@ -44,6 +44,12 @@ def _open_synthetic(spec: str, **overrides):
     return open_synthetic(spec, **overrides)
 
 
+def _open_realsense(spec: str, **overrides):
+    from tracker.sources.realsense import open_realsense
+
+    return open_realsense(spec, **overrides)
+
+
 def _open_heldout(spec: str, **overrides):
     from tracker.sim.heldout import open_heldout
 
@@ -51,6 +57,7 @@ def _open_heldout(spec: str, **overrides):
 
 
 _BUILTIN = (SourceScheme("synthetic", _open_synthetic), SourceScheme("kinect", _open_kinect),
+            SourceScheme("realsense", _open_realsense),
             SourceScheme("heldout", _open_heldout), SourceScheme("heldout_motion", _open_heldout),
             SourceScheme("heldout_gestures", _open_heldout), SourceScheme("heldout_scenes", _open_heldout))
 _SCHEMES: dict[str, SourceScheme] = {s.name: s for s in _BUILTIN}
@@ -99,7 +106,8 @@ def parse_spec_options(spec: str, allowed: dict[str, type]) -> dict:
 
 
 def open_source(spec: str, **overrides):
-    """Open a frame source by spec: a registered scheme (``synthetic[:...]``, ``kinect[:...]``, the
+    """Open a frame source by spec: a registered scheme (``synthetic[:...]``, ``kinect[:...]``,
+    ``realsense[:...]``, the
     held-out suites ``heldout[:suite=motion|gestures|scenes,split=dev|test,...]``, and
     what higher layers add, e.g. ``*.mcap``) or else a frames directory path."""
     for scheme in _SCHEMES.values():
