@@ -97,9 +97,9 @@ class BusConfig:
             c.insert_json5("connect/endpoints", json.dumps(self.connect))
             # Zenoh retries a refused connection after 1 s, then longer: a pipeline started beside
             # its robot bridge waited a whole second for the bridge's listener (here: 50 ms, then
-            # growing to at most 1 s, so a link lost later is still tried every second)
-            c.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 1000,
-                                                        "period_increase_factor": 2.0}))
+            # growing to at most 250 ms; a refused connect on loopback costs nothing)
+            c.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 250,
+                                                        "period_increase_factor": 1.5}))
         if self.tls:
             c.insert_json5("transport/link/tls", json.dumps(self.tls))
         if self.auth:

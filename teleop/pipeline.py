@@ -183,7 +183,7 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
             st.skipped = int(getattr(frames, "skipped", 0))
             if recorder is not None:
                 recorder.frame(fr, hs, sender.last_payload,
-                               {"source_t_ns": t_avail, "seq": sender.seq - 1, "track_ms": (b - a) * 1000,
+                               {"source_t_ns": t_capture, "seq": sender.seq - 1, "track_ms": (b - a) * 1000,
                                 "retarget_ms": (c - b) * 1000, "publish_ms": (d - c) * 1000, "total_ms": (d - a) * 1000},
                                getattr(tracker, "last_points", None), getattr(tracker, "model", None))
             status = sender.poll_status()  # the latest robot status stays in sender.status

@@ -97,7 +97,8 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
     from tracker.sources.process import SourceProcess
 
     from .command_sender import CommandSender
-    from .pipeline import BridgeProcess, PipelineStats, await_delivery, delivery, run_pipeline, wait_for_robot
+    from .pipeline import (HANDOFF_PAUSE_S, BridgeProcess, PipelineStats, await_delivery, delivery, run_pipeline,
+                           wait_for_robot)
     from .realtime import request_cpu_latency
 
     bus = opts.bus or BusConfig(session=f"demo{os.getpid()}")
@@ -107,15 +108,15 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         raise InputError("--ros2-topic is the robot bridge's mirror of what it applies: with --no-bridge, give "
                          "it to `teleop robot` on the robot's side")
     cpu_latency = request_cpu_latency(opts.cpu_latency_us)  # checked before anything starts
-    # The camera process first: its start (imports, the scene) is the longest and runs beside
-    # the bridge's and the tracker's.
-    camera = SourceProcess(opts.source) if opts.source_process else None
-    bridge = BridgeProcess(opts.hand, bus, ros2_topic=opts.ros2_topic, ros2_domain=opts.ros2_domain) \
-        if opts.start_bridge else None
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: stop.set())
-    recorder = None
+    recorder = camera = bridge = frames = None
     try:
+        # The camera process first: its start (imports, the scene) is the longest and runs beside
+        # the bridge's and the tracker's.
+        camera = SourceProcess(opts.source) if opts.source_process else None
+        bridge = BridgeProcess(opts.hand, bus, ros2_topic=opts.ros2_topic, ros2_domain=opts.ros2_domain) \
+            if opts.start_bridge else None
         tracker = HandTracker(config=TrackerConfig(mode=opts.mode or "hierarchical", defer_verify=True))
         retargeter = Retargeter(opts.hand)
         sender = CommandSender(bus if bridge is None else bridge.client_bus(bus), retargeter.robot.name,
@@ -126,7 +127,7 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         if live:  # a live camera paces itself: take frames as they come, the newest when behind
             from tracker.sources.newest import NewestFrames
 
-            frames = NewestFrames(frames)
+            frames = NewestFrames(frames, stop)
         if opts.record is not None and (opts.record.path or opts.record.foxglove):
             recorder = session_recorder(opts.record, opts.hand, tracker, retargeter)
         first = []
@@ -140,7 +141,8 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         try:
             if ready:
                 stats = run_pipeline(frames, tracker, retargeter, sender, Pacer(0 if live else opts.rate),
-                                     opts.seconds, callback, stop, recorder)
+                                     opts.seconds, callback, stop, recorder,
+                                     handoff_pause_s=HANDOFF_PAUSE_S if live else None)
             else:  # Ctrl-C before the robot was ready: the summary of nothing
                 stats = PipelineStats()
         except BaseException:
@@ -158,6 +160,9 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         sender.close()
     finally:
         signal.signal(signal.SIGINT, old)
+        close = getattr(frames, "close", None)
+        if frames is not camera and callable(close):
+            close()  # a live source: its reader and driver
         if camera is not None:
             camera.close()
         if bridge is not None:

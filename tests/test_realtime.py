@@ -252,3 +252,34 @@ def test_a_live_camera_gives_the_newest_frame_and_counts_the_skipped():
         time.sleep(0.03)  # a consumer six times slower than the camera
     assert got[-1] == 99 and got == sorted(got)
     assert src.skipped == 100 - len(got) and src.skipped > 50
+
+
+def test_a_stalled_live_camera_does_not_hold_ctrl_c():
+    """The camera sends nothing; Ctrl-C (the stop event) ends the iteration at once and closes the
+    source (a Kinect's driver process is killed then)."""
+    import threading
+    import time
+    from types import SimpleNamespace
+
+    from tracker.sources.newest import NewestFrames
+
+    closed = threading.Event()
+
+    class Stalled:
+        live = True
+
+        def __iter__(self):
+            yield SimpleNamespace(index=0, arrival_ns=0)
+            closed.wait(30)  # a camera that stopped sending (until closed)
+
+        def close(self):
+            closed.set()
+
+    stop = threading.Event()
+    src = NewestFrames(Stalled(), stop)
+    it = iter(src)
+    assert next(it).index == 0
+    threading.Timer(0.2, stop.set).start()
+    t = time.monotonic()
+    assert list(it) == []
+    assert time.monotonic() - t < 0.6 and closed.is_set()

@@ -161,16 +161,17 @@ def _cached_build(shape: HandShape, voxel: float, blend: float):
     try:
         with np.load(path) as z:
             return tuple(z[k] for k in _ARRAYS)
-    except (OSError, KeyError, ValueError):
-        pass  # not built yet, or unreadable: build it
+    except Exception:  # noqa: BLE001 - not built yet, or unreadable (a truncated file): build it
+        pass
     arrays = _build(shape, voxel, blend)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
         np.savez(tmp, **dict(zip(_ARRAYS, arrays)))
         os.replace(tmp, path)  # atomic: a concurrent reader sees the whole file or none
     except OSError as e:
         log.warning("hand mesh cache not written (%s): it is rebuilt next time", e)
+        tmp.unlink(missing_ok=True)
     return arrays
 
 

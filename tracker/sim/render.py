@@ -65,19 +65,19 @@ def _icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
     try:
         with np.load(path) as z:
             return z["vertices"], z["faces"]
-    except (OSError, KeyError, ValueError):
+    except Exception:  # noqa: BLE001 - not built yet, or unreadable (a truncated file): build it
         pass
     import trimesh
 
     sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
     v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
         np.savez(tmp, vertices=v, faces=f)
         os.replace(tmp, path)
     except OSError:
-        pass  # built again next time
+        tmp.unlink(missing_ok=True)  # built again next time
     return v, f
 
 

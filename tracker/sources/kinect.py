@@ -358,6 +358,7 @@ class KinectSource:
                                                       self.pair_tolerance_ns, self.color_wait), daemon=True)
         proc.start()
         child.close()
+        self._proc = proc  # close() from another thread ends the stream (the pipe then reports EOF)
         host = HostClockMap()
         n = 0
         try:
@@ -399,6 +400,14 @@ class KinectSource:
                 proc.kill()
             proc.join(timeout=2.0)
             parent.close()
+            self._proc = None
+
+    def close(self) -> None:
+        """End a running stream now (from any thread): the driver process is killed, which releases
+        the device; the iteration then ends. Idempotent."""
+        proc = getattr(self, "_proc", None)
+        if proc is not None and proc.is_alive():
+            proc.kill()
 
 
 def write_fakenect_dump(frames: Iterable[Frame], out: str | Path, rate_hz: float = 30.0,

@@ -20,8 +20,8 @@ Spec: ``realsense[:key=value,...]``, options (all optional):
 ``realtime=1``  play a recording at its recorded pace, skipping frames when behind (default 0:
                 every frame, as fast as the consumer takes them)
 ``host_clock``  1: map capture times onto this host's clock (``Frame.host_capture_ns``); the
-                default is 1 for a live device and a real-time playback, 0 for a recording
-                played as fast as possible, whose capture times are not of this host's present
+                default is 1 for a live device, 0 for a recording (real-time or not: its
+                capture times are of the day it was recorded, not of this host's present)
 ==============  ==========================================================================
 
 Each frame's ``t_ns`` is the device's (or the recording's) timestamp in ns (a hardware clock is
@@ -145,7 +145,8 @@ class RealSenseSource:
         self.timeout = float(timeout)
         self.width, self.height, self.fps = int(width), int(height), int(fps)
         self.realtime = bool(realtime)
-        self.host_clock = (self.bag is None or self.realtime) if host_clock is None else bool(host_clock)
+        # a recording's times are of the day it was recorded: only a live device's map onto now
+        self.host_clock = (self.bag is None) if host_clock is None else bool(host_clock)
         # a device (or a recording played at its pace) paces itself: the pipeline takes its frames
         # as they come, the newest when behind (tracker.sources.newest); a recording played as fast
         # as possible is paced by the pipeline like any replay
