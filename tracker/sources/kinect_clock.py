@@ -15,8 +15,9 @@ names, so replayed dumps carry ticks too.
 - ``pair_color``: the colour frame nearest a depth frame in camera time, within a tolerance in
   nanoseconds (depth and colour of the same instant lie within ~120,000 ticks ≈ 2 ms).
 - ``HostClockMap``: camera time onto the host wall clock (``time.time_ns()``):
-  offset = min over the frames so far of (host receive time − camera time), i.e. the offset of
-  the least-delayed frame, and ``host_capture_ns = camera_ns + offset``. A capture time so mapped
+  offset = min over the frames of the last 30 s of (host receive time − camera time), i.e. the
+  offset of the least-delayed recent frame (the window follows a drift of the camera's clock), and
+  ``host_capture_ns = camera_ns + offset``. A capture time so mapped
   is never later than its frame's receipt and, with a monotonic host clock, increases with the
   camera time. (Not corrected: the drift of the camera's oscillator against the host clock, tens
   of ppm, which the running minimum follows only downwards; and steps of the host wall clock.)
@@ -24,6 +25,8 @@ names, so replayed dumps carry ticks too.
 from __future__ import annotations
 
 from typing import Iterable
+
+from tracker.sources.host_clock import HostClockMapper
 
 TICKS_PER_SECOND = 60_000_000
 TICK_WRAP = 1 << 32
@@ -110,23 +113,18 @@ def pair_color(depth_ticks: int, color_ticks: Iterable[int], tolerance_ns: int =
     return None
 
 
-class HostClockMap:
-    """Camera time (ns) → host wall-clock time (ns) by the least-delayed frame so far.
+class HostClockMap(HostClockMapper):
+    """Camera time (ns) → host wall-clock time (ns) by the least-delayed frame of the last
+    ``window_s`` seconds (``tracker.sources.host_clock``).
 
     ``update(camera_ns, host_receive_ns)`` takes one frame's camera time and the host time at which
     it was received and returns its capture time on the host clock, ``camera_ns + offset`` with
-    ``offset = min(host_receive_ns - camera_ns)`` over all frames so far (this one included). Every
-    frame's delay (receipt minus capture) includes the transfer and whatever the host added; the
-    least-delayed frame bounds the true offset best."""
-
-    def __init__(self) -> None:
-        self.offset_ns: int | None = None
+    ``offset = min(host_receive_ns - camera_ns)`` over the window's frames (this one included).
+    Every frame's delay (receipt minus capture) includes the transfer and whatever the host added;
+    the least-delayed frame bounds the true offset best."""
 
     def update(self, camera_ns: int, host_receive_ns: int) -> int:
-        off = int(host_receive_ns) - int(camera_ns)
-        if self.offset_ns is None or off < self.offset_ns:
-            self.offset_ns = off
-        return int(camera_ns) + self.offset_ns
+        return self.map(camera_ns, host_receive_ns)
 
     def to_host(self, camera_ns: int) -> int:
         """A camera time on the host clock with the offset so far (``update`` first)."""

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import deque
 from pathlib import Path
 from typing import Iterator
 
@@ -53,6 +52,7 @@ import numpy as np
 
 from tracker.camera import Intrinsics
 from tracker.errors import InputError
+from tracker.sources.host_clock import HostClockMapper
 from tracker.frame import Frame
 
 log = logging.getLogger(__name__)
@@ -83,33 +83,6 @@ def import_pyrealsense2():
         raise InputError(f"realsense source: 'pyrealsense2' at {getattr(rs, '__path__', '?')} has no pipeline API; "
                          f"reinstall it: {INSTALL_HINT}")
     return rs
-
-
-class HostClockMapper:
-    """Maps a device clock onto the host clock by the least-delayed offset: the minimum of
-    ``host_receive_ns − device_ns`` over the frames of the last ``window_s`` seconds of device time.
-    Each frame's transfer delay only adds to that difference, so its minimum is the offset of the
-    least-delayed frame; the window lets the estimate follow a drift between the two clocks."""
-
-    def __init__(self, window_s: float = 30.0) -> None:
-        self.window_ns = int(window_s * 1e9)
-        self._q: deque = deque()  # (device_ns, offset), offsets increasing: the front is the minimum
-
-    def reset(self) -> None:
-        self._q.clear()
-
-    @property
-    def offset_ns(self) -> int | None:
-        return self._q[0][1] if self._q else None
-
-    def map(self, device_ns: int, host_receive_ns: int) -> int:
-        off = int(host_receive_ns) - int(device_ns)
-        while self._q and self._q[-1][1] >= off:
-            self._q.pop()
-        self._q.append((int(device_ns), off))
-        while self._q[0][0] < device_ns - self.window_ns:
-            self._q.popleft()
-        return int(device_ns) + self._q[0][1]
 
 
 def _check_positive(name: str, value, allow_zero: bool = False) -> None:
