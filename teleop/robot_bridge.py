@@ -48,6 +48,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from retarget.robot_hand import RobotHand, RobotHandConfig
+from tracker.errors import InputError
 from tracker.stats import summary
 
 from .bus import BusConfig
@@ -79,15 +80,16 @@ class SafetyConfig:
     status_hz: float = 50.0
 
     def __post_init__(self) -> None:
+        # InputError (a ValueError): `teleop robot` turns it into a clear message, not a traceback
         if self.safe not in ("hold", "safe"):
-            raise ValueError(f"safe must be hold or safe, got {self.safe!r}")
+            raise InputError(f"robot bridge: safe must be hold or safe, got {self.safe!r}")
         if self.jump not in ("ramp", "reject"):
-            raise ValueError(f"jump must be ramp or reject, got {self.jump!r}")
+            raise InputError(f"robot bridge: jump must be ramp or reject, got {self.jump!r}")
         for k in ("timeout_ms", "max_velocity", "resume_speed", "safe_speed", "servo_hz", "status_hz"):
             if not getattr(self, k) > 0:
-                raise ValueError(f"{k} must be > 0, got {getattr(self, k)!r}")
+                raise InputError(f"robot bridge: {k} must be > 0, got {getattr(self, k)!r}")
         if self.jitter_s < 0 or self.max_sequence_gap < 1:
-            raise ValueError("jitter_s must be >= 0 and max_sequence_gap >= 1")
+            raise InputError("robot bridge: jitter_s must be >= 0 and max_sequence_gap >= 1")
 
 
 class CommandValidator:

@@ -286,3 +286,10 @@ def test_two_senders_asking_for_takeovers_do_not_fight(hand):
     rig.run(2.0, both)
     assert rig.bridge.arbiter.takeovers <= 2  # each run takes over once, then waits its turn
     assert rig.bridge.rejected["not_active_sender"] >= 55
+
+
+def test_teleop_robot_names_a_bad_safety_setting(caplog):
+    from teleop.cli import main
+
+    assert main(["robot", "--max-velocity", "-1", "--seconds", "0.1"]) == 2
+    assert "max_velocity must be > 0, got -1.0" in caplog.text

@@ -58,10 +58,17 @@ def evaluate(frames: Iterable[Frame], tracker: HandTracker, on_frame: Callable |
     return summarize(records), records, states
 
 
+def _keypoint_errors(records: list[EvalRecord]) -> tuple[np.ndarray, np.ndarray]:
+    """All keypoint errors (mm) of the records, and those of the fingertips alone."""
+    if not records:
+        return np.zeros(0), np.zeros(0)
+    return (np.concatenate([r.keypoint_error_mm for r in records]),
+            np.concatenate([r.keypoint_error_mm[list(FINGERTIP_KEYPOINTS)] for r in records]))
+
+
 def summarize(records: list[EvalRecord]) -> dict:
     with_err = [r for r in records if r.keypoint_error_mm is not None]
-    kp = np.concatenate([r.keypoint_error_mm for r in with_err]) if with_err else np.zeros(0)
-    tips = np.concatenate([r.keypoint_error_mm[list(FINGERTIP_KEYPOINTS)] for r in with_err]) if with_err else np.zeros(0)
+    kp, tips = _keypoint_errors(with_err)
     joints = [r.joint_error_deg for r in with_err if r.joint_error_deg is not None]
     visible = [r for r in records if r.visible is not False]
     ms = np.array([r.ms for r in records]) if records else np.zeros(0)
@@ -188,8 +195,7 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
             progress()
     visible = [r for r in records if r.visible]
     tracking = [r for r in visible if r.status == "tracking" and r.keypoint_error_mm is not None]
-    kp = np.concatenate([r.keypoint_error_mm for r in tracking]) if tracking else np.zeros(0)
-    tips = np.concatenate([r.keypoint_error_mm[list(FINGERTIP_KEYPOINTS)] for r in tracking]) if tracking else np.zeros(0)
+    kp, tips = _keypoint_errors(tracking)
     means = np.array([r.keypoint_error_mm.mean() for r in tracking])
     out = {
         "frames": len(records), "frames_with_hand": len(visible),

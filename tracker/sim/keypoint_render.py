@@ -246,6 +246,17 @@ def _sphere_t(ox, oy, oz, dx, dy, dz, rdrd, sx, sy, sz, r):
     return (-b - np.sqrt(h)) / rdrd
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _hit(zbuf, cosb, labb, v, u, t, nx, ny, nz, dx, dy, ray_len, lab):
+    """A surface hit at ray parameter ``t`` (the z-buffer test passed): its depth, the cosine
+    between its normal (nx, ny, nz, any length) and the view ray (dx, dy, 1) of length ``ray_len``,
+    and its label."""
+    nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+    zbuf[v, u] = t
+    cosb[v, u] = -(nx * dx + ny * dy + nz) / (nn * ray_len) if nn > 0 else 1.0
+    labb[v, u] = lab
+
+
 @njit(cache=True, nogil=True)
 def _draw_capsules(caps, labels, ox, fx, fy, cx, cy, zbuf, cosb, labb):
     H, W = zbuf.shape
@@ -301,10 +312,7 @@ def _draw_capsules(caps, labels, ox, fx, fy, cx, cy, zbuf, cosb, labb):
                     nx, ny, nz = px - ax - bax * y, py - ay - bay * y, pz - az - baz * y
                 else:
                     nx, ny, nz = px - cxs, py - cys, pz - czs
-                nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-                zbuf[v, u] = t
-                cosb[v, u] = -(nx * dx + ny * dy + nz) / (nn * np.sqrt(rdrd)) if nn > 0 else 1.0
-                labb[v, u] = lab
+                _hit(zbuf, cosb, labb, v, u, t, nx, ny, nz, dx, dy, np.sqrt(rdrd), lab)
 
 
 @njit(cache=True, nogil=True)
@@ -399,10 +407,7 @@ def _draw_ellipsoids(ells, labels, ox, fx, fy, cx, cy, zbuf, cosb, labb):
                 nx = R[0, 0] * q0 + R[0, 1] * q1 + R[0, 2] * q2
                 ny = R[1, 0] * q0 + R[1, 1] * q1 + R[1, 2] * q2
                 nz = R[2, 0] * q0 + R[2, 1] * q1 + R[2, 2] * q2
-                nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-                zbuf[v, u] = t
-                cosb[v, u] = -(nx * dx + ny * dy + nz) / (nn * np.sqrt(dx * dx + dy * dy + 1.0))
-                labb[v, u] = lab
+                _hit(zbuf, cosb, labb, v, u, t, nx, ny, nz, dx, dy, np.sqrt(dx * dx + dy * dy + 1.0), lab)
 
 
 @njit(cache=True, nogil=True)
