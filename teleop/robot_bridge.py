@@ -522,6 +522,9 @@ class RobotBridge:
             t_start = last_status = time.monotonic()
             last_state = None
             period = 1.0 / self.cfg.servo_hz
+            # the mirror's stamps are the servo tick's own time on the wall clock: the applied target's
+            # speed reads on the clock the motion guard limits it on, not on publish-time jitter
+            wall_minus_mono_ns = time.time_ns() - time.monotonic_ns()
             # the garbage collector runs in the servo loop's sleep, not inside a command's callback
             collector = FrameGc().start()
             while not stop.is_set():
@@ -533,7 +536,7 @@ class RobotBridge:
                     break
                 target = self.servo_tick(now)
                 if ros2 is not None and target is not None:
-                    ros2.publish(self.hand.actuated, target)
+                    ros2.publish(self.hand.actuated, target, stamp_ns=wall_minus_mono_ns + int(now * 1e9))
                 changed = self.state != last_state
                 last_state = self.state
                 if changed or now - last_status >= self.status_period:  # a state change goes out at once
