@@ -1,5 +1,6 @@
 """Benchmark: the MCAP recorder at 30 Hz (640x480 depth + colour, hand state, cloud, bone transforms,
-command, timings), per compression: CPU of the recorder thread as a fraction of one core, frames
+command, timings), per compression:
+the cost of the robot hand's /robot/transforms per frame, per shipped hand; CPU of the recorder thread as a fraction of one core, frames
 dropped, file size per minute, first alone (paced frames, nothing else running) and then inside the
 product (`teleop demo` with and without `--record`); then a replay as fast as possible of a
 one-minute recording through the whole pipeline (camera-like reader process → tracker →
@@ -187,12 +188,52 @@ def writer_gil_share(material, seconds: float, folder: Path) -> list[dict]:
             for label, fn in (("mcap (python, lz4)", python_mcap), ("foxglove-sdk (rust, lz4)", rust_mcap))]
 
 
+def robot_transforms_cost(frames: int = 3000) -> list[dict]:
+    """What ``/robot/transforms`` costs the recorder's thread per frame, per shipped hand: the
+    command decoded to q, Pinocchio forward kinematics and the FrameTransforms encoded
+    (teleop.robot_transforms), over postures spread through each hand's joint ranges."""
+    import numpy as np
+
+    from teleop.robot_transforms import RobotTransforms
+
+    rows = []
+    for cfg in sorted((REPO_ROOT / "configs" / "hands").glob("*.yaml")):
+        try:
+            rt = RobotTransforms(cfg)
+        except Exception as e:  # noqa: BLE001 - a hand whose URDF lies in ../shared, absent here
+            rows.append({"benchmark": "robot_transforms", "hand": cfg.stem, "skipped": str(e)[:120]})
+            continue
+        r = rt.robot
+        rng = np.random.default_rng(0)
+        cmds = []
+        for _ in range(64):
+            cmd = JointCommand(seq=0, hand=r.name)
+            cmd.joints.CopyFrom(joint_states(r.actuated, r.lower + rng.random(r.n) * (r.upper - r.lower), 0))
+            cmds.append(cmd.SerializeToString())
+        palm = np.eye(4)
+        us, size = [], 0
+        for i in range(frames):
+            t = time.perf_counter()
+            payload = rt.encode(rt.q_from_command(cmds[i % 64]), i * 33_333_333, palm)
+            us.append((time.perf_counter() - t) * 1e6)
+            size = len(payload)
+        rows.append({"benchmark": "robot_transforms", "hand": r.name, "transforms": rt.transforms_per_message,
+                     "bytes_per_frame": size, "us_per_frame": summary(us[100:], ("median", "p99"), digits=1),
+                     "urdf_bytes": len(rt.description)})
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="recording length per compression")
     ap.add_argument("--replay-seconds", type=float, default=60.0, help="length of the recording replayed --fast")
     ap.add_argument("--pipeline-seconds", type=float, default=20.0, help="length of the demo runs")
+    ap.add_argument("--transforms-only", action="store_true", help="only the robot transforms' cost per frame")
     args = ap.parse_args()
+    for row in robot_transforms_cost():
+        print(json.dumps(row), flush=True)
+    if args.transforms_only:
+        return
     material = _material(60)
     with tempfile.TemporaryDirectory(prefix="recorder-bench-") as d:
         for row in writer_gil_share(material, 0.5, Path(d)):

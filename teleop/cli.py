@@ -225,7 +225,26 @@ def cmd_hands_list(args) -> int:
 def cmd_hands_check(args) -> int:
     from retarget.hand_report import check_hand
 
-    _print_result(check_hand(args.config, cache=not args.no_cache), args.json)
+    out = check_hand(args.config, cache=not args.no_cache)
+    if args.out:
+        from retarget.hand_pictures import hand_sheet
+
+        sheet = hand_sheet(args.config, args.out, cache=not args.no_cache)
+        out["sheet"] = str(sheet.path)
+        out["sheet_min_robot_coverage"] = sheet.to_json()["min_robot_coverage"]
+    _print_result(out, args.json)
+    return 0
+
+
+def cmd_hands_show(args) -> int:
+    """PNG sheet of the robot hand in the retargeter's postures for the human gestures."""
+    from retarget.hand_pictures import hand_sheet
+
+    out = hand_sheet(args.config, args.out, size=args.size, gestures=args.gesture, cache=not args.no_cache,
+                     palette_colors=args.colors).to_json()
+    if not args.json:
+        out.pop("coverage")
+    _print_result(out, args.json)
     return 0
 
 
@@ -530,7 +549,24 @@ def build_parser() -> argparse.ArgumentParser:
     hc.add_argument("config")
     hc.add_argument("--json", action="store_true")
     hc.add_argument("--no-cache", action="store_true", help="refit the synergy map instead of using the cache")
+    hc.add_argument("--out", metavar="DIR", help="also write the picture sheet of `teleop hands show` to DIR")
     hc.set_defaults(func=cmd_hands_check)
+    hw = hsub.add_parser("show", help="PNG pictures of the robot hand in the retargeter's postures",
+                         description="Draw the robot hand's URDF geometry (visual meshes; else collision geometry; "
+                                     "else capsules between link frames) in the postures the retargeter gives for "
+                                     "human gestures (open, fist, pinch, tripod, point, victory, thumb up, spread), "
+                                     "each beside the human hand model in the same gesture, from two viewpoints, "
+                                     "into DIR/NAME.png. Software rendering: no display or OpenGL needed.")
+    hw.add_argument("config", help="robot hand config (YAML)")
+    hw.add_argument("--out", required=True, metavar="DIR", help="folder for the PNG sheet")
+    hw.add_argument("--size", type=int, default=200, help="pixels per picture (default 200)")
+    hw.add_argument("--gesture", action="append",
+                    help="only these gestures (repeatable; default: all eight)")
+    hw.add_argument("--colors", type=int, default=0, metavar="N",
+                    help="store the PNG with N colours (smaller; docs/hands use --size 120 --colors 64)")
+    hw.add_argument("--no-cache", action="store_true", help="refit the synergy map instead of using the cache")
+    hw.add_argument("--json", action="store_true", help="print one JSON object (with the coverage per picture)")
+    hw.set_defaults(func=cmd_hands_show)
     rt = sub.add_parser("retarget", help="tracker hand states (JSON lines) to robot joint commands",
                         description="Retarget `teleop track` output to a robot hand: one JSON object per frame with the "
                                     "actuated joint names and positions.")

@@ -13,6 +13,10 @@ topic                  schema                       what
 /camera/calibration    foxglove.CameraCalibration   pinhole intrinsics (every frame: tiny)
 /hand/points           foxglove.PointCloud          the segmented hand points the tracker fitted
 /hand/transforms       foxglove.FrameTransforms     the hand model's 17 bone frames
+/robot_description     teleop.RobotDescription      the robot hand's URDF (``data``), once per file
+                                                    (Foxglove's 3D panel reads ``data`` of this topic)
+/robot/transforms      foxglove.FrameTransforms     the robot's links (URDF parent → child link) in
+                                                    the posture commanded, beside the human hand
 /hand/state            teleop.HandState             the tracker's estimate
 /groundtruth/hand      teleop.HandState             ground truth (synthetic sources)
 /robot/command         teleop.JointCommand          the bytes sent over Zenoh
@@ -38,6 +42,29 @@ from .messages import HandState, JointCommand, RobotStatus, StageTimings, schema
 
 CAMERA_FRAME = "camera"
 
+
+def _robot_description_class():
+    """``teleop.RobotDescription {string data = 1; string name = 2;}``: the URDF text in ``data``, as
+    ROS's std_msgs/String carries it, which is what Foxglove's 3D panel reads from a
+    ``/robot_description`` topic of any encoding (protobuf has no std_msgs)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    F = descriptor_pb2.FieldDescriptorProto
+    fdp = descriptor_pb2.FileDescriptorProto(name="teleop/robot_description.proto", package="teleop",
+                                             syntax="proto3")
+    m = fdp.message_type.add(name="RobotDescription")
+    m.field.add(name="data", number=1, type=F.TYPE_STRING, label=F.LABEL_OPTIONAL)
+    m.field.add(name="name", number=2, type=F.TYPE_STRING, label=F.LABEL_OPTIONAL)
+    pool = descriptor_pool.Default()
+    try:
+        pool.Add(fdp)
+    except TypeError:  # already added (module reloaded)
+        pass
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName("teleop.RobotDescription"))
+
+
+RobotDescription = _robot_description_class()
+
 TOPIC_CLASSES = {
     "/camera/disparity": RawImage,
     "/camera/depth": RawImage,
@@ -45,6 +72,8 @@ TOPIC_CLASSES = {
     "/camera/calibration": CameraCalibration,
     "/hand/points": PointCloud,
     "/hand/transforms": FrameTransforms,
+    "/robot_description": RobotDescription,
+    "/robot/transforms": FrameTransforms,
     "/hand/state": HandState,
     "/groundtruth/hand": HandState,
     "/robot/command": JointCommand,
@@ -148,9 +177,37 @@ _VEC3 = struct.Struct("<BdBdBd")  # foxglove.Vector3: x, y, z as fields 1-3 (dou
 _QUAT = struct.Struct("<BdBdBdBd")  # foxglove.Quaternion: x, y, z, w as fields 1-4 (double)
 
 
-def _bone_prefix(name: str) -> bytes:
-    # FrameTransform fields 2 (parent_frame_id) and 3 (child_frame_id): the same every frame
-    return _len_prefixed(0x12, CAMERA_FRAME.encode()) + _len_prefixed(0x1A, f"hand/{name}".encode())
+def transform_prefix(parent: str, child: str) -> bytes:
+    """FrameTransform fields 2 (parent_frame_id) and 3 (child_frame_id), encoded once per pair."""
+    return _len_prefixed(0x12, parent.encode()) + _len_prefixed(0x1A, child.encode())
+
+
+def transform_tail(x: float, y: float, z: float, qw: float, qx: float, qy: float, qz: float) -> bytes:
+    """FrameTransform fields 4 (translation) and 5 (rotation)."""
+    return b"".join((b"\x22\x1b", _VEC3.pack(0x09, x, 0x11, y, 0x19, z),
+                     b"\x2a\x24", _QUAT.pack(0x09, qx, 0x11, qy, 0x19, qz, 0x21, qw)))
+
+
+def transform_stamp(t_ns: int) -> bytes:
+    """FrameTransform field 1 (timestamp)."""
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return _len_prefixed(0x0A, b"\x08" + _varint(sec) + b"\x10" + _varint(nsec))
+
+
+def transform_entry(stamp: bytes, prefix: bytes, tail: bytes) -> bytes:
+    """One FrameTransform as FrameTransforms field 1 (repeated): concatenate entries for the message."""
+    return _len_prefixed(0x0A, b"".join((stamp, prefix, tail)))
+
+
+def transforms_payload(prefixes, trans: np.ndarray, quats: np.ndarray, t_ns: int, extra: bytes = b"") -> bytes:
+    """A serialized foxglove.FrameTransforms: one transform per (prefix, translation (3,), quaternion
+    (w, x, y, z)), all stamped ``t_ns``; ``extra``: entries encoded already, appended."""
+    stamp = transform_stamp(t_ns)
+    out = [transform_entry(stamp, prefix, transform_tail(x, y, z, qw, qx, qy, qz))
+           for prefix, (x, y, z), (qw, qx, qy, qz) in zip(prefixes, trans.tolist(), quats.tolist())]
+    if extra:
+        out.append(extra)
+    return b"".join(out)
 
 
 def transforms_message(frames: np.ndarray, names, t_ns: int) -> bytes:
@@ -164,19 +221,13 @@ def transforms_message(frames: np.ndarray, names, t_ns: int) -> bytes:
     R = frames[:, :3, :3].copy()
     det = np.einsum("ij,ij->i", np.cross(R[:, :, 0], R[:, :, 1]), R[:, :, 2])  # column triple product
     R[det < 0, :, 0] *= -1.0
-    quats = quats_from_matrices(R).tolist()  # (w, x, y, z)
-    trans = frames[:, :3, 3].tolist()
-    sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    stamp = _len_prefixed(0x0A, b"\x08" + _varint(sec) + b"\x10" + _varint(nsec))
-    out = []
-    for name, (x, y, z), (qw, qx, qy, qz) in zip(names, trans, quats):
+    prefixes = []
+    for name in names:
         prefix = _BONE_PREFIXES.get(name)
         if prefix is None:
-            prefix = _BONE_PREFIXES[name] = _bone_prefix(name)
-        body = b"".join((stamp, prefix, b"\x22\x1b", _VEC3.pack(0x09, x, 0x11, y, 0x19, z),
-                         b"\x2a\x24", _QUAT.pack(0x09, qx, 0x11, qy, 0x19, qz, 0x21, qw)))
-        out.append(_len_prefixed(0x0A, body))  # FrameTransforms field 1 (repeated)
-    return b"".join(out)
+            prefix = _BONE_PREFIXES[name] = transform_prefix(CAMERA_FRAME, f"hand/{name}")
+        prefixes.append(prefix)
+    return transforms_payload(prefixes, frames[:, :3, 3], quats_from_matrices(R), t_ns)
 
 
 _BONE_PREFIXES: dict[str, bytes] = {}

@@ -13,7 +13,14 @@ being written and about ``flush_s`` of the low-rate topics.
 ``teleop recover`` gets the complete chunks back into a finished file.
 
 Rollover: with ``rollover_mb`` or ``rollover_s`` the recording continues in ``NAME_001.mcap``,
-``NAME_002.mcap``, ...; each file is complete on its own (schemas, metadata, calibration).
+``NAME_002.mcap``, ...; each file is complete on its own (schemas, metadata, calibration, the robot's
+URDF).
+
+The robot hand (docs/foxglove.md): with a robot (``robot=``, or the ``robot_hand`` metadata's
+config), each file starts with ``/robot_description`` (the URDF) and each frame with a command adds
+``/robot/transforms``, the robot's links in the commanded posture beside the human hand
+(teleop.robot_transforms); the live view gets the URDF again every ``LIVE_DESCRIPTION_EVERY_S``, so
+a Foxglove client that connects later still draws the robot.
 """
 from __future__ import annotations
 
@@ -35,6 +42,9 @@ from .mcap_schema import (COMPRESSIONS, TOPIC_CLASSES, calibration_message, comp
 from .messages import StageTimings
 
 log = logging.getLogger(__name__)
+
+#: the live view re-sends ``/robot_description`` this often (a client connecting later needs it)
+LIVE_DESCRIPTION_EVERY_S = 2.0
 
 
 @dataclass
@@ -121,6 +131,7 @@ class _Sink:
         self.channels: dict[str, int] = {}
         self.live = live
         self.t_open = time.monotonic()
+        self.t_description = 0.0  # when /robot_description last went out
         if path is None:
             self.stream, self.writer = None, _NoFile()
             return
@@ -146,6 +157,14 @@ class _Sink:
                                 sequence=int(seq) & 0xFFFFFFFF)
         if self.live is not None:
             self.live.log(topic, payload, t_ns)
+        if topic == "/robot_description":
+            self.t_description = time.monotonic()
+
+    def refresh_live(self, topic: str, payload: bytes, t_ns: int) -> None:
+        """A message to the live view alone (not the file), e.g. the URDF again for a late client."""
+        if self.live is not None:
+            self.live.log(topic, payload, t_ns)
+            self.t_description = time.monotonic()
 
     def flush_chunk(self, compression: str) -> None:
         """Close the chunk in progress with ``compression`` instead of the file's default. (The
@@ -202,7 +221,10 @@ class Recorder:
     ``close()``. ``metadata``: name → dict, written first in every file."""
 
     def __init__(self, path: str | Path | None, config: RecorderConfig | None = None, metadata: dict | None = None,
-                 live: LiveServer | None = None) -> None:
+                 live: LiveServer | None = None, robot=None) -> None:
+        """``robot``: the robot hand for ``/robot_description`` and ``/robot/transforms`` (a RobotHand,
+        a RobotHandConfig, a config path, or a teleop.robot_transforms.RobotTransforms); None: the
+        config that ``metadata["robot_hand"]["config"]`` names, if any; False: none."""
         if path is None and live is None:
             raise InputError("recorder: give a file to record to, a live server, or both")
         self.path = Path(path) if path is not None else None
@@ -210,12 +232,14 @@ class Recorder:
         self.metadata = dict(metadata or {})
         self.stats = RecorderStats()
         self.live = live
+        self.robot_transforms = _robot_transforms(robot, self.metadata)
         self._queue: queue.Queue = queue.Queue(maxsize=self.config.queue_items)
         self._sink: _Sink | None = None
         self._file_index = 0
         self._open_sink()  # fail here, in the caller, if the file cannot be written
         self._error: BaseException | None = None
         self._raw_checked: dict = {}
+        self._robot_mismatch_logged = False
         self._status_seq = 0
         self._t0 = time.monotonic()
         self._t_first: float | None = None  # the first frame: the CPU fraction counts from here
@@ -264,6 +288,8 @@ class Recorder:
             self.stats.files.append(str(path))
         for name, data in self.metadata.items():
             self._sink.writer.add_metadata(name, _metadata_strings(data))
+        if self.robot_transforms is not None:
+            self._sink.write("/robot_description", self.robot_transforms.description, time.time_ns(), 0)
 
     def _roll_if_due(self) -> None:
         if self.path is None:
@@ -362,6 +388,7 @@ class Recorder:
             s.write("/groundtruth/hand", hand_state_message(i, t, "tracking" if gt.visible else "lost",
                                                             gt.keypoints_m, gt.theta).SerializeToString(), t_log, i)
             n += 1
+        palm = None  # the human palm's pose (camera frame), where the robot hand is drawn beside it
         if hs is not None:
             s.write("/hand/state", hand_state_message(i, t, hs.status, hs.keypoints_m, hs.theta, hs.alpha,
                                                       hs.residual_mm).SerializeToString(), t_log, i)
@@ -372,10 +399,12 @@ class Recorder:
             if model is not None and hs.theta is not None and hs.status != "lost":
                 frames = model.forward(hs.theta).frames
                 s.write("/hand/transforms", transforms_message(frames, BONE_NAMES, t), t_log, i)
+                palm = frames[1]
                 n += 1
         if command is not None:
             s.write("/robot/command", command, t_log, i)
             n += 1
+            n += self._write_robot(command, palm, t, t_log, i)
         if timings is not None:
             m = StageTimings(frame=i, status=hs.status if hs is not None else "",
                              **{k: v for k, v in timings.items() if k in StageTimings.DESCRIPTOR.fields_by_name})
@@ -389,6 +418,25 @@ class Recorder:
             s.flush_chunk(self.config.color_compression)
             n += 1
         self.stats.messages += n
+
+    def _write_robot(self, command: bytes, palm, t: int, t_log: int, i: int) -> int:
+        """``/robot/transforms`` of the command's posture (and the URDF again to a live view that is
+        due for it); the number of messages written."""
+        rt = self.robot_transforms
+        if rt is None:
+            return 0
+        q = rt.q_from_command(command)
+        if q is None:
+            if not self._robot_mismatch_logged:
+                log.warning("recorder: the commands do not name the joints of %s: no /robot/transforms",
+                            rt.robot.name)
+                self._robot_mismatch_logged = True
+            return 0
+        s = self._sink
+        s.write("/robot/transforms", rt.encode(q, t, palm), t_log, i)
+        if s.live is not None and time.monotonic() - s.t_description >= LIVE_DESCRIPTION_EVERY_S:
+            s.refresh_live("/robot_description", rt.description, t_log)
+        return 1
 
     # ------------------------------------------------------------------ end
     def close(self, timeout_s: float = 10.0) -> RecorderStats:
@@ -435,6 +483,26 @@ class Recorder:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _robot_transforms(robot, metadata: dict):
+    """The recorder's RobotTransforms (see ``Recorder.__init__``); a hand that cannot be loaded is
+    logged and recorded without (the session's own checks report the config)."""
+    from .robot_transforms import RobotTransforms
+
+    if robot is False:
+        return None
+    if isinstance(robot, RobotTransforms):
+        return robot
+    if robot is None:
+        robot = (metadata.get("robot_hand") or {}).get("config")
+        if not robot:
+            return None
+    try:
+        return RobotTransforms(robot)
+    except (InputError, OSError, ValueError) as e:
+        log.warning("recorder: no robot hand in the recording (%s)", e)
+        return None
 
 
 def session_metadata(argv: list[str] | None = None) -> dict:
