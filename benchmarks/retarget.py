@@ -13,6 +13,15 @@ direction error = the angle between the robot's (wrist point → tip) and the ta
 dex-retargeting runs in its own environment (.venv-bench, `make bench-env`); without it the peer's
 fields are null.
 
+Per hand also one {"bench": "retarget_pinch", ...} line: the robot's thumb-to-finger tip gaps (mm)
+where the human's are under 15 mm on the real motion (human gaps from the data's keypoints), on the
+pinch gestures (``retarget.pinch.human_pinch``, 5 mm human gap, each finger), the least gap the
+hand's kinematics allow for that pair (``reachable_mm``), the fingertip error on open frames (human
+thumb > 40 mm from every fingertip: the pinch term is off there), and the frames whose fingers
+penetrate each other by more than 1 mm (URDF collision geometry through coal), each with the pinch
+term and collision term on and off. And {"bench": "retarget_auto_scale"}: scale: auto on the
+mirrored URDFs in ../shared.
+
 Run: .venv/bin/python benchmarks/retarget.py
 """
 from __future__ import annotations
@@ -77,6 +86,82 @@ def _peer(robot: str, kp: np.ndarray, names: list[str]) -> tuple[np.ndarray | No
         return q, z["ms"], ""
 
 
+def _reachable(h, t: int, j: int) -> float:
+    from scipy.optimize import minimize
+
+    rng, best = np.random.default_rng(0), 1.0
+    for _ in range(4):
+        r = minimize(lambda q: np.linalg.norm(np.subtract(*h.fingertips(np.clip(q, h.lower, h.upper))[[t, j]])),
+                     rng.uniform(h.lower, h.upper), method="L-BFGS-B", bounds=list(zip(h.lower, h.upper)))
+        best = min(best, float(r.fun))
+    return best
+
+
+def _pinch_line(cfg_name: str, theta: np.ndarray, kp: np.ndarray) -> dict:
+    from retarget.collision import CollisionChecker
+    from retarget.pinch import human_pinch, tip_gaps
+
+    path = REPO_ROOT / "configs" / "hands" / f"{cfg_name}.yaml"
+    out = {"bench": "retarget_pinch", "hand": cfg_name}
+    for label, pinch, coll in (("pinch_off", False, False), ("pinch_on", True, False), ("pinch_on_collision_on", True, True)):
+        rt = Retargeter(path, refine=REFINE, cutoff_hz=0, pinch=pinch, collision=coll)
+        h = rt.robot
+        cc = CollisionChecker(h)
+        t = h.human_fingers.index("thumb")
+        gest = {}
+        for f in h.human_fingers:
+            if f != "thumb":
+                th = human_pinch(f, 0.005)
+                rt.q_raw = rt.targets.open_q.copy()
+                for _ in range(3):
+                    q, _ = rt.solve(th)
+                    rt.q_raw = q
+                gest[f] = round(tip_gaps(h.fingertips(q), h.human_fingers)[f] * 1000, 1)
+        rt.q_raw = h.safe.copy()
+        gaps, open_err, colliding, ms = {}, [], 0, []
+        for th, k in zip(theta, kp):
+            t0 = time.perf_counter()
+            q, _ = rt.solve(th)
+            ms.append((time.perf_counter() - t0) * 1000)
+            rt.q_raw = q
+            tips = h.fingertips(q)
+            hd = {f: np.linalg.norm(k[4] - k[TIPS[f]]) for f in h.human_fingers if f != "thumb"}
+            for f, d in hd.items():
+                if d < 0.015:
+                    gaps.setdefault(f, []).append(tip_gaps(tips, h.human_fingers)[f] * 1000)
+            if min(hd.values()) > 0.04:
+                open_err.append(_errors(rt, q[None], k[None])[0])
+            colliding += cc.penetration(q).depth_mm > 1.0
+        out[label] = {"gesture_gap_mm": gest,
+                      "motion_gap_mm": {f: {"frames": len(g), "median": round(float(np.median(g)), 1),
+                                            "max": round(float(np.max(g)), 1)} for f, g in gaps.items()},
+                      "open_frames_fingertip_error_mm": round(float(np.mean(open_err)), 2),
+                      "colliding_frames": int(colliding), "ms_median": round(float(np.median(ms)), 4)}
+    out["reachable_mm"] = {f: round(_reachable(h, t, j) * 1000, 1) for j, f in enumerate(h.human_fingers) if j != t}
+    out["frames"] = len(theta)
+    return out
+
+
+def _auto_scale_line() -> dict:
+    from retarget.calibration import calibrate
+    from retarget.robot_hand import RobotHand, RobotHandConfig
+
+    out = {"bench": "retarget_auto_scale"}
+    for hand, cfg in (("allegro", "allegro"), ("inspire", "inspire")):
+        sc = {}
+        for side in ("right", "left"):
+            p = REPO_ROOT / "configs" / "hands" / f"{cfg}_{side}.yaml"
+            if not p.is_file():  # no shipped left Inspire config: the right one on the left URDF
+                text = (REPO_ROOT / "configs" / "hands" / f"{cfg}_right.yaml").read_text().replace("_right.urdf", "_left.urdf")
+                p = Path(tempfile.mkdtemp()) / f"{cfg}_left.yaml"
+                p.write_text(text.replace("../../../shared", str(shared_path())))
+            c = calibrate(RobotHand(RobotHandConfig.load(p)))
+            sc[side] = {"scale_auto": round(c.scale, 4), "side_found": c.side}
+        sc["ratio"] = round(sc["left"]["scale_auto"] / sc["right"]["scale_auto"], 4)
+        out[hand] = sc
+    return out
+
+
 def main() -> None:
     kp_path = shared_path("data", "postures", "mediapipe_right_hand_621.npy")
     if not kp_path.is_file() or not shared_path("data", "urdf").is_dir():
@@ -115,6 +200,8 @@ def main() -> None:
         else:
             line["peer"] = why
         print(json.dumps(line))
+        print(json.dumps(_pinch_line(cfg_name, theta, kp)))
+    print(json.dumps(_auto_scale_line()))
 
 
 if __name__ == "__main__":

@@ -30,12 +30,12 @@ from tracker.model.hand_model import FINGERS, N_POSE, HandModel
 from tracker.paths import cache_dir
 from tracker.fit.synergies import SynergyBasis, default_basis_path
 
+from .calibration import HUMAN_TIP, calibrate
 from .robot_hand import RobotHand, RobotHandConfig
 
 log = logging.getLogger(__name__)
 
-HUMAN_TIP = {"thumb": 4, "index": 8, "middle": 12, "ring": 16, "pinky": 20}
-MAP_VERSION = 1
+MAP_VERSION = 3  # 2: open posture, axes and scale from the calibration; pinch rows in the corpus IK
 
 
 def human_tip_vectors(model: HandModel, theta: np.ndarray, fingers: list[str]) -> np.ndarray:
@@ -47,53 +47,134 @@ def human_tip_vectors(model: HandModel, theta: np.ndarray, fingers: list[str]) -
 
 
 class TargetMap:
-    """Human fingertip vectors → robot fingertip targets in the robot palm frame."""
+    """Human fingertip vectors → robot fingertip targets in the robot palm frame.
+
+    The robot's open posture, axes, handedness and (with ``scale: auto``) scale come from the URDF's
+    geometry (``retarget.calibration``); ``R`` maps the human palm's (distal, radial, dorsal) axes
+    onto the robot palm frame, a reflection for a left robot hand."""
 
     def __init__(self, robot: RobotHand, human: HandModel) -> None:
         self.robot = robot
         cfg = robot.config
-        open_q = robot.clamp(np.zeros(robot.n))
-        tips = robot.fingertips(open_q)
-        non_thumb = [i for i, h in enumerate(robot.human_fingers) if h != "thumb"]
+        self.calibration = cal = calibrate(robot, human)
         if cfg.hand_axes is None:
-            distal = tips[non_thumb].mean(axis=0)
-            distal /= np.linalg.norm(distal)
-            radial_fingers = sorted(non_thumb, key=lambda i: FINGERS.index(robot.human_fingers[i]))
-            radial = tips[radial_fingers[0]] - tips[radial_fingers[-1]]
+            distal, radial, dorsal = cal.distal, cal.radial, cal.dorsal
         else:
             distal = np.asarray(cfg.hand_axes["distal"], dtype=float)
             radial = np.asarray(cfg.hand_axes["radial"], dtype=float)
+            dorsal = np.asarray(cfg.hand_axes["dorsal"], dtype=float) if "dorsal" in cfg.hand_axes else cal.dorsal
         distal = distal / np.linalg.norm(distal)
         radial = radial - distal * (radial @ distal)
         radial /= np.linalg.norm(radial)
-        self.R = np.stack([distal, radial, np.cross(distal, radial)], axis=1)  # human axes → robot palm
+        right = np.cross(distal, radial)
+        self.handedness = 1 if float(dorsal @ right) >= 0 else -1
+        self.R = np.stack([distal, radial, self.handedness * right], axis=1)  # human axes → robot palm
+        self.open_q = cal.open_q
+        tips = cal.open_tips
         h_open = human_tip_vectors(human, np.zeros(28), robot.human_fingers)
-        if cfg.scale is None:
-            self.scale = float(np.mean(np.linalg.norm(tips[non_thumb], axis=1)) /
-                               np.mean(np.linalg.norm(h_open[non_thumb], axis=1)))
-        else:
-            self.scale = cfg.scale
+        self.scale = cal.scale if cfg.scale is None else cfg.scale
         self.offset = tips.mean(axis=0) - self.scale * (h_open @ self.R.T).mean(axis=0)
 
     def targets(self, human_vectors: np.ndarray) -> np.ndarray:
         return self.scale * human_vectors @ self.R.T + self.offset
 
 
+PINCH_CLOSE = 0.020  # m, human thumb tip to fingertip: at or below this the robot's tips are made to meet
+PINCH_OPEN = 0.040  # m: above this the pinch term is off (between: the gap and the weight ramp)
+PINCH_WEIGHT = 12.0  # the pinch residual's weight at full closure, against 1 for a fingertip target
+PINCH_ITERATIONS = 8  # fingertip iterations at least, while a pinch is on
+COLLISION_MARGIN = 0.001  # m between capsules of different fingers
+COLLISION_WEIGHT = 30.0
+COLLISION_ITERATIONS = 4  # extra iterations when the solve ends with fingers closer than the margin
+
+
+class Pinch(NamedTuple):
+    """Pinch rows of the fingertip IK: w (tips[a] − tips[b]) → w gap (pairs thumb, finger)."""
+
+    a: np.ndarray  # (P,) fingertip indices (the thumb)
+    b: np.ndarray  # (P,) the other finger
+    w: np.ndarray  # (P,) weights
+    gap: np.ndarray  # (P, 3) the wanted tips[a] − tips[b], palm frame
+
+
+def pinch_terms(human_vectors: np.ndarray, targets: np.ndarray, human_fingers: list[str]) -> Pinch | None:
+    """DexPilot-style pinch rows from the human fingertips (wrist-relative, metres): when the human
+    thumb tip is within PINCH_OPEN of another fingertip, the robot pair is pulled towards the scaled
+    human gap shrunk to zero at PINCH_CLOSE, with a weight rising as the human pair closes."""
+    if "thumb" not in human_fingers:
+        return None
+    t = human_fingers.index("thumb")
+    d = np.linalg.norm(human_vectors - human_vectors[t], axis=1)
+    d[t] = np.inf
+    on = np.nonzero(d < PINCH_OPEN)[0]
+    if not len(on):
+        return None
+    s = np.clip((d[on] - PINCH_CLOSE) / (PINCH_OPEN - PINCH_CLOSE), 0.0, 1.0)
+    gap = (targets[t] - targets[on]) * s[:, None]
+    return Pinch(np.full(len(on), t), on, PINCH_WEIGHT * (1.0 - s) + 1e-3, gap)
+
+
+def pinch_targets(targets: np.ndarray, pinch: Pinch) -> np.ndarray:
+    """The fingertip targets of a pinching pair drawn towards their meeting point (the midpoint, as
+    closed as the pinch is), so that the position rows agree with the pinch rows."""
+    out = targets.copy()
+    c = (pinch.w - 1e-3) / PINCH_WEIGHT  # 0 open .. 1 closed
+    mid = 0.5 * (targets[pinch.a] + targets[pinch.b])
+    out[pinch.b] += c[:, None] * (mid - targets[pinch.b])
+    out[pinch.a[0]] += np.mean(c[:, None] * (mid - targets[pinch.a]), axis=0)
+    return out
+
+
+def _residual(robot: RobotHand, targets: np.ndarray, tips: np.ndarray, pinch: Pinch | None) -> np.ndarray:
+    e = (targets - tips).reshape(-1)
+    if pinch is not None:
+        e = np.concatenate([e, (pinch.w[:, None] * (pinch.gap - (tips[pinch.a] - tips[pinch.b]))).reshape(-1)])
+    return e
+
+
+def _collision_rows(caps, margin: float, with_jacobian: bool):
+    d, c1, c2 = caps.distances()
+    act = np.nonzero(d < margin)[0]
+    e = COLLISION_WEIGHT * (margin - d[act])
+    if not with_jacobian:
+        return e, None
+    return e, COLLISION_WEIGHT * caps.distance_jacobian(act, c1[act], c2[act])
+
+
 def ik_solve(robot: RobotHand, targets: np.ndarray, q0: np.ndarray, iterations: int = 10,
-             damping: float = 1e-4, max_step: float = 0.35, tol: float = 1e-6) -> np.ndarray:
+             damping: float = 1e-4, max_step: float = 0.35, tol: float = 1e-6, pinch: Pinch | None = None,
+             collision=None, margin: float = COLLISION_MARGIN) -> np.ndarray:
     """Fingertip positions onto ``targets`` (F, 3) by damped least squares within the limits
     (Levenberg-Marquardt: a step that does not lower the error is retried with more damping; no
-    joint moves more than ``max_step`` rad per iteration, which keeps straight, singular fingers sane)."""
+    joint moves more than ``max_step`` rad per iteration, which keeps straight, singular fingers sane).
+
+    ``pinch``: extra rows pulling thumb/finger pairs together (``pinch_terms``). ``collision``: a
+    ``retarget.collision.CapsuleSet``: pairs of capsules on different fingers closer than ``margin``
+    are pushed apart; checked at the start and the end, and on every trial step once a pair has come
+    that close (then up to COLLISION_ITERATIONS more iterations)."""
     q = robot.clamp(np.asarray(q0, dtype=float))
     lam = damping
     eye = np.eye(robot.n)
+    n = robot.n
     tips, J = robot.fingertip_jacobians(q)
-    err = float(np.sum((targets - tips) ** 2))
-    for it in range(iterations):
-        e = (targets - tips).reshape(-1)
-        Jf = J.reshape(-1, robot.n)
+    coll = False
+    ec = Jc = None
+    if collision is not None:
+        ec, Jc = _collision_rows(collision, margin, True)
+        coll = len(ec) > 0
+    e = _residual(robot, targets, tips, pinch)
+    err = float(e @ e) + (float(ec @ ec) if coll else 0.0)
+    budget = iterations
+    it = 0
+    while it < budget:
+        Jf = J.reshape(-1, n)
+        if pinch is not None:
+            Jf = np.vstack([Jf, (pinch.w[:, None, None] * (J[pinch.a] - J[pinch.b])).reshape(-1, n)])
         A = Jf.T @ Jf
         g = Jf.T @ e
+        if coll and len(ec):
+            A = A + Jc.T @ Jc
+            g = g + Jc.T @ ec
         for _ in range(6):
             dq = np.linalg.solve(A + lam * eye, g)
             m = np.abs(dq).max()
@@ -101,7 +182,11 @@ def ik_solve(robot: RobotHand, targets: np.ndarray, q0: np.ndarray, iterations: 
                 dq *= max_step / m
             q_new = robot.clamp(q + dq)
             tips_new = robot.fingertips(q_new)  # positions only: cheaper than a Jacobian for a trial
-            err_new = float(np.sum((targets - tips_new) ** 2))
+            e_new = _residual(robot, targets, tips_new, pinch)
+            err_new = float(e_new @ e_new)
+            if coll:
+                ecn, _ = _collision_rows(collision, margin, False)
+                err_new += float(ecn @ ecn)
             if err_new < err:
                 lam = max(lam * 0.3, 1e-7)
                 break
@@ -110,9 +195,22 @@ def ik_solve(robot: RobotHand, targets: np.ndarray, q0: np.ndarray, iterations: 
             break
         converged = err - err_new < tol * tol
         q, err = q_new, err_new
-        if converged or it == iterations - 1:
+        it += 1
+        last = converged or it >= budget
+        if last and collision is not None and not coll:
+            # the end of the solve: are fingers closer than the margin? (FK at q is current)
+            ecn, _ = _collision_rows(collision, margin, False)
+            if len(ecn):
+                coll = True
+                budget = it + COLLISION_ITERATIONS
+                err += float(ecn @ ecn)
+                last = False
+        if last:
             break
         tips, J = robot.fingertip_jacobians(q)
+        e = _residual(robot, targets, tips, pinch)
+        if coll:
+            ec, Jc = _collision_rows(collision, margin, True)
     return q
 
 
@@ -126,6 +224,7 @@ class SynergyMap(NamedTuple):
     a0: np.ndarray  # (l_r,)
     fingertip_error_mm: float  # over the corpus: linear map vs the IK targets
     explained_variance: np.ndarray  # cumulative, robot PCA
+    finger_error_mm: np.ndarray  # (F,) the same, per finger
 
 
 def fit_synergy_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, targets: TargetMap,
@@ -134,13 +233,16 @@ def fit_synergy_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, tar
     corpus) → robot PCA → least-squares α → α_r."""
     n = len(postures)
     Q = np.empty((n, robot.n))
-    q = robot.clamp(np.zeros(robot.n))
+    q = targets.open_q.copy()
     theta = np.zeros(28)
     T = np.empty((n, len(robot.finger_names), 3))
     for i, post in enumerate(postures):
         theta[N_POSE:] = post
-        T[i] = targets.targets(human_tip_vectors(human, theta, robot.human_fingers))
-        q = ik_solve(robot, T[i], q, iterations=iterations)
+        h = human_tip_vectors(human, theta, robot.human_fingers)
+        T[i] = targets.targets(h)
+        pinch = pinch_terms(h, T[i], robot.human_fingers)
+        q = ik_solve(robot, T[i] if pinch is None else pinch_targets(T[i], pinch), q, iterations=iterations,
+                     pinch=pinch)
         Q[i] = q
     mu = Q.mean(axis=0)
     vals, vecs = np.linalg.eigh(np.cov(Q - mu, rowvar=False))
@@ -154,9 +256,9 @@ def fit_synergy_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, tar
     coef, *_ = np.linalg.lstsq(X, alpha_r, rcond=None)
     A, a0 = coef[:-1].T, coef[-1]
     q_lin = robot.clamp(mu + (alpha_h @ A.T + a0) @ W.T)
-    err = np.mean([np.linalg.norm(robot.fingertips(ql) - t, axis=1).mean() for ql, t in zip(q_lin[::5], T[::5])]) * 1000
+    per = np.array([np.linalg.norm(robot.fingertips(ql) - t, axis=1) for ql, t in zip(q_lin[::5], T[::5])]) * 1000
     cum = np.cumsum(vals) / max(vals.sum(), 1e-12)
-    return SynergyMap(mu, W, vals, A, a0, float(err), cum)
+    return SynergyMap(mu, W, vals, A, a0, float(per.mean()), cum, per.mean(axis=0))
 
 
 def load_or_fit_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, targets: TargetMap,
@@ -166,7 +268,8 @@ def load_or_fit_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, tar
     if cache and path.is_file():
         try:
             with np.load(path) as z:
-                return SynergyMap(z["mean"], z["W"], z["eigenvalues"], z["A"], z["a0"], float(z["err"]), z["cum"])
+                return SynergyMap(z["mean"], z["W"], z["eigenvalues"], z["A"], z["a0"], float(z["err"]), z["cum"],
+                                  z["finger_err"])
         except (OSError, ValueError, KeyError):
             log.warning("ignoring unreadable retargeting cache %s", path)
     t = time.perf_counter()
@@ -177,7 +280,7 @@ def load_or_fit_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, tar
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             np.savez(path, mean=sm.mean, W=sm.W, eigenvalues=sm.eigenvalues, A=sm.A, a0=sm.a0,
-                     err=sm.fingertip_error_mm, cum=sm.explained_variance)
+                     err=sm.fingertip_error_mm, cum=sm.explained_variance, finger_err=sm.finger_error_mm)
         except OSError:
             pass
     return sm
@@ -196,13 +299,17 @@ class Retargeter:
     """Stateful per-stream retargeter: human θ (and α) → robot q, filtered and rate limited.
 
     ``method``: "synergy" (linear map, optionally + ``refine`` IK iterations; default: the hand
-    config's ``refine_iterations``) or "ik".
+    config's ``refine_iterations``; 0: the linear map alone, no pinch or collision terms) or "ik".
+    ``pinch``: the robot's tips meet when the human's do (``pinch_terms``); ``collision``: fingers
+    kept apart (capsules fitted to the URDF's collision geometry, ``retarget.collision``; default:
+    the hand config's ``self_collision``).
     ``cutoff_hz``: first-order low-pass on q (lag ≈ 1 / (2π f_c)); ``max_velocity`` rad/s.
     """
 
     def __init__(self, config: str | Path | RobotHandConfig, method: str = "synergy", refine: int | None = None,
                  cutoff_hz: float = 8.0, max_velocity: float = 6.0, basis: SynergyBasis | None = None,
-                 human: HandModel | None = None, cache: bool = True) -> None:
+                 human: HandModel | None = None, cache: bool = True, pinch: bool = True,
+                 collision: bool | None = None) -> None:
         if method not in ("synergy", "ik"):
             raise InputError(f"retarget method must be synergy or ik, got {method!r}")
         cfg = config if isinstance(config, RobotHandConfig) else RobotHandConfig.load(config)
@@ -214,6 +321,12 @@ class Retargeter:
         self.refine = cfg.refine_iterations if refine is None else refine
         self.cutoff_hz = cutoff_hz
         self.max_velocity = max_velocity
+        self.pinch = pinch
+        self.collision = None
+        if cfg.self_collision if collision is None else collision:
+            from .collision import CapsuleSet
+
+            self.collision = CapsuleSet.build(self.robot)
         self.map = None
         if method == "synergy":
             from tracker.model.posture_corpus import grasp_corpus
@@ -235,15 +348,22 @@ class Retargeter:
         """Unfiltered q for one human posture; returns (q, α_r)."""
         q0 = self.q_raw if q0 is None else q0
         if self.method == "ik":
-            t = self.targets.targets(human_tip_vectors(self.human, theta, self.robot.human_fingers))
-            return ik_solve(self.robot, t, q0, iterations=10), None
+            return self._refine(theta, q0, 10), None
         a = self.basis.to_alpha(theta)[N_POSE:] if alpha is None else np.asarray(alpha)[N_POSE:]
         ar = self.map.A @ a + self.map.a0
         q = self.robot.clamp(self.map.mean + self.map.W @ ar)
         if self.refine > 0:
-            t = self.targets.targets(human_tip_vectors(self.human, theta, self.robot.human_fingers))
-            q = ik_solve(self.robot, t, q, iterations=self.refine)
+            q = self._refine(theta, q, self.refine)
         return q, ar
+
+    def _refine(self, theta: np.ndarray, q: np.ndarray, iterations: int) -> np.ndarray:
+        h = human_tip_vectors(self.human, theta, self.robot.human_fingers)
+        t = self.targets.targets(h)
+        pinch = pinch_terms(h, t, self.robot.human_fingers) if self.pinch else None
+        if pinch is not None:
+            iterations = max(iterations, PINCH_ITERATIONS)
+            t = pinch_targets(t, pinch)
+        return ik_solve(self.robot, t, q, iterations=iterations, pinch=pinch, collision=self.collision)
 
     def step(self, theta, alpha=None, t: float | None = None) -> RetargetResult:
         """One frame: ``theta`` (28) from the tracker (None or NaN: hold the last command)."""

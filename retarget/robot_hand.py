@@ -12,9 +12,11 @@ Config (one file per hand, see docs/adding-a-robot-hand.md)::
       index: {tip_frame: link_3.0_tip, human: index}
     scale: auto                           # robot/human size ratio, or a number
     hand_axes: auto                       # or {distal: [x,y,z], radial: [x,y,z]} in the palm frame
+                                          #   (+ optional dorsal: [x,y,z]; default: from the fingers' flexion)
     joint_overrides: {joint_0.0: {lower: -0.4, upper: 0.4}}   # optional, within the URDF's limits
     safe_posture: {joint_1.0: 0.2}        # optional, radians; default: the middle of each range
     refine_iterations: 2                  # optional: fingertip IK iterations after the synergy map
+    self_collision: false                 # optional: keep the fingers apart in the solve (slower)
     driver: {type: dynamixel, ...}        # optional: the robot side's driver (teleop.drivers); default sim
 
 Mimic joints (``<mimic joint= multiplier= offset=>`` in the URDF) are not commanded: q_full =
@@ -37,7 +39,7 @@ from tracker.model.hand_model import FINGERS
 log = logging.getLogger(__name__)
 
 CONFIG_KEYS = {"name", "urdf", "package_dir", "palm_frame", "fingers", "scale", "hand_axes", "joint_overrides",
-               "safe_posture", "description", "refine_iterations", "driver"}
+               "safe_posture", "description", "refine_iterations", "driver", "self_collision"}
 FINGER_KEYS = {"tip_frame", "human"}
 
 
@@ -55,6 +57,7 @@ class RobotHandConfig:
     safe_posture: dict = field(default_factory=dict)
     refine_iterations: int = 2  # fingertip IK iterations after the synergy map
     driver: dict = field(default_factory=dict)  # the robot side's driver (teleop.drivers); {}: simulated
+    self_collision: bool = False  # keep the fingers apart in the solve (capsules; retarget.collision)
 
     @staticmethod
     def load(path: str | Path) -> "RobotHandConfig":
@@ -103,8 +106,19 @@ class RobotHandConfig:
         axes = doc.get("hand_axes", "auto")
         if axes == "auto" or axes is None:
             axes = None
-        elif not (isinstance(axes, dict) and set(axes) == {"distal", "radial"}):
-            raise InputError(f"{path}: field 'hand_axes' must be 'auto' or {{distal: [x,y,z], radial: [x,y,z]}}")
+        elif not (isinstance(axes, dict) and {"distal", "radial"} <= set(axes) <= {"distal", "radial", "dorsal"}):
+            raise InputError(f"{path}: field 'hand_axes' must be 'auto' or {{distal: [x,y,z], radial: [x,y,z]}} "
+                             "(optionally dorsal: [x,y,z])")
+        else:
+            for k, v in axes.items():
+                try:
+                    a = np.asarray(v, dtype=float)
+                except (TypeError, ValueError):
+                    a = np.zeros(0)
+                if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-9:
+                    raise InputError(f"{path}: field 'hand_axes.{k}' must be a non-zero vector [x, y, z], got {v!r}")
+            if np.linalg.norm(np.cross(np.asarray(axes["distal"], float), np.asarray(axes["radial"], float))) < 1e-6:
+                raise InputError(f"{path}: field 'hand_axes': distal and radial must not be parallel")
         overrides = doc.get("joint_overrides") or {}
         if not isinstance(overrides, dict):
             raise InputError(f"{path}: field 'joint_overrides' must map joint names to {{lower, upper}}")
@@ -117,8 +131,11 @@ class RobotHandConfig:
         driver = doc.get("driver") or {}
         if not isinstance(driver, dict):
             raise InputError(f"{path}: field 'driver' must be a mapping with a 'type' (sim, dynamixel, modbus)")
+        coll = doc.get("self_collision", False)
+        if not isinstance(coll, bool):
+            raise InputError(f"{path}: field 'self_collision' must be true or false, got {coll!r}")
         return RobotHandConfig(path, str(doc.get("name", path.stem)), urdf, pkg, str(doc["palm_frame"]), fingers,
-                               None if scale is None else float(scale), axes, overrides, safe, refine, driver)
+                               None if scale is None else float(scale), axes, overrides, safe, refine, driver, coll)
 
     def digest(self) -> str:
         """Changes whenever the config or the URDF changes (cache invalidation)."""
@@ -238,6 +255,15 @@ class RobotHand:
             if not m.existFrame(frame):
                 raise InputError(f"{config.path}: fingers.{f}.tip_frame: frame '{frame}' is not in {config.urdf.name}")
             self.tip_ids.append(m.getFrameId(frame))
+        # Per finger: the actuated joints that move its tip (its chain below the palm) and the chain's
+        # first joint (the finger's base, where its length is measured from).
+        palm_support = set(m.supports[m.frames[self.palm_id].parentJoint])
+        self.finger_joints, self.finger_base_joint = [], []
+        for tid in self.tip_ids:
+            chain = [j for j in m.supports[m.frames[tid].parentJoint] if j not in palm_support and j != 0]
+            cols = sorted({a for j in chain for a in np.nonzero(self.E[j - 1])[0]})
+            self.finger_joints.append(np.array(cols, dtype=int))
+            self.finger_base_joint.append(chain[0] if chain else 0)
         self.safe = self.clamp(0.5 * (self.lower + self.upper))
         for jn, v in config.safe_posture.items():
             if jn not in self.actuated:
@@ -267,6 +293,14 @@ class RobotHand:
         palm = self.data.oMf[self.palm_id]
         R, p = palm.rotation, palm.translation
         return np.array([R.T @ (self.data.oMf[i].translation - p) for i in self.tip_ids])
+
+    def fingertips_and_bases(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(F, 3) fingertips and (F, 3) the origins of each finger's first joint, in the palm frame."""
+        tips = self.fingertips(q)  # runs the forward kinematics
+        palm = self.data.oMf[self.palm_id]
+        R, p = palm.rotation, palm.translation
+        bases = np.array([R.T @ (self.data.oMi[j].translation - p) for j in self.finger_base_joint])
+        return tips, bases
 
     def fingertip_jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fingertips (F, 3) in the palm frame and their Jacobians (F, 3, n_actuated)."""
