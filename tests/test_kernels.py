@@ -90,7 +90,7 @@ def test_window_candidates_match_the_numpy_cut(rng):
     depth = fr.depth.copy()
     depth[5, :] = np.nan
     frame = Frame(fr.index, depth, fr.intrinsics, colour, fr.t_ns)
-    cfg = SegmentationConfig()
+    cfg = SegmentationConfig(use_color=True)  # the colour cut is what is compared
     for (v0, v1, u0, u1, lo, hi) in [(0, 480, 0, 640, 0.35, 1.15), (100, 300, 200, 420, 0.5, 0.7), (3, 9, 0, 640, 0.0, 9.0)]:
         mask, vs, us = window_candidates(frame, v0, v1, u0, u1, lo, hi, cfg)
         d = depth[v0:v1, u0:u1]

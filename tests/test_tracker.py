@@ -176,22 +176,22 @@ def test_loss_and_recovery():
     assert summary["tracking_fraction"] > 0.9
 
 
-def test_screened_initialisation_finds_what_full_refinement_finds():
-    """Refining only the best hypothesis to the end (after a few iterations for each) lands where
-    refining all of them does, within a millimetre or two, and as close to the truth."""
+def test_the_initialisation_race_finds_what_refining_every_candidate_finds():
+    """The race (many candidates a few iterations, then fewer with more) lands where refining
+    twice as many candidates twice as long does, within a millimetre or two, and as close to the truth."""
     from tracker.fit.tracker import TrackerConfig
 
     for seed in (0, 4, 9):
         fr = next(iter(SyntheticSource(frames=1, seed=seed, motion="mixed")))
         out = {}
-        for screen in (8, 25):
-            st = HandTracker(config=TrackerConfig(init_screen_iterations=screen)).step(fr)
-            assert st.status == "init", (seed, screen, st.reason)
-            out[screen] = st.keypoints_m
+        for name, race in (("race", TrackerConfig().init_race), ("wide", ((16, 8), (8, 12), (4, 16)))):
+            st = HandTracker(config=TrackerConfig(init_race=race)).step(fr)
+            assert st.status == "init", (seed, name, st.reason)
+            out[name] = st.keypoints_m
         gt = fr.groundtruth.keypoints_m
         err = {k: np.linalg.norm(v - gt, axis=1).mean() for k, v in out.items()}
-        assert np.linalg.norm(out[8] - out[25], axis=1).mean() < 0.002, (seed, err)
-        assert err[8] < 0.01 and err[8] <= err[25] + 0.001, (seed, err)
+        assert np.linalg.norm(out["race"] - out["wide"], axis=1).mean() < 0.002, (seed, err)
+        assert err["race"] < 0.01 and err["race"] <= err["wide"] + 0.001, (seed, err)
 
 
 def test_frames_without_a_usable_hand_are_a_status():

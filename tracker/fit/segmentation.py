@@ -25,7 +25,10 @@ class SegmentationConfig:
     z_max: float = 1.15
     x_range: tuple | None = None  # (min, max) metres in the camera frame, or None
     y_range: tuple | None = None
-    use_color: bool = True  # use skin colour when the frame has colour
+    # Depth decides: a fixed skin-colour box passes faces and misses pale, dark, brightly lit or gloved
+    # hands (held-out scenes, dev split: mean keypoint error 179 mm with it, 33 mm without; the
+    # synthetic benchmark the same either way). True: also require skin colour when a frame has colour.
+    use_color: bool = False
     cr_range: tuple = (135, 180)  # YCrCb skin box (Chai & Ngan)
     cb_range: tuple = (80, 135)
     depth_band: float = 0.14  # keep pixels within this depth (metres) behind the hand's near side
@@ -42,13 +45,19 @@ class SegmentationConfig:
     # held-out dev split, fists up to 0.90; the rounded end of a forearm 0.91-0.97, a head or a patch
     # of the body up to 0.96). 1.0: off.
     max_solidity: float = 0.93
+    # ... and a palm-sized interior with no fingers around it is a head or a patch of the body: a
+    # candidate whose largest inscribed circle has a radius above ``wide_radius`` (metres) fills at
+    # most ``wide_max_solidity`` of its hull (held-out dev split: hands that wide 0.60-0.87, heads
+    # and bodies 0.90-0.98; hands' inscribed radius 14-51 mm, heads and bodies 52-77 mm).
+    wide_radius: float = 0.040
+    wide_max_solidity: float = 0.88
 
 
 class Segmentation(NamedTuple):
     status: str  # "hand" | "no_hand"
     mask: np.ndarray  # (H, W) bool: the hand's pixels
     points: np.ndarray  # (N, 3) camera-frame metres
-    palm_center: np.ndarray | None  # (3,)
+    palm_center: np.ndarray | None  # (3,); with "no_hand": the rejected candidate's, if any
     reason: str  # why there is no hand, or ""
     arm_direction: np.ndarray | None = None  # (3,) unit vector from the forearm towards the palm, if seen
 
@@ -128,8 +137,29 @@ def solidity(mask: np.ndarray) -> float:
     return float(mask.sum()) / max(hull, 1.0)
 
 
-def _no_hand(shape, reason: str) -> Segmentation:
-    return Segmentation("no_hand", np.zeros(shape, dtype=bool), np.zeros((0, 3)), None, reason)
+class _Candidate(NamedTuple):
+    """A hand candidate in the working window: its mask, points (N, 3) and palm centre (camera
+    frame, metres), its solidity, the direction from its forearm (if seen) towards it."""
+
+    mask: np.ndarray
+    points: np.ndarray
+    center: np.ndarray
+    solidity: float
+    arm_direction: np.ndarray | None
+    radius: float  # metres: the largest inscribed circle's, at the palm centre
+
+    def not_a_hand(self, cfg: "SegmentationConfig") -> str:
+        """Why the candidate's outline is not a hand's, or ""."""
+        if self.solidity > cfg.max_solidity:
+            return "a convex blob, no fingers or knuckles (a forearm's end, a head, the body)"
+        if self.radius > cfg.wide_radius and self.solidity > cfg.wide_max_solidity:
+            return f"wider than a palm ({1000 * self.radius:.0f} mm inscribed radius) with no fingers (a head, the body)"
+        return ""
+
+
+def _no_hand(shape, reason: str, center: np.ndarray | None = None) -> Segmentation:
+    """No hand; ``center``: where the rejected candidate was (camera frame), if there was one."""
+    return Segmentation("no_hand", np.zeros(shape, dtype=bool), np.zeros((0, 3)), center, reason)
 
 
 class HandSegmenter:
@@ -225,12 +255,52 @@ class HandSegmenter:
             comp = fallback
         if comp is None:
             return _no_hand((H, W), f"no component with the area of a hand ({cfg.min_area * 1e4:.0f} cm^2)")
+        # The hand is at one end of the chosen component: the end nearest to the camera (a hand
+        # reaching towards it), or, when that end is a convex blob (the rounded end of a forearm
+        # that points at the camera, the hand raised behind it), the component's other end.
         z_near = float(np.percentile(d[comp], 2))
+        cand = self._hand_near(d, mask, comp, comp, z_near, rx, ry, frame.intrinsics.fx)
+        if isinstance(cand, _Candidate) and cand.not_a_hand(cfg):
+            far = self._far_end(d, comp, cand.center, rx, ry)
+            if far is not None:
+                z_far = float(np.percentile(d[far], 2))
+                other = self._hand_near(d, mask, comp & far, comp, z_far, rx, ry, frame.intrinsics.fx)
+                if isinstance(other, _Candidate) and not other.not_a_hand(cfg):
+                    cand = other
+        if isinstance(cand, str):
+            return _no_hand((H, W), cand)
+        why = cand.not_a_hand(cfg)
+        if why:
+            return _no_hand((H, W), why, cand.center)
+        full = np.zeros((H, W), dtype=bool)
+        full[r0:r1, c0:c1] = cand.mask
+        return Segmentation("hand", full, cand.points, cand.center, "", cand.arm_direction)
+
+    def _far_end(self, d, comp, center, rx, ry) -> np.ndarray | None:
+        """The pixels of ``comp`` within ``palm_search_radius`` of its point furthest (in 3-D)
+        from ``center``, when that point lies beyond ``hand_radius`` (the component is a hand
+        with its forearm, not a hand alone)."""
+        cfg = self.config
+        ys, xs = np.nonzero(comp)
+        zz = d[ys, xs]
+        P = np.stack([rx[ys, xs] * zz, ry[ys, xs] * zz, zz], axis=1)
+        r2 = np.sum((P - center) ** 2, axis=1)
+        k = int(np.argmax(r2))
+        if r2[k] <= cfg.hand_radius ** 2:
+            return None
+        near = np.sum((P - P[k]) ** 2, axis=1) <= cfg.palm_search_radius ** 2
+        out = np.zeros(comp.shape, dtype=bool)
+        out[ys[near], xs[near]] = True
+        return out
+
+    def _hand_near(self, d, mask, seed, comp_full, z_near, rx, ry, fx):
+        """The hand around the palm centre found within ``palm_search_radius`` of ``seed``'s
+        nearest point: a ``_Candidate``, or the reason there is none (str)."""
+        cfg = self.config
         in_band = mask & (d <= z_near + cfg.depth_band)
-        comp_full = comp.copy()  # with the forearm beyond the depth band, for its direction
-        comp &= in_band
+        comp = seed & in_band
         if comp.sum() < cfg.min_pixels:
-            return _no_hand((H, W), "hand candidate too small")
+            return "hand candidate too small"
         # Palm centre: the point deepest inside the silhouette (metric distance to its border)
         # among those within ``palm_search_radius`` of the hand's nearest point; a hand reaching
         # towards the camera has its nearest point on the hand, while a thick forearm or a body
@@ -241,10 +311,15 @@ class HandSegmenter:
         P = np.stack([rx[ys, xs] * zz, ry[ys, xs] * zz, zz], axis=1)
         near_pt = P[k_near]
         y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-        dist = ndimage.distance_transform_edt(np.pad(comp[y0:y1, x0:x1], 1))[1:-1, 1:-1]
-        radius = dist[ys - y0, xs - x0] * zz / frame.intrinsics.fx
+        # the distance to the border of the whole component in the band (a seed is part of it)
+        band = comp_full & in_band
+        by, bx = np.nonzero(band)
+        Y0, Y1, X0, X1 = min(y0, by.min()), max(y1, by.max() + 1), min(x0, bx.min()), max(x1, bx.max() + 1)
+        dist = ndimage.distance_transform_edt(np.pad(band[Y0:Y1, X0:X1], 1))[1:-1, 1:-1]
+        radius = dist[ys - Y0, xs - X0] * zz / fx
         radius[np.sum((P - near_pt) ** 2, axis=1) > cfg.palm_search_radius ** 2] = -1.0
         k = int(np.argmax(radius))
+        palm_radius = float(radius[k])
         cy, cx = int(ys[k]), int(xs[k])
         zc = float(d[cy, cx])
         center = np.array([rx[cy, cx] * zc, ry[cy, cx] * zc, zc])
@@ -259,17 +334,14 @@ class HandSegmenter:
         # Only pieces connected to the chosen component (a split-off finger is; a patch of the
         # body that happens to lie within reach is not).
         pieces, n_pieces = ndimage.label(final, structure=np.ones((3, 3)))
-        touching = np.unique(pieces[comp & final])
+        touching = np.unique(pieces[band & final])
         final &= np.isin(pieces, touching[touching > 0])
         keep = final[ys, xs]
         if keep.sum() < cfg.min_pixels:
-            return _no_hand((H, W), "hand candidate too small")
+            return "hand candidate too small"
         if keep.sum() > cfg.max_hand_pixels:
-            return _no_hand((H, W), "candidate too large to be a hand")
-        if cfg.max_solidity < 1.0 and solidity(final) > cfg.max_solidity:
-            return _no_hand((H, W), "a convex blob, no fingers or knuckles (a forearm's end, a head, the body)")
-        full = np.zeros((H, W), dtype=bool)
-        full[r0:r1, c0:c1] = final
+            return "candidate too large to be a hand"
+        sol = solidity(final) if min(cfg.max_solidity, cfg.wide_max_solidity) < 1.0 else 0.0
         # The forearm: the chosen component beyond the hand's radius. Where it lies tells which
         # way the fingers point (away from it).
         arm_dir = None
@@ -281,4 +353,4 @@ class HandSegmenter:
             v = center - arm_c
             if np.linalg.norm(v) > 1e-3:
                 arm_dir = v / np.linalg.norm(v)
-        return Segmentation("hand", full, P[keep], center, "", arm_dir)
+        return _Candidate(final, P[keep], center, sol, arm_dir, palm_radius)

@@ -37,11 +37,15 @@ log = logging.getLogger(__name__)
 class TrackerConfig:
     max_points: int = 220  # target points per frame (subsampled evenly)
     iterations: int = 4  # DLS iterations per tracked frame
-    init_iterations: int = 25
-    icp_iterations: int = 6  # rigid Horn-ICP iterations per initial hypothesis
+    init_iterations: int = 10  # the race's winner's last iterations
+    icp_iterations: int = 3  # rigid Horn-ICP iterations per initial hypothesis
+    init_screen_points: int = 120  # target points of the rigid screening of the hypotheses
     init_gestures: tuple = ("open", "fist")  # postures tried at initialisation beside the relaxed one
-    init_refine: int = 3  # hypotheses refined by the full IK after the rigid alignment
-    init_screen_iterations: int = 8  # final-stage iterations each of them gets before the best gets the rest
+    # rolls of the palm about the fingers' axis tried at initialisation (8: every 45 degrees; the
+    # held-out dev split: palm and back told apart where 2, the third principal axis either way, were not)
+    init_rolls: int = 8
+    # rounds of the initialisation's race: (candidates kept, iterations each); see _initialise
+    init_race: tuple = ((8, 4), (4, 6), (2, 8))
     # Pull of the posture towards the last frame (energy per rad²). Off by default: at 30 Hz real
     # hands move fast enough that it lags (benchmark: mean keypoint error 3.5 mm without, 6 mm at
     # 2e-5); smoothing for the robot is the retargeter's low-pass filter.
@@ -53,6 +57,10 @@ class TrackerConfig:
     lost_residual_mm: float = 9.0  # RMS point-to-model distance above which the hand is lost
     outlier_mm: float = 15.0
     lost_outlier_fraction: float = 0.3  # fraction of points further than outlier_mm
+    # metres between the segmented palm centre and the estimate's palm beyond which the estimate
+    # does not explain the frame's hand (the segmentation's centre is the point deepest inside the
+    # silhouette: p95 3-5 cm from the palm keypoints on correct fits of the held-out dev split)
+    palm_offset: float = 0.09
     check_points: int = 120  # candidate points (before culling) the monitor checks the fit on
     point_to_point: float = 0.0  # weight of point-to-point rows beside point-to-plane while tracking
     init_point_to_point: float = 0.1  # ... and at initialisation, where the start is far (stabilises sliding)
@@ -152,7 +160,10 @@ class HandTracker:
                     t1 = time.perf_counter()
                     seg = self.segmenter(frame)
                     ms["verify"] = (time.perf_counter() - t1) * 1000
-                    if seg.status != "hand" or self._explains(seg.points):
+                    if self._not_a_hand(seg):
+                        log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
+                        return self._lost(frame, f"the tracked region is not a hand: {seg.reason}", ms)
+                    if seg.status != "hand" or self._explains(seg.points, seg.palm_center):
                         return state
                     log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
                     self.tracking = False
@@ -175,13 +186,31 @@ class HandTracker:
         if frame is None or not self.tracking or self.theta is None:
             return
         seg = self.segmenter(frame)
-        if seg.status == "hand" and not self._explains(seg.points):
+        if self._not_a_hand(seg):
+            log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
+            self.tracking = False
+        elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center):
             log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
             self.tracking = False
 
-    def _explains(self, points: np.ndarray) -> bool:
-        """Whether the current estimate explains most of these (segmented) hand points."""
+    def _not_a_hand(self, seg) -> bool:
+        """Whether the whole-frame segmentation rejected, as not a hand, the region the estimate is on
+        (a head or a forearm's end that an earlier frame's shape let through)."""
+        if seg.status == "hand" or seg.palm_center is None:
+            return False
+        palm = self.model.keypoints(self.theta)[[0, 5, 9, 13, 17]].mean(axis=0)
+        return bool(np.linalg.norm(palm - seg.palm_center) <= self.config.palm_offset)
+
+    def _explains(self, points: np.ndarray, palm_center: np.ndarray | None = None) -> bool:
+        """Whether the current estimate explains most of these (segmented) hand points, and its
+        palm lies where the segmentation found the hand's (``palm_center``, camera frame)."""
         pose = self.model.forward(self.theta)
+        if palm_center is not None:
+            # An estimate on the forearm's end, fingers pointing back along the arm, would have the
+            # real hand beyond its stub, where the test below does not look.
+            palm = self.model.keypoints(self.theta)[[0, 5, 9, 13, 17]].mean(axis=0)
+            if np.linalg.norm(palm - palm_center) > self.config.palm_offset:
+                return False
         # the forearm beyond the model's stub is no evidence against the estimate
         q = (points - pose.t) @ pose.M
         points = points[q[:, 0] > -self.model.shape.forearm_length * self.model.shape.scale]
@@ -248,6 +277,14 @@ class HandTracker:
         res2 = self.solver.solve(res.theta, terms + [self._prior], energy0=e0,
                                  iterations=iterations if init else cfg.refine_iterations)
         return res2._replace(iterations=res.iterations + res2.iterations, halvings=res.halvings + res2.halvings)
+
+    def _screen(self, theta: np.ndarray, terms: list, iterations: int):
+        """A few iterations from a rigidly aligned hypothesis, in PC space when there is a basis
+        (orientation and the main synergies together, at a fraction of the full system's cost)."""
+        if self.basis is None:
+            return self.solver.solve(theta, terms, iterations=iterations)
+        return self.solver.solve(self.model.clamp(self.basis.project(theta)), terms, basis=self._M,
+                                 basis_damping=self._pc_damping, iterations=iterations)
 
     def _continue(self, theta: np.ndarray, terms: list, iterations: int):
         """More iterations of the last stage of ``_solve`` from θ (full DoF; PC space; or full DoF
@@ -376,34 +413,38 @@ class HandTracker:
         pad = 20
         v0, u0 = max(ys.min() - pad, 0), max(xs.min() - pad, 0)
         sil = Silhouette(seg.mask[v0:ys.max() + pad, u0:xs.max() + pad], u0, v0)
-        # Every hypothesis is aligned rigidly (cheap); the few best are refined by the full IK.
+        # A race: every hypothesis aligned rigidly on a sparse sample of the points (cheap); then
+        # rounds of a few iterations each, on fewer candidates per round (``init_race``): the first
+        # in PC space (the 6 + l system: posture moves with the orientation), the others in the
+        # final stage, the last on all the points. Energies after a few iterations only tell the
+        # basins apart roughly (a flipped palm can lead a right one that still has its posture to
+        # find), so each round keeps several. In the last round a candidate that puts a finger where
+        # the depth shows free space (fingers one slot off) loses to any that does not.
+        sparse = DataTerm(self._subsample(pts, cfg.init_screen_points), self.capsules,
+                          point_weight=cfg.init_point_to_point)
+        sparse_terms = self._terms(sparse, sil, frame.intrinsics, None)
         ranked = []
         for theta0 in self._hypotheses(pts, seg.palm_center, seg.arm_direction):
-            data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
-            theta_r = self._rigid_icp(theta0, data)
-            terms = self._terms(data, sil, frame.intrinsics, None)
-            ranked.append((self.solver.energy(theta_r, terms), theta_r))
+            theta_r = self._rigid_icp(theta0, sparse)
+            ranked.append((self.solver.energy(theta_r, sparse_terms), theta_r))
         ranked.sort(key=lambda x: x[0])
-        # The best few are refined for a few iterations each; the one with the least energy then
-        # gets the rest (its rivals rarely overtake it later, and each full refinement costs ~20 ms).
-        # A hypothesis that puts a finger where the depth shows free space (fingers one slot off)
-        # loses to any that does not, whatever its energy; when all of the best few do, the next
-        # few are tried.
-        best = None
-        screen = min(cfg.init_screen_iterations, cfg.init_iterations) if len(ranked) > 1 else cfg.init_iterations
-        for k, (_, theta_r) in enumerate(ranked[:2 * cfg.init_refine]):
-            if k >= cfg.init_refine and best is not None and not best[3]:
-                break
-            data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
-            terms = self._terms(data, sil, frame.intrinsics, None)
-            res = self._solve(theta_r, terms, screen, init=True)
-            ghosts = self._ghost_fingers(res.theta, frame)
-            if best is None or (bool(ghosts), res.energy) < (bool(best[3]), best[0].energy):
-                best = (res, data, terms, ghosts)
-        res, data, terms, _ = best
-        if cfg.init_iterations > screen:
-            more = self._continue(res.theta, terms, cfg.init_iterations - screen)
-            res = more._replace(iterations=res.iterations + more.iterations, halvings=res.halvings + more.halvings)
+        data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
+        terms = self._terms(data, sil, frame.intrinsics, None)
+        thetas = [th for _, th in ranked]
+        iterations = 0
+        for r, (keep, iters) in enumerate(cfg.init_race):
+            last = r == len(cfg.init_race) - 1
+            scored = []
+            for th in thetas[:keep]:
+                res = (self._screen(th, sparse_terms, iters) if r == 0 else
+                       self._continue(th, terms if last else sparse_terms, iters))
+                iterations += res.iterations
+                ghosts = bool(self._ghost_fingers(res.theta, frame)) if last else False
+                scored.append(((ghosts, res.energy), res.theta))
+            scored.sort(key=lambda x: x[0])
+            thetas = [th for _, th in scored]
+        res = self._continue(thetas[0], terms, cfg.init_iterations)
+        res = res._replace(iterations=iterations + res.iterations)
         self.frames_since_init = 0
         ms["init"] = (time.perf_counter() - t) * 1000
         state = self._finish(frame, res.theta, data, res.iterations, ms, "init")
@@ -416,13 +457,14 @@ class HandTracker:
 
     def _hypotheses(self, pts: np.ndarray, palm_center: np.ndarray,
                     arm_direction: np.ndarray | None = None) -> list[np.ndarray]:
-        """Initial θ: the principal axes of the points as the hand's axes, in the four sign
-        combinations (fingers either way along the long axis, palm towards or away from the
-        camera), each with a few postures (relaxed, open, a fist, and the last estimate's). When the
-        segmentation saw the forearm, the fingers point away from it: two combinations only."""
+        """Initial θ: the points' long (first principal) axis as the fingers' direction, either way
+        along it, and ``init_rolls`` rolls of the palm about it (the palm towards the camera, away
+        from it, seen from either side and between: the third principal axis alone cannot tell a
+        palm from a back, nor is it defined for a hand seen edge-on), each with a few postures
+        (relaxed, open, a fist, and the last estimate's). When the segmentation saw the forearm,
+        the fingers point away from it: one direction only."""
         mu = pts.mean(axis=0)
-        U = np.linalg.svd(pts - mu, full_matrices=False)[2]
-        e1, e3 = U[0], U[2]
+        e1 = np.linalg.svd(pts - mu, full_matrices=False)[2][0]
         postures = [self.rest_posture] + [self.model.clamp(np.concatenate([np.zeros(N_POSE), GESTURES[g]]))[N_POSE:]
                                           for g in self.config.init_gestures]
         if self.theta is not None:
@@ -431,22 +473,24 @@ class HandTracker:
         # the palm centre seen by the camera is on the palm's surface: the model's lies half a
         # palm thickness behind it along the ray
         c = palm_center + half_thickness * palm_center / np.linalg.norm(palm_center)
+        view = mu / np.linalg.norm(mu)
+        signs = (1.0, -1.0)
+        if arm_direction is not None and abs(e1 @ arm_direction) > 0.3:
+            signs = (float(np.sign(e1 @ arm_direction)),)
+        rolls = 2 * np.pi * np.arange(self.config.init_rolls) / self.config.init_rolls
         out = []
         for posture in postures:
             th0 = np.concatenate([np.zeros(N_POSE), posture])
             kp = self.model.keypoints(th0)
             model_palm = kp[[0, 5, 9, 13, 17]].mean(axis=0) @ self.model.mirror  # root frame
-            signs = (1.0, -1.0)
-            if arm_direction is not None and abs(e1 @ arm_direction) > 0.3:
-                signs = (float(np.sign(e1 @ arm_direction)),)
             for sx in signs:
-                for sz in (1.0, -1.0):
-                    x = sx * e1
-                    z = sz * e3
-                    z = z - x * (z @ x)
-                    z /= np.linalg.norm(z)
-                    y = np.cross(z, x)
-                    R = np.stack([x, y, z], axis=1)
+                x = sx * e1
+                z0 = x * (view @ x) - view  # the root frame's z (dorsal) towards the camera at roll 0
+                z0 /= np.linalg.norm(z0)
+                y0 = np.cross(z0, x)
+                for a in rolls:
+                    z = np.cos(a) * z0 + np.sin(a) * y0
+                    R = np.stack([x, np.cross(z, x), z], axis=1)
                     th = th0.copy()
                     th[3:6] = log_so3(R)
                     th[0:3] = c - R @ (self.model.mirror @ model_palm)
