@@ -32,6 +32,8 @@ from tracker.fit.solver import DampedLeastSquares, SolverConfig
 
 log = logging.getLogger(__name__)
 
+FOREARM_BONE = 0  # the model's bone 0 is the forearm stub (tracker.model.hand_model)
+
 
 @dataclass(frozen=True)
 class TrackerConfig:
@@ -56,11 +58,23 @@ class TrackerConfig:
     cull_distance: float = 0.04  # metres: points this far from the last estimate are not the hand
     lost_residual_mm: float = 9.0  # RMS point-to-model distance above which the hand is lost
     outlier_mm: float = 15.0
-    lost_outlier_fraction: float = 0.3  # fraction of points further than outlier_mm
+    # fraction of points further than outlier_mm above which the fit is not tracking: a correct fit
+    # leaves almost none (held-out dev split: p99 0.8% of the check points); a finger of the data
+    # left unexplained, or the model on a head, leaves several. Held-out dev split, against the
+    # former 0.3: frames tracked more than 80 mm off, gestures 9.8% -> 2.2%, scenes 7.0% -> 1.0%.
+    # Tighter (0.02-0.03) rejected half of the real SR305 frames' fits (real fingers beyond the
+    # model's tips) and lost more of the frames while a hand enters; the synthetic benchmark is
+    # the same at every setting.
+    lost_outlier_fraction: float = 0.05
+    # ... of the whole frame's segmented hand, whose cut (a sphere around its palm centre) takes in
+    # more than the model covers, at the periodic whole-frame check
+    explained_fraction: float = 0.3
     # metres between the segmented palm centre and the estimate's palm beyond which the estimate
     # does not explain the frame's hand (the segmentation's centre is the point deepest inside the
-    # silhouette: p95 3-5 cm from the palm keypoints on correct fits of the held-out dev split)
-    palm_offset: float = 0.09
+    # silhouette: p95 3-5 cm from the palm keypoints on correct fits of the held-out dev split, up
+    # to 9 cm on the synthetic benchmark with the forearm in view; an estimate on the forearm's
+    # end lies 20 cm or more from the hand)
+    palm_offset: float = 0.13
     check_points: int = 120  # candidate points (before culling) the monitor checks the fit on
     point_to_point: float = 0.0  # weight of point-to-point rows beside point-to-plane while tracking
     init_point_to_point: float = 0.1  # ... and at initialisation, where the start is far (stabilises sliding)
@@ -218,7 +232,7 @@ class HandTracker:
             return True
         sample = self._subsample(points, self.config.check_points)
         d = self.capsules.distances(pose, sample)
-        return float(np.mean(d > self.config.outlier_mm / 1000)) <= self.config.lost_outlier_fraction
+        return float(np.mean(d > self.config.outlier_mm / 1000)) <= self.config.explained_fraction
 
     def _lost(self, frame: Frame, reason: str, ms: dict) -> HandState:
         self.tracking = False
@@ -389,6 +403,9 @@ class HandTracker:
         view = corr.model_points / np.linalg.norm(corr.model_points, axis=1, keepdims=True)
         front = np.einsum("ij,ij->i", corr.normals, view) < -0.2
         w = w * (front & (np.abs(corr.distance) < 0.006))
+        # The forearm stub is no measure of the hand's size (a thicker arm asked for a bigger hand:
+        # held-out motion, dev split, the scale ran to its bound of 1.25 on a hand of 1.04)
+        w = w * (corr.bones != FOREARM_BONE)
         if w.sum() <= 0:
             return
         t = theta[0:3]
