@@ -49,6 +49,10 @@ class SegmentationConfig:
     # candidate whose largest inscribed circle has a radius above ``wide_radius`` (metres) fills at
     # most ``wide_max_solidity`` of its hull (held-out dev split: hands that wide 0.60-0.87, heads
     # and bodies 0.90-0.98; hands' inscribed radius 14-51 mm, heads and bodies 52-77 mm).
+    # A component longer than a hand's reach (a hand with its forearm) is cut at either end; the far
+    # end wins when its solidity is lower by this much (the held-out dev split: hands 0.56-0.84,
+    # forearm ends that the near-end rule took 0.86-0.92)
+    end_solidity_margin: float = 0.08
     wide_radius: float = 0.040
     wide_max_solidity: float = 0.88
 
@@ -260,13 +264,15 @@ class HandSegmenter:
         # that points at the camera, the hand raised behind it), the component's other end.
         z_near = float(np.percentile(d[comp], 2))
         cand = self._hand_near(d, mask, comp, comp, z_near, rx, ry, frame.intrinsics.fx)
-        if isinstance(cand, _Candidate) and cand.not_a_hand(cfg):
-            far = self._far_end(d, comp, cand.center, rx, ry)
-            if far is not None:
-                z_far = float(np.percentile(d[far], 2))
-                other = self._hand_near(d, mask, comp & far, comp, z_far, rx, ry, frame.intrinsics.fx)
-                if isinstance(other, _Candidate) and not other.not_a_hand(cfg):
-                    cand = other
+        far = self._far_end(d, comp, cand.center, rx, ry) if isinstance(cand, _Candidate) else None
+        if far is not None:
+            # the component runs on beyond a hand's reach (an arm): its other end is the hand when
+            # that end has the outline of one and the near end has not, or a clearly less convex one
+            z_far = float(np.percentile(d[far], 2))
+            other = self._hand_near(d, mask, comp & far, comp, z_far, rx, ry, frame.intrinsics.fx)
+            if isinstance(other, _Candidate) and not other.not_a_hand(cfg) and (
+                    cand.not_a_hand(cfg) or other.solidity < cand.solidity - cfg.end_solidity_margin):
+                cand = other
         if isinstance(cand, str):
             return _no_hand((H, W), cand)
         why = cand.not_a_hand(cfg)
