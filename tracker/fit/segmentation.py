@@ -38,6 +38,10 @@ class SegmentationConfig:
     min_area: float = 0.0035  # m^2: the least visible surface of a hand (a fist seen edge-on)
     max_area: float = 0.06  # m^2: more than a hand with its forearm
     hand_radius: float = 0.16  # metres around the palm centre
+    # metres back from the hand's end along the arm (when the forearm is seen) that still count as
+    # the hand: a long hand (21 cm at 1.15 times the adult size) and the model's 7 cm forearm stub
+    # (shorter cuts took the stub's data away: the synthetic benchmark 3.5 -> 3.9 mm at 22 cm)
+    hand_reach: float = 0.30
     palm_search_radius: float = 0.13  # metres from the hand's nearest point to its palm centre, at most
     max_hand_pixels: int = 60000
     # A hand's outline has fingers or knuckles: its area fills at most this fraction of its convex
@@ -347,7 +351,6 @@ class HandSegmenter:
             return "hand candidate too small"
         if keep.sum() > cfg.max_hand_pixels:
             return "candidate too large to be a hand"
-        sol = solidity(final) if min(cfg.max_solidity, cfg.wide_max_solidity) < 1.0 else 0.0
         # The forearm: the chosen component beyond the hand's radius. Where it lies tells which
         # way the fingers point (away from it).
         arm_dir = None
@@ -359,4 +362,24 @@ class HandSegmenter:
             v = center - arm_c
             if np.linalg.norm(v) > 1e-3:
                 arm_dir = v / np.linalg.norm(v)
+        if arm_dir is not None and cfg.hand_reach > 0:
+            # The wrist cut along the arm: nothing further than a hand's reach back from the
+            # hand's end (a hand seen edge-on is thinner than its forearm, so the palm centre
+            # above can sit on the arm, and the sphere around it takes in much of the arm)
+            kv, ku = ys[keep], xs[keep]
+            along = P[keep] @ arm_dir
+            beyond = along < along.max() - cfg.hand_reach
+            if beyond.any() and (~beyond).sum() >= cfg.min_pixels:
+                final[kv[beyond], ku[beyond]] = False
+                keep = final[ys, xs]
+                if float(center @ arm_dir) < along.max() - cfg.hand_reach:
+                    # the palm centre was cut off: take the deepest point of what is left
+                    fy, fx_ = np.nonzero(final)
+                    y0, y1, x0, x1 = fy.min(), fy.max() + 1, fx_.min(), fx_.max() + 1
+                    dt = ndimage.distance_transform_edt(np.pad(final[y0:y1, x0:x1], 1))[1:-1, 1:-1]
+                    k = int(np.argmax(dt[fy - y0, fx_ - x0]))
+                    cy, cx = int(fy[k]), int(fx_[k])
+                    zc = float(d[cy, cx])
+                    center = np.array([rx[cy, cx] * zc, ry[cy, cx] * zc, zc])
+        sol = solidity(final) if min(cfg.max_solidity, cfg.wide_max_solidity) < 1.0 else 0.0
         return _Candidate(final, P[keep], center, sol, arm_dir, palm_radius)
