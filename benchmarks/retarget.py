@@ -17,9 +17,13 @@ Per hand also one {"bench": "retarget_pinch", ...} line: the robot's thumb-to-fi
 where the human's are under 15 mm on the real motion (human gaps from the data's keypoints), on the
 pinch gestures (``retarget.pinch.human_pinch``, 5 mm human gap, each finger), the least gap the
 hand's kinematics allow for that pair (``reachable_mm``), the fingertip error on open frames (human
-thumb > 40 mm from every fingertip: the pinch term is off there), and the frames whose fingers
-penetrate each other by more than 1 mm (URDF collision geometry through coal), each with the pinch
-term and collision term on and off. And {"bench": "retarget_auto_scale"}: scale: auto on the
+thumb > 40 mm from every fingertip: the pinch term is off there), and ``colliding_frames``: frames
+where two fingers' URDF collision geometries (meshes as convex hulls, coal's exact distance, every
+pair of geometries on different fingers) penetrate by more than 1 mm, the one exception being the
+fingertip links (distal link and tip) of a thumb/finger pair that the human holds within 40 mm
+(PINCH_OPEN: the pinch term is on and those tips are meant to meet); ``pinch_contact_frames``
+counts the frames that only such a contact penetrates. Each with the pinch term and the collision
+term on and off. And {"bench": "retarget_auto_scale"}: scale: auto on the
 mirrored URDFs in ../shared.
 
 Run: .venv/bin/python benchmarks/retarget.py
@@ -100,6 +104,7 @@ def _reachable(h, t: int, j: int) -> float:
 def _pinch_line(cfg_name: str, theta: np.ndarray, kp: np.ndarray) -> dict:
     from retarget.collision import CollisionChecker
     from retarget.pinch import human_pinch, tip_gaps
+    from retarget.retargeter import PINCH_OPEN
 
     path = REPO_ROOT / "configs" / "hands" / f"{cfg_name}.yaml"
     out = {"bench": "retarget_pinch", "hand": cfg_name}
@@ -118,7 +123,7 @@ def _pinch_line(cfg_name: str, theta: np.ndarray, kp: np.ndarray) -> dict:
                     rt.q_raw = q
                 gest[f] = round(tip_gaps(h.fingertips(q), h.human_fingers)[f] * 1000, 1)
         rt.q_raw = h.safe.copy()
-        gaps, open_err, colliding, ms = {}, [], 0, []
+        gaps, open_err, colliding, touching, ms = {}, [], 0, 0, []
         for th, k in zip(theta, kp):
             t0 = time.perf_counter()
             q, _ = rt.solve(th)
@@ -131,12 +136,17 @@ def _pinch_line(cfg_name: str, theta: np.ndarray, kp: np.ndarray) -> dict:
                     gaps.setdefault(f, []).append(tip_gaps(tips, h.human_fingers)[f] * 1000)
             if min(hd.values()) > 0.04:
                 open_err.append(_errors(rt, q[None], k[None])[0])
-            colliding += cc.penetration(q).depth_mm > 1.0
+            # pinch contact: the fingertip links of a pair the human holds within PINCH_OPEN may touch
+            contact = [(t, j) for j, f in enumerate(h.human_fingers) if f != "thumb" and hd[f] < PINCH_OPEN]
+            pen = cc.penetration(q, contact=contact)
+            colliding += pen.depth_mm > 1.0
+            touching += bool(contact) and pen.depth_mm <= 1.0 and cc.penetration(q).depth_mm > 1.0
         out[label] = {"gesture_gap_mm": gest,
                       "motion_gap_mm": {f: {"frames": len(g), "median": round(float(np.median(g)), 1),
                                             "max": round(float(np.max(g)), 1)} for f, g in gaps.items()},
                       "open_frames_fingertip_error_mm": round(float(np.mean(open_err)), 2),
-                      "colliding_frames": int(colliding), "ms_median": round(float(np.median(ms)), 4)}
+                      "colliding_frames": int(colliding), "pinch_contact_frames": int(touching),
+                      "ms_median": round(float(np.median(ms)), 4)}
     out["reachable_mm"] = {f: round(_reachable(h, t, j) * 1000, 1) for j, f in enumerate(h.human_fingers) if j != t}
     out["frames"] = len(theta)
     return out

@@ -5,11 +5,14 @@ Nothing here trusts q = 0, the palm frame's orientation or the hand's side:
 - the **open posture** is searched for: joint by joint (coordinate search over each joint's range,
   three sweeps), each finger is stretched to put its tip as far as it goes from its own first joint
   and from the palm frame's origin (a joint whose range moves the tip by less than 2 mm that way
-  keeps the value nearest 0); then, on finer grids, each non-thumb finger straight and pointing
+  keeps the value nearest 0; a finger whose q = 0 is within 1.5% as stretched keeps q = 0); then,
+  on finer grids, each non-thumb finger straight and pointing
   along the fingers' mean direction; sideways (abduction) joints of those fingers go back to the
   value nearest 0;
-- **distal** is the mean pointing direction of the open non-thumb fingers (first joint → tip), so it
-  does not depend on where the palm frame's origin lies nor on how its axes are turned;
+- **distal** is the mean direction from the palm frame's origin to the open non-thumb fingertips
+  (the way the human's distal axis points from the wrist), which does not depend on how the palm
+  frame's axes are turned; the open fingers' own directions (first joint → tip) steer the search
+  for straight fingers;
 - **radial** runs from the most ulnar to the most radial mapped non-thumb finger (by the human
   fingers they follow), or from the finger towards the thumb's base when only one finger is mapped;
 - **dorsal** is the opposite of the way the fingertips move when the fingers curl (the palm side is
@@ -38,6 +41,7 @@ HUMAN_BASE = {"thumb": 1, "index": 5, "middle": 9, "ring": 13, "pinky": 17}
 HUMAN_TIP = {"thumb": 4, "index": 8, "middle": 12, "ring": 16, "pinky": 20}
 GRID = 9  # values tried per joint and sweep
 MIN_GAIN = 0.002  # m: a joint moving the tip by less than this (the stretch measure) keeps its value
+ZERO_KEEP = 0.985  # a finger at q = 0 this stretched (of the searched maximum) keeps q = 0
 
 
 @dataclass
@@ -109,7 +113,18 @@ def _coordinate_search(robot: RobotHand, q: np.ndarray, sign: float, sweeps: int
 
 
 def open_posture(robot: RobotHand) -> np.ndarray:
-    return _coordinate_search(robot, robot.clamp(np.zeros(robot.n)), +1.0, 3)
+    """The stretch search from q = 0; a finger whose q = 0 is (within ZERO_KEEP) as stretched as
+    what the search found keeps q = 0: the URDF's own open finger, not a hyperextended one that the
+    search prefers by a few millimetres (Allegro's thumb at its -0.19 rad limit: 0.7% more stretch
+    and a tip 20 mm away, which shifted every target and cost 2.7 mm of fingertip error)."""
+    zero = robot.clamp(np.zeros(robot.n))
+    q = _coordinate_search(robot, zero, +1.0, 3)
+    for f, cols in enumerate(robot.finger_joints):
+        trial = q.copy()
+        trial[cols] = zero[cols]
+        if _stretch(robot, trial, [f]) >= ZERO_KEEP * _stretch(robot, q, [f]):
+            q = trial
+    return q
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -131,7 +146,9 @@ def _axes(robot: RobotHand, tips, bases):
     hf = robot.human_fingers
     non_thumb = [i for i, h in enumerate(hf) if h != "thumb"]
     thumb = [i for i, h in enumerate(hf) if h == "thumb"]
-    distal = _unit(np.mean([_unit(tips[i] - bases[i]) for i in non_thumb], axis=0))
+    # the mean palm-origin → fingertip direction, as the human's distal axis is seen from the wrist
+    # (the mean first joint → tip direction instead cost Inspire 1.5 mm of fingertip error: 5 deg)
+    distal = _unit(np.mean(tips[non_thumb], axis=0))
     if len(non_thumb) >= 2:
         order = sorted(non_thumb, key=lambda i: FINGERS.index(hf[i]))
         radial = tips[order[0]] - tips[order[-1]]
@@ -148,7 +165,8 @@ def calibrate(robot: RobotHand, human: HandModel | None = None) -> HandCalibrati
     q_open = open_posture(robot)
     tips, bases = robot.fingertips_and_bases(q_open)
     # then the non-thumb fingers straight and along their mean direction (coarse, then fine grids)
-    d0, _ = _axes(robot, tips, bases)
+    nt = [i for i, h in enumerate(robot.human_fingers) if h != "thumb"]
+    d0 = _unit(np.mean([_unit(tips[i] - bases[i]) for i in nt], axis=0))  # the fingers' own mean direction
     q_open = _coordinate_search(robot, q_open, +1.0, 2, d0, 1e-4)
     q_open = _coordinate_search(robot, q_open, +1.0, 2, d0, 1e-5, span=0.25)
     q_open = _coordinate_search(robot, q_open, +1.0, 1, d0, 1e-6, span=1 / 16)

@@ -2,13 +2,18 @@
 
 Two views of the same geometry:
 
-- **checking** (``penetrations``): Pinocchio's collision model (``buildGeomFromUrdf``) through coal
-  (hpp-fcl), meshes as their convex hulls, every pair of geometries on different fingers — exact,
-  about a millisecond a posture: for benchmarks, tests and ``teleop hands check``;
-- **solving** (``CapsuleSet``): one capsule per finger link, fitted to that link's collision
-  geometry (its principal axis, its extent across it), distances between capsules of different
-  fingers in closed form with their Jacobians — a few tens of microseconds, inside the IK
-  (``retarget.retargeter.ik_solve`` keeps every pair at least ``margin`` apart).
+- **checking** (``CollisionChecker.penetration``): Pinocchio's collision model
+  (``buildGeomFromUrdf``) through coal (hpp-fcl), meshes as their convex hulls, every pair of
+  geometries on different fingers — exact, about a millisecond a posture: for benchmarks and tests.
+  "Colliding" there means a penetration deeper than 1 mm, the fingertip links of a pinching
+  thumb/finger pair (``contact``) excepted;
+- **solving** (``CapsuleSet``): capsules bounding each finger link's collision geometry (every
+  vertex inside; a flat link gets up to three side by side), distances between capsules of
+  different fingers in closed form with their Jacobians (``retarget.kinematics``, compiled: a
+  microsecond or so for all pairs), inside the IK (``retarget.retargeter.ik_solve`` pushes pairs
+  closer than a margin apart, the fingertip links of a pinching pair excepted). Because they bound
+  the geometry, capsules kept apart keep the exact geometry apart; pairs already overlapping in the
+  open hand (knuckles side by side) are kept no closer than they are there.
 
 Without coal, or for links without collision geometry, the capsule is the link's segment (joint →
 next joint or fingertip) with a radius of 7% of the finger's length.
@@ -50,17 +55,62 @@ def _shape_points(geom) -> np.ndarray | None:
     return None
 
 
-def _fit_capsule(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    c = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
-    ax = vt[0]
+def _fit_capsule(parts: list[np.ndarray], axis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """The bounding capsule of a link's geometries (point sets, joint frame): along the principal
+    axis of their bounding boxes' corners (each geometry weighs the same, however many vertices its
+    mesh has: a 700-vertex fingertip ball turned Allegro's distal capsule sideways), radius the
+    largest distance of a point from that axis, the segment as short as covers every point (so the
+    capsule holds the whole link)."""
+    corners = np.concatenate([_box_corners(p) for p in parts])
+    points = np.concatenate(parts)
+    c = corners.mean(axis=0)
+    if axis is None:
+        _, _, vt = np.linalg.svd(corners - c, full_matrices=False)
+        ax = vt[0]
+    else:
+        ax = axis
+        c = points.mean(axis=0)
     t = (points - c) @ ax
-    ext = np.abs((points - c) @ vt[1:].T).max(axis=0) if len(vt) > 1 else np.zeros(2)
-    r = float(ext.mean())
-    lo, hi = t.min() + r, t.max() - r
+    rho = np.linalg.norm((points - c) - t[:, None] * ax, axis=1)
+    r = float(rho.max())
+    cap = np.sqrt(np.maximum(r * r - rho * rho, 0.0))
+    lo, hi = float((t + cap).min()), float((t - cap).max())
     if lo > hi:
-        lo = hi = 0.5 * (t.min() + t.max())
+        lo = hi = 0.5 * (lo + hi)
     return c + lo * ax, c + hi * ax, r
+
+
+MAX_SPLIT = 3  # capsules per link at most
+
+
+def _fit_capsules(parts: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Bounding capsules of a link: one, or for a flat link (its bounding boxes' corners wider across
+    one side than the other by 1.6x or more; Inspire's thumb links, Allegro's knuckles) up to
+    MAX_SPLIT side by side, each bounding the points of one slice across the wide side: together
+    they hold every point, with radii about the thin side's (one capsule there is as wide as the
+    wide side, which pushed fingers apart that were not touching)."""
+    corners = np.concatenate([_box_corners(p) for p in parts])
+    c = corners.mean(axis=0)
+    _, sv, vt = np.linalg.svd(corners - c, full_matrices=False)
+    points = np.concatenate(parts)
+    u = (points - c) @ vt[1]
+    w = (points - c) @ vt[2]
+    wide, thin = np.ptp(u), max(np.ptp(w), 1e-6)
+    k = int(min(MAX_SPLIT, max(1, np.floor(wide / thin / 1.6 + 0.5)))) if wide > 1.6 * thin else 1
+    if k == 1:
+        return [_fit_capsule(parts)]
+    edges = np.linspace(u.min(), u.max(), k + 1)
+    out = []
+    for i in range(k):
+        sl = points[(u >= edges[i] - 1e-12) & (u <= edges[i + 1] + 1e-12)]
+        if len(sl):
+            out.append(_fit_capsule([sl], vt[0]))
+    return out
+
+
+def _box_corners(p: np.ndarray) -> np.ndarray:
+    lo, hi = p.min(0), p.max(0)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
 def _geometry_model(robot: RobotHand):
@@ -91,29 +141,10 @@ class Capsule(NamedTuple):
     radius: float
 
 
-def _segment_distances(p1, q1, p2, q2):
-    """Closest points of segments (p1,q1) and (p2,q2), vectorised over rows (Ericson 5.1.9)."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    f = np.einsum("ij,ij->i", d2, r)
-    c = np.einsum("ij,ij->i", d1, r)
-    b = np.einsum("ij,ij->i", d1, d2)
-    denom = a * e - b * b
-    eps = 1e-12
-    s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0.0, 1.0), 0.0)
-    t = (b * s + f) / np.maximum(e, eps)
-    s = np.where(t < 0, np.clip(-c / np.maximum(a, eps), 0.0, 1.0), np.where(t > 1, np.clip((b - c) / np.maximum(a, eps), 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    c1 = p1 + d1 * s[:, None]
-    c2 = p2 + d2 * t[:, None]
-    return c1, c2
-
-
 class CapsuleSet:
     """Capsules on the finger links and the pairs of them on different fingers."""
 
-    def __init__(self, robot: RobotHand, capsules: list[Capsule], source: str) -> None:
+    def __init__(self, robot: RobotHand, capsules: list[Capsule], source: str, open_q: np.ndarray | None = None) -> None:
         self.robot = robot
         self.capsules = capsules
         self.source = source  # "urdf collision geometry" | "link segments"
@@ -125,9 +156,40 @@ class CapsuleSet:
         self.B = np.array([c.b for c in capsules]).reshape(-1, 3)
         self.radius = np.array([c.radius for c in capsules])
         self.rsum = self.radius[self.pairs[:, 0]] + self.radius[self.pairs[:, 1]] if len(pairs) else np.zeros(0)
+        from .kinematics import Capsules
+
+        self.arrays = Capsules(np.array(self.joints, dtype=np.int64).reshape(-1) - 1, np.ascontiguousarray(self.A),
+                               np.ascontiguousarray(self.B), self.radius.astype(float),
+                               np.ascontiguousarray(self.pairs, dtype=np.int64), np.full(len(self.pairs), np.inf))
+        # Pairs already close in the open hand (adjacent knuckles, where a capsule's rounding overlaps
+        # what the exact geometry does not) are kept no closer than they are there.
+        q0 = robot.clamp(np.zeros(robot.n)) if open_q is None else np.asarray(open_q, float)
+        self.arrays = self.arrays._replace(rest=self.distances(q0))
+        # per finger: the pairs between its fingertip link's capsules and another finger's fingertip link's
+        tip_joint = {f: robot.model.frames[t].parentJoint for f, t in enumerate(robot.tip_ids)}
+        on_tip = np.array([c.joint == tip_joint[c.finger] for c in capsules], dtype=bool)
+        fing = np.array([c.finger for c in capsules], dtype=int)
+        self._tip_pairs = {}
+        for f in range(len(robot.tip_ids)):
+            for g in range(len(robot.tip_ids)):
+                if f != g and len(pairs):
+                    i, k = self.pairs[:, 0], self.pairs[:, 1]
+                    m = on_tip[i] & on_tip[k] & (((fing[i] == f) & (fing[k] == g)) | ((fing[i] == g) & (fing[k] == f)))
+                    self._tip_pairs[(f, g)] = m
+        self._none = np.zeros(len(self.pairs), dtype=np.bool_)
+
+    def exempt(self, pinch) -> np.ndarray:
+        """(P,) bool: the pairs left out of the collision rows for this frame, the fingertip links of
+        each pinching thumb/finger pair (``retarget.retargeter.Pinch``: they are meant to meet)."""
+        if pinch is None or not len(self.pairs):
+            return self._none
+        m = self._none.copy()
+        for a, b in zip(pinch.a, pinch.b):
+            m |= self._tip_pairs[(int(a), int(b))]
+        return m
 
     @staticmethod
-    def build(robot: RobotHand) -> "CapsuleSet":
+    def build(robot: RobotHand, open_q: np.ndarray | None = None) -> "CapsuleSet":
         jf = joint_fingers(robot)
         pts: dict[int, list[np.ndarray]] = {}
         source = "urdf collision geometry"
@@ -148,7 +210,9 @@ class CapsuleSet:
         caps = []
         for j, f in sorted(jf.items()):
             if j in pts:
-                a, b, r = _fit_capsule(np.concatenate(pts[j]))
+                for a, b, r in _fit_capsules(pts[j]):
+                    caps.append(Capsule(j, f, np.asarray(a, float), np.asarray(b, float), float(r)))
+                continue
             else:
                 # the segment from this joint to its child on the same finger (or the tip frame)
                 child = [k for k, g in jf.items() if g == f and m.parents[k] == j]
@@ -161,50 +225,23 @@ class CapsuleSet:
                 if np.linalg.norm(b) < 1e-6:
                     continue  # a joint at its child's origin (a 2-DoF knuckle): its child's capsule covers it
             caps.append(Capsule(j, f, np.asarray(a, float), np.asarray(b, float), float(r)))
-        return CapsuleSet(robot, caps, source)
+        return CapsuleSet(robot, caps, source, open_q)
 
-    def _world(self) -> tuple[np.ndarray, np.ndarray]:
-        d = self.robot.data
-        A = np.empty_like(self.A)
-        B = np.empty_like(self.B)
-        for i, j in enumerate(self.joints):
-            M = d.oMi[j]
-            R, p = M.rotation, M.translation
-            A[i] = R @ self.A[i] + p
-            B[i] = R @ self.B[i] + p
-        return A, B
+    def distances(self, q: np.ndarray) -> np.ndarray:
+        """Signed distances (P,) between the capsule pairs at q (closed form, compiled)."""
+        from .kinematics import pair_distances
 
-    def distances(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Signed distances (P,) between the capsule pairs at the robot's last forward kinematics
-        (``robot.data``), and the closest points (P, 3) in the world frame."""
-        if not len(self.pairs):
-            z = np.zeros((0, 3))
-            return np.zeros(0), z, z
-        A, B = self._world()
-        i, k = self.pairs[:, 0], self.pairs[:, 1]
-        c1, c2 = _segment_distances(A[i], B[i], A[k], B[k])
-        return np.linalg.norm(c1 - c2, axis=1) - self.rsum, c1, c2
+        k, c = self.robot.kin, self.arrays
+        return pair_distances(np.asarray(q, float), k.parent, k.place, k.axis, k.kind, k.E, k.c, c.joint, c.a, c.b,
+                              c.radius, c.pairs)
 
-    def distance_jacobian(self, rows: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
-        """∂d/∂q_actuated (len(rows), n) for the given pairs; needs ``computeJointJacobians`` at q."""
-        pin = self.robot.pin
-        m, d = self.robot.model, self.robot.data
-        out = np.zeros((len(rows), self.robot.n))
-        for r, (pi, x1, x2) in enumerate(zip(rows, c1, c2)):
-            i, k = self.pairs[pi]
-            nrm = x1 - x2
-            L = np.linalg.norm(nrm)
-            if L < 1e-9:
-                continue
-            nrm /= L
-            J = np.zeros((3, m.nv))
-            for cap, x, sgn in ((i, x1, 1.0), (k, x2, -1.0)):
-                j = self.joints[cap]
-                Jj = pin.getJointJacobian(m, d, j, pin.LOCAL_WORLD_ALIGNED)
-                off = x - d.oMi[j].translation
-                J += sgn * (Jj[:3] - np.cross(off, Jj[3:].T).T)
-            out[r] = nrm @ J @ self.robot.E
-        return out
+    def near(self, q: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pairs closer than ``margin`` at q: indices, distances and ∂d/∂q_actuated rows."""
+        from .kinematics import pair_rows
+
+        k, c = self.robot.kin, self.arrays
+        return pair_rows(np.asarray(q, float), k.parent, k.place, k.axis, k.kind, k.anc, k.E, k.c, c.joint, c.a, c.b,
+                         c.radius, c.pairs, float(margin))
 
 
 class Penetration(NamedTuple):
@@ -228,6 +265,9 @@ class CollisionChecker:
                 g.buildConvexRepresentation(False)
                 o.geometry = g.convex
         self.finger = [jf.get(int(o.parentJoint), -1) for o in gm.geometryObjects]
+        tip_joint = {f: robot.model.frames[t].parentJoint for f, t in enumerate(robot.tip_ids)}
+        # the geometries moving with each fingertip (the distal link and the tip): these may touch in a pinch
+        self.on_tip = [f >= 0 and int(o.parentJoint) == tip_joint[f] for f, o in zip(self.finger, gm.geometryObjects)]
         for a in range(len(self.finger)):
             for b in range(a + 1, len(self.finger)):
                 if self.finger[a] >= 0 and self.finger[b] >= 0 and self.finger[a] != self.finger[b]:
@@ -239,15 +279,22 @@ class CollisionChecker:
     def n_pairs(self) -> int:
         return len(self.model.collisionPairs)
 
-    def penetration(self, q: np.ndarray, tolerance_mm: float = 1.0) -> Penetration:
+    def penetration(self, q: np.ndarray, tolerance_mm: float = 1.0, contact=()) -> Penetration:
+        """The deepest penetration between different fingers' geometry at q, and the pairs deeper
+        than ``tolerance_mm``. ``contact``: (finger, finger) index pairs whose fingertip links are
+        meant to touch (a pinch): their fingertip-to-fingertip geometry pairs are left out."""
         pin, r = self.pin, self.robot
         pin.computeDistances(r.model, r.data, self.model, self.data, r.full(q))
+        touch = {frozenset(p) for p in contact}
         deep, bad = 0.0, []
         for cp, res in zip(self.model.collisionPairs, self.data.distanceResults):
             dmm = -1000.0 * res.min_distance
             if dmm > 0:
+                a, b = cp.first, cp.second
+                if touch and self.on_tip[a] and self.on_tip[b] and frozenset((self.finger[a], self.finger[b])) in touch:
+                    continue
                 deep = max(deep, dmm)
                 if dmm > tolerance_mm:
-                    bad.append((self.model.geometryObjects[cp.first].name, self.model.geometryObjects[cp.second].name,
+                    bad.append((self.model.geometryObjects[a].name, self.model.geometryObjects[b].name,
                                 round(dmm, 2)))
         return Penetration(deep, bad)

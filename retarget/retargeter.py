@@ -31,11 +31,13 @@ from tracker.paths import cache_dir
 from tracker.fit.synergies import SynergyBasis, default_basis_path
 
 from .calibration import HUMAN_TIP, calibrate
+from .kinematics import Capsules, solve
 from .robot_hand import RobotHand, RobotHandConfig
 
 log = logging.getLogger(__name__)
 
-MAP_VERSION = 3  # 2: open posture, axes and scale from the calibration; pinch rows in the corpus IK
+MAP_VERSION = 5  # 2: open posture, axes and scale from the calibration; 4: no pinch rows in the corpus IK;
+# 5: the compiled solve (joints at a limit held out of the step)
 
 
 def human_tip_vectors(model: HandModel, theta: np.ndarray, fingers: list[str]) -> np.ndarray:
@@ -83,9 +85,14 @@ PINCH_CLOSE = 0.020  # m, human thumb tip to fingertip: at or below this the rob
 PINCH_OPEN = 0.040  # m: above this the pinch term is off (between: the gap and the weight ramp)
 PINCH_WEIGHT = 12.0  # the pinch residual's weight at full closure, against 1 for a fingertip target
 PINCH_ITERATIONS = 8  # fingertip iterations at least, while a pinch is on
-COLLISION_MARGIN = 0.001  # m between capsules of different fingers
+COLLISION_MARGIN = 0.003  # m between capsules of different fingers (1 and 2 mm left 1-2 Allegro frames colliding)
 COLLISION_WEIGHT = 30.0
-COLLISION_ITERATIONS = 4  # extra iterations when the solve ends with fingers closer than the margin
+COLLISION_ITERATIONS = 8  # extra iterations when the solve ends with fingers closer than the margin (4: Allegro
+# pinched 10.4 mm in a frame the index and middle fingers were pushed apart in, 8: 7.8 mm)
+
+
+_NO_CAPSULES = Capsules(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0),
+                        np.zeros((0, 2), dtype=np.int64), np.zeros(0))
 
 
 class Pinch(NamedTuple):
@@ -125,93 +132,35 @@ def pinch_targets(targets: np.ndarray, pinch: Pinch) -> np.ndarray:
     return out
 
 
-def _residual(robot: RobotHand, targets: np.ndarray, tips: np.ndarray, pinch: Pinch | None) -> np.ndarray:
-    e = (targets - tips).reshape(-1)
-    if pinch is not None:
-        e = np.concatenate([e, (pinch.w[:, None] * (pinch.gap - (tips[pinch.a] - tips[pinch.b]))).reshape(-1)])
-    return e
-
-
-def _collision_rows(caps, margin: float, with_jacobian: bool):
-    d, c1, c2 = caps.distances()
-    act = np.nonzero(d < margin)[0]
-    e = COLLISION_WEIGHT * (margin - d[act])
-    if not with_jacobian:
-        return e, None
-    return e, COLLISION_WEIGHT * caps.distance_jacobian(act, c1[act], c2[act])
+_NO_PINCH = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 3)))
 
 
 def ik_solve(robot: RobotHand, targets: np.ndarray, q0: np.ndarray, iterations: int = 10,
              damping: float = 1e-4, max_step: float = 0.35, tol: float = 1e-6, pinch: Pinch | None = None,
-             collision=None, margin: float = COLLISION_MARGIN) -> np.ndarray:
+             collision=None, margin: float | None = None) -> np.ndarray:
     """Fingertip positions onto ``targets`` (F, 3) by damped least squares within the limits
     (Levenberg-Marquardt: a step that does not lower the error is retried with more damping; no
     joint moves more than ``max_step`` rad per iteration, which keeps straight, singular fingers sane).
+    Compiled: ``retarget.kinematics.solve``.
 
     ``pinch``: extra rows pulling thumb/finger pairs together (``pinch_terms``). ``collision``: a
     ``retarget.collision.CapsuleSet``: pairs of capsules on different fingers closer than ``margin``
-    are pushed apart; checked at the start and the end, and on every trial step once a pair has come
-    that close (then up to COLLISION_ITERATIONS more iterations)."""
-    q = robot.clamp(np.asarray(q0, dtype=float))
-    lam = damping
-    eye = np.eye(robot.n)
-    n = robot.n
-    tips, J = robot.fingertip_jacobians(q)
-    coll = False
-    ec = Jc = None
-    if collision is not None:
-        ec, Jc = _collision_rows(collision, margin, True)
-        coll = len(ec) > 0
-    e = _residual(robot, targets, tips, pinch)
-    err = float(e @ e) + (float(ec @ ec) if coll else 0.0)
-    budget = iterations
-    it = 0
-    while it < budget:
-        Jf = J.reshape(-1, n)
-        if pinch is not None:
-            Jf = np.vstack([Jf, (pinch.w[:, None, None] * (J[pinch.a] - J[pinch.b])).reshape(-1, n)])
-        A = Jf.T @ Jf
-        g = Jf.T @ e
-        if coll and len(ec):
-            A = A + Jc.T @ Jc
-            g = g + Jc.T @ ec
-        for _ in range(6):
-            dq = np.linalg.solve(A + lam * eye, g)
-            m = np.abs(dq).max()
-            if m > max_step:
-                dq *= max_step / m
-            q_new = robot.clamp(q + dq)
-            tips_new = robot.fingertips(q_new)  # positions only: cheaper than a Jacobian for a trial
-            e_new = _residual(robot, targets, tips_new, pinch)
-            err_new = float(e_new @ e_new)
-            if coll:
-                ecn, _ = _collision_rows(collision, margin, False)
-                err_new += float(ecn @ ecn)
-            if err_new < err:
-                lam = max(lam * 0.3, 1e-7)
-                break
-            lam *= 10.0
-        else:
-            break
-        converged = err - err_new < tol * tol
-        q, err = q_new, err_new
-        it += 1
-        last = converged or it >= budget
-        if last and collision is not None and not coll:
-            # the end of the solve: are fingers closer than the margin? (FK at q is current)
-            ecn, _ = _collision_rows(collision, margin, False)
-            if len(ecn):
-                coll = True
-                budget = it + COLLISION_ITERATIONS
-                err += float(ecn @ ecn)
-                last = False
-        if last:
-            break
-        tips, J = robot.fingertip_jacobians(q)
-        e = _residual(robot, targets, tips, pinch)
-        if coll:
-            ec, Jc = _collision_rows(collision, margin, True)
-    return q
+    are pushed apart (rows in every iteration and trial step, up to COLLISION_ITERATIONS more
+    iterations while a pair is that close at the end), except the fingertip links of a pinching
+    pair, which are meant to meet."""
+    k = robot.kin
+    margin = COLLISION_MARGIN if margin is None else margin
+    pa, pb, pw, pgap = _NO_PINCH if pinch is None else (pinch.a.astype(np.int64), pinch.b.astype(np.int64),
+                                                          np.asarray(pinch.w, float), np.asarray(pinch.gap, float))
+    if collision is None:
+        caps, skip, use = _NO_CAPSULES, np.zeros(0, dtype=np.bool_), False
+    else:
+        caps, skip, use = collision.arrays, collision.exempt(pinch), True
+    return solve(np.asarray(q0, dtype=float), robot.lower, robot.upper, int(iterations), float(damping),
+                 float(max_step), float(tol), COLLISION_ITERATIONS if use else 0,
+                 k.parent, k.place, k.axis, k.kind, k.anc, k.tip_joint, k.tip_place, k.tip_moves, k.palm_joint,
+                 k.palm_place, k.E, k.c, np.ascontiguousarray(targets, dtype=float), pa, pb, pw, pgap, use,
+                 caps.joint, caps.a, caps.b, caps.radius, caps.pairs, caps.rest, skip, float(margin), COLLISION_WEIGHT)
 
 
 class SynergyMap(NamedTuple):
@@ -230,7 +179,9 @@ class SynergyMap(NamedTuple):
 def fit_synergy_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, targets: TargetMap,
                     postures: np.ndarray, robot_pcs: int | None = None, iterations: int = 25) -> SynergyMap:
     """Corpus postures → human α and robot q (IK onto the mapped fingertips, warm-started along the
-    corpus) → robot PCA → least-squares α → α_r."""
+    corpus) → robot PCA → least-squares α → α_r. No pinch rows here: fitted to pinch-pulled postures
+    the linear map followed the open hand worse (Allegro: +2 mm fingertip error on open frames);
+    the refinement's pinch term closes pinches (``Retargeter._refine``)."""
     n = len(postures)
     Q = np.empty((n, robot.n))
     q = targets.open_q.copy()
@@ -240,9 +191,7 @@ def fit_synergy_map(robot: RobotHand, human: HandModel, basis: SynergyBasis, tar
         theta[N_POSE:] = post
         h = human_tip_vectors(human, theta, robot.human_fingers)
         T[i] = targets.targets(h)
-        pinch = pinch_terms(h, T[i], robot.human_fingers)
-        q = ik_solve(robot, T[i] if pinch is None else pinch_targets(T[i], pinch), q, iterations=iterations,
-                     pinch=pinch)
+        q = ik_solve(robot, T[i], q, iterations=iterations)
         Q[i] = q
     mu = Q.mean(axis=0)
     vals, vecs = np.linalg.eigh(np.cov(Q - mu, rowvar=False))
@@ -326,7 +275,7 @@ class Retargeter:
         if cfg.self_collision if collision is None else collision:
             from .collision import CapsuleSet
 
-            self.collision = CapsuleSet.build(self.robot)
+            self.collision = CapsuleSet.build(self.robot, self.targets.open_q)
         self.map = None
         if method == "synergy":
             from tracker.model.posture_corpus import grasp_corpus

@@ -286,6 +286,16 @@ class RobotHand:
         """All joints (mimic ones included) from the actuated ones."""
         return self.E @ q + self.c
 
+    @property
+    def kin(self):
+        """The compiled kinematics (``retarget.kinematics.Kinematics``), built on first use."""
+        k = self.__dict__.get("_kin")
+        if k is None:
+            from .kinematics import Kinematics
+
+            k = self.__dict__["_kin"] = Kinematics.build(self)
+        return k
+
     def fingertips(self, q: np.ndarray) -> np.ndarray:
         """(F, 3) fingertip positions in the palm frame, metres."""
         pin = self.pin

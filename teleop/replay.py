@@ -5,7 +5,8 @@ ground truth when recorded) from a recording and the files it rolled over into;
 ``tracker.sources.pacing.paced`` releases them at their recorded times (or ``rate`` times faster). ``retrack`` runs them through the current
 tracker and retargeter and compares with what was recorded; ``republish`` sends the recorded
 commands to a robot bridge with their original timing; ``play`` sends every message to a live
-Foxglove server at its recorded time.
+Foxglove server at its recorded time, and the recording's ``/robot_description`` again every
+``LIVE_DESCRIPTION_EVERY_S`` (as the live view does: a client that connects later needs the URDF).
 """
 from __future__ import annotations
 
@@ -311,11 +312,20 @@ def _play(path, rate: float, live, progress) -> dict:
             if rec.report.problem:
                 problems.append(rec.report.problem)
 
+    from .recorder import LIVE_DESCRIPTION_EVERY_S
+
     n = frames = 0
     problems: list = []
     start = time.monotonic()
+    description, t_description = None, 0.0  # the recording's URDF: once per file, again for late clients
     for m in paced(messages(problems), rate, time_ns=lambda m: m.log_time):
         if live is not None:
+            now = time.monotonic()
+            if m.topic == "/robot_description":
+                description, t_description = m.data, now
+            elif description is not None and now - t_description >= LIVE_DESCRIPTION_EVERY_S:
+                live.log("/robot_description", description, time.time_ns())  # as the live view does
+                t_description = now
             live.log(m.topic, m.data, time.time_ns())
         n += 1
         if m.topic == "/camera/calibration":

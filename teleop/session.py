@@ -83,7 +83,7 @@ def session_recorder(opts: RecordOptions, hand_config: str, tracker, retargeter)
                            "provenance": b.provenance, "file": str(tracker.config.synergies or "default")}
     if opts.path:
         log.info("recording to %s", opts.path)
-    return Recorder(opts.path or None, cfg, md, live)
+    return Recorder(opts.path or None, cfg, md, live, robot=retargeter.robot)  # the URDF loaded once
 
 
 def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:

@@ -9,7 +9,7 @@ from tracker.model.hand_model import HandModel
 from tracker.paths import REPO_ROOT, shared_path
 
 HANDS = REPO_ROOT / "configs" / "hands"
-THIRD_PARTY = ["allegro_right", "shadow_right", "inspire_right"]
+THIRD_PARTY = ["allegro_right", "allegro_left", "shadow_right", "inspire_right", "inspire_left"]
 
 
 def _hands():

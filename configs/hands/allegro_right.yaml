@@ -9,3 +9,4 @@ fingers:
   ring: {tip_frame: link_11.0_tip, human: ring}
 scale: 1.6   # the human→robot scaling factor of dex-retargeting's config for this hand
 hand_axes: auto
+self_collision: true   # fingers kept apart in the solve (capsules; 0 colliding frames on the real motion)

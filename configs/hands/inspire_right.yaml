@@ -11,3 +11,4 @@ fingers:
 scale: 1.15  # the human→robot scaling factor of dex-retargeting's config for this hand
 hand_axes: auto
 refine_iterations: 1   # 6 actuated joints: one fingertip IK iteration after the synergy map is enough
+self_collision: true   # fingers kept apart in the solve (capsules; 0 colliding frames on the real motion)

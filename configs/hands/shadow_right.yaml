@@ -10,3 +10,4 @@ fingers:
   little: {tip_frame: lftip, human: pinky}
 scale: 1.2   # the human→robot scaling factor of dex-retargeting's config for this hand
 hand_axes: auto
+self_collision: true   # fingers kept apart in the solve (capsules; 0 colliding frames on the real motion)
