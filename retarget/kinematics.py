@@ -20,6 +20,8 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from numba import njit
 
+from tracker.segments import closest_params
+
 if TYPE_CHECKING:
     from .robot_hand import RobotHand
 
@@ -193,39 +195,11 @@ def _tips(oM, axis, kind, tip_joint, tip_place, tip_moves, palm_joint, palm_plac
 @njit(cache=True)
 def _closest_st(W, i, j):
     """Parameters (s, t) of the closest points of segments W[i] and W[j] ((2, 3) ends each), and
-    their distance (Ericson 5.1.9; no allocation)."""
-    d1x, d1y, d1z = W[i, 1, 0] - W[i, 0, 0], W[i, 1, 1] - W[i, 0, 1], W[i, 1, 2] - W[i, 0, 2]
-    d2x, d2y, d2z = W[j, 1, 0] - W[j, 0, 0], W[j, 1, 1] - W[j, 0, 1], W[j, 1, 2] - W[j, 0, 2]
-    rx, ry, rz = W[i, 0, 0] - W[j, 0, 0], W[i, 0, 1] - W[j, 0, 1], W[i, 0, 2] - W[j, 0, 2]
-    a = d1x * d1x + d1y * d1y + d1z * d1z
-    e = d2x * d2x + d2y * d2y + d2z * d2z
-    f = d2x * rx + d2y * ry + d2z * rz
-    eps = 1e-12
-    if a <= eps and e <= eps:
-        s = 0.0
-        t = 0.0
-    elif a <= eps:
-        s = 0.0
-        t = min(max(f / e, 0.0), 1.0)
-    else:
-        c = d1x * rx + d1y * ry + d1z * rz
-        if e <= eps:
-            t = 0.0
-            s = min(max(-c / a, 0.0), 1.0)
-        else:
-            b = d1x * d2x + d1y * d2y + d1z * d2z
-            den = a * e - b * b
-            s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > eps else 0.0
-            t = (b * s + f) / e
-            if t < 0.0:
-                t = 0.0
-                s = min(max(-c / a, 0.0), 1.0)
-            elif t > 1.0:
-                t = 1.0
-                s = min(max((b - c) / a, 0.0), 1.0)
-    dx = rx + d1x * s - d2x * t
-    dy = ry + d1y * s - d2y * t
-    dz = rz + d1z * s - d2z * t
+    their distance (no allocation)."""
+    s, t = closest_params(W[i, 0], W[i, 1], W[j, 0], W[j, 1])
+    dx = W[i, 0, 0] + s * (W[i, 1, 0] - W[i, 0, 0]) - W[j, 0, 0] - t * (W[j, 1, 0] - W[j, 0, 0])
+    dy = W[i, 0, 1] + s * (W[i, 1, 1] - W[i, 0, 1]) - W[j, 0, 1] - t * (W[j, 1, 1] - W[j, 0, 1])
+    dz = W[i, 0, 2] + s * (W[i, 1, 2] - W[i, 0, 2]) - W[j, 0, 2] - t * (W[j, 1, 2] - W[j, 0, 2])
     return s, t, np.sqrt(dx * dx + dy * dy + dz * dz)
 
 

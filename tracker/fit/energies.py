@@ -9,6 +9,7 @@ import numpy as np
 from numba import njit
 
 from tracker.fit.correspondences import CapsuleSet, Correspondences
+from tracker.segments import closest_params
 from tracker.model.hand_model import N_PARAMS, N_POSE, HandModel, HandPose
 
 
@@ -277,21 +278,7 @@ def _penetrations(A, B, r0, r1, ia, ib, tol, pa, pb, u, pen):
         i, j = ia[k], ib[k]
         d10, d11, d12 = B[i, 0] - A[i, 0], B[i, 1] - A[i, 1], B[i, 2] - A[i, 2]
         d20, d21, d22 = B[j, 0] - A[j, 0], B[j, 1] - A[j, 1], B[j, 2] - A[j, 2]
-        q0, q1, q2 = A[i, 0] - A[j, 0], A[i, 1] - A[j, 1], A[i, 2] - A[j, 2]
-        a = d10 * d10 + d11 * d11 + d12 * d12
-        e = d20 * d20 + d21 * d21 + d22 * d22
-        f = d20 * q0 + d21 * q1 + d22 * q2
-        c = d10 * q0 + d11 * q1 + d12 * q2
-        bb = d10 * d20 + d11 * d21 + d12 * d22
-        den = a * e - bb * bb
-        s = min(max((bb * f - c * e) / den, 0.0), 1.0) if den > 1e-12 else 0.0
-        t = (bb * s + f) / e
-        if t < 0.0:
-            t = 0.0
-            s = min(max(-c / a, 0.0), 1.0)
-        elif t > 1.0:
-            t = 1.0
-            s = min(max((bb - c) / a, 0.0), 1.0)
+        s, t = closest_params(A[i], B[i], A[j], B[j])
         pa[k, 0], pa[k, 1], pa[k, 2] = A[i, 0] + s * d10, A[i, 1] + s * d11, A[i, 2] + s * d12
         pb[k, 0], pb[k, 1], pb[k, 2] = A[j, 0] + t * d20, A[j, 1] + t * d21, A[j, 2] + t * d22
         x0, x1, x2 = pa[k, 0] - pb[k, 0], pa[k, 1] - pb[k, 1], pa[k, 2] - pb[k, 2]
