@@ -42,10 +42,14 @@ class TrackerConfig:
     init_iterations: int = 10  # the race's winner's last iterations
     icp_iterations: int = 3  # rigid Horn-ICP iterations per initial hypothesis
     init_screen_points: int = 120  # target points of the rigid screening of the hypotheses
+    init_points: int = 440  # ... and of the race's last round and the winner's last iterations
     init_gestures: tuple = ("open", "fist")  # postures tried at initialisation beside the relaxed one
     # rolls of the palm about the fingers' axis tried at initialisation (8: every 45 degrees; the
     # held-out dev split: palm and back told apart where 2, the third principal axis either way, were not)
     init_rolls: int = 8
+    # a blob whose first principal extent is below this times its second is compact: hypotheses with
+    # the fingers towards the camera are added
+    init_compact: float = 1.6
     # rounds of the initialisation's race: (candidates kept, iterations each); see _initialise
     init_race: tuple = ((8, 4), (4, 6), (2, 8))
     # Pull of the posture towards the last frame (energy per rad²). Off by default: at 30 Hz real
@@ -425,7 +429,7 @@ class HandTracker:
     def _initialise(self, frame: Frame, seg, ms: dict) -> HandState:
         cfg = self.config
         t = time.perf_counter()
-        pts = self._subsample(seg.points, 2 * cfg.max_points)
+        pts = self._subsample(seg.points, cfg.init_points)
         ys, xs = np.nonzero(seg.mask)
         pad = 20
         v0, u0 = max(ys.min() - pad, 0), max(xs.min() - pad, 0)
@@ -481,7 +485,8 @@ class HandTracker:
         (relaxed, open, a fist, and the last estimate's). When the segmentation saw the forearm,
         the fingers point away from it: one direction only."""
         mu = pts.mean(axis=0)
-        e1 = np.linalg.svd(pts - mu, full_matrices=False)[2][0]
+        _, sv, Vt = np.linalg.svd(pts - mu, full_matrices=False)
+        e1 = Vt[0]
         postures = [self.rest_posture] + [self.model.clamp(np.concatenate([np.zeros(N_POSE), GESTURES[g]]))[N_POSE:]
                                           for g in self.config.init_gestures]
         if self.theta is not None:
@@ -491,18 +496,27 @@ class HandTracker:
         # palm thickness behind it along the ray
         c = palm_center + half_thickness * palm_center / np.linalg.norm(palm_center)
         view = mu / np.linalg.norm(mu)
-        signs = (1.0, -1.0)
+        axes = [e1, -e1]
         if arm_direction is not None and abs(e1 @ arm_direction) > 0.3:
-            signs = (float(np.sign(e1 @ arm_direction)),)
+            axes = [float(np.sign(e1 @ arm_direction)) * e1]
+        if sv[0] < self.config.init_compact * sv[1]:
+            # a compact blob: the fingers may point at the camera or away from it, where the long
+            # axis says nothing (a hand seen end-on)
+            tilt = np.cross(view, e1)
+            axes += [np.cos(a) * -view + np.sin(a) * tilt for a in (0.4, -0.4)]
         rolls = 2 * np.pi * np.arange(self.config.init_rolls) / self.config.init_rolls
         out = []
         for posture in postures:
             th0 = np.concatenate([np.zeros(N_POSE), posture])
             kp = self.model.keypoints(th0)
             model_palm = kp[[0, 5, 9, 13, 17]].mean(axis=0) @ self.model.mirror  # root frame
-            for sx in signs:
-                x = sx * e1
-                z0 = x * (view @ x) - view  # the root frame's z (dorsal) towards the camera at roll 0
+            for x in axes:
+                x = x / np.linalg.norm(x)
+                # the root frame's z (dorsal) towards the camera at roll 0 (for an axis along the
+                # view ray: any direction across it)
+                z0 = x * (view @ x) - view
+                if np.linalg.norm(z0) < 0.2:
+                    z0 = np.cross(x, e1)
                 z0 /= np.linalg.norm(z0)
                 y0 = np.cross(z0, x)
                 for a in rolls:
