@@ -124,3 +124,29 @@ def test_a_convex_blob_is_not_a_hand_but_a_fist_is():
         seg = HandSegmenter()(fr)
         assert seg.status == "hand", seg.reason
         assert solidity(seg.mask) < HandSegmenter().config.max_solidity
+
+
+def test_a_nearer_object_that_is_no_hand_does_not_hide_the_hand():
+    """A table's edge nearer to the camera than the hand, a convex slab of a hand's area: the
+    segmentation tries the next component and finds the hand behind it; tried alone (one
+    candidate, as before) the slab hides it."""
+    from dataclasses import replace
+
+    src = SyntheticSource(frames=1, seed=3, motion="gestures")
+    fr = src.frame(0)
+    depth = fr.depth.copy()
+    gt = fr.groundtruth.keypoints_m
+    u, v = fr.intrinsics.project(gt).mean(axis=0).astype(int)
+    z = float(gt[:, 2].min()) - 0.12
+    assert z > 0.4
+    vs, us = np.mgrid[0:depth.shape[0], 0:depth.shape[1]]
+    slab = ((us - (u + 150)) / 70.0) ** 2 + ((vs - min(v + 120, 440)) / 40.0) ** 2 <= 1.0
+    depth[slab] = z
+    frame = Frame(fr.index, depth, fr.intrinsics, None, fr.t_ns)
+    seg = HandSegmenter()
+    s = seg(frame)
+    assert s.status == "hand", s.reason
+    palm = gt[[0, 5, 9, 13, 17]].mean(axis=0)
+    assert np.linalg.norm(s.palm_center - palm) < 0.06
+    alone = HandSegmenter(replace(seg.config, max_candidates=1))(frame)
+    assert alone.status == "no_hand" and "convex" in alone.reason

@@ -44,6 +44,7 @@ class SegmentationConfig:
     hand_reach: float = 0.30
     palm_search_radius: float = 0.13  # metres from the hand's nearest point to its palm centre, at most
     max_hand_pixels: int = 60000
+    max_candidates: int = 4  # hand-sized components tried, nearest first
     # A hand's outline has fingers or knuckles: its area fills at most this fraction of its convex
     # hull (``solidity``; measured on segmented hands: 0.56-0.84 on the synthetic benchmark and the
     # held-out dev split, fists up to 0.90; the rounded end of a forearm 0.91-0.97, a head or a patch
@@ -244,47 +245,62 @@ class HandSegmenter:
         if mask.sum() < cfg.min_pixels:
             return _no_hand((H, W), "too few candidate pixels")
         # Break at depth discontinuities so that a hand in front of the body is its own component.
-        # First with a coarse threshold (sharp sensors: noise must not split the hand); when the
-        # nearest component is then larger than a hand (a sensor that smooths its edges, so that
-        # hand and body join), again with a fine one.
-        fallback = None
-        comp = None
-        for k, edge_thr in enumerate((cfg.depth_edge, cfg.depth_edge_fine)):
+        # First with a coarse threshold (sharp sensors: noise must not split the hand); when no
+        # component of a hand's size is then a hand (a sensor that smooths its edges, so that hand
+        # and body join), again with a fine one; components larger than a hand last. Nearest
+        # first, up to ``max_candidates``: the nearest hand-sized structure may be a table's edge, a
+        # knee or a forearm's end, and the hand the next one.
+        first_reason, first_center, tried = None, None, 0
+        large = []
+        for edge_thr in (cfg.depth_edge, cfg.depth_edge_fine):
             labels, pool, is_large = self._components(d, mask, edge_thr, frame.intrinsics.fx)
-            if not pool:
-                continue
-            best = min(pool, key=pool.get)
-            if not is_large[best]:
-                comp = labels == best
-                break
-            if fallback is None:
-                fallback = labels == best
-        if comp is None:
-            comp = fallback
-        if comp is None:
+            for b in sorted(pool, key=pool.get):
+                if is_large[b]:
+                    large.append(labels == b)
+                    continue
+                if tried >= cfg.max_candidates:
+                    break
+                tried += 1
+                cand = self._candidate(d, mask, labels == b, rx, ry, frame.intrinsics.fx)
+                why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
+                if not why:
+                    return self._hand(cand, (H, W), (r0, r1, c0, c1))
+                if first_reason is None:
+                    first_reason, first_center = why, (None if isinstance(cand, str) else cand.center)
+        for comp in large[:1]:  # the nearest of them (one try: a body is never a hand)
+            cand = self._candidate(d, mask, comp, rx, ry, frame.intrinsics.fx)
+            why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
+            if not why:
+                return self._hand(cand, (H, W), (r0, r1, c0, c1))
+            if first_reason is None:
+                first_reason, first_center = why, (None if isinstance(cand, str) else cand.center)
+        if first_reason is None:
             return _no_hand((H, W), f"no component with the area of a hand ({cfg.min_area * 1e4:.0f} cm^2)")
-        # The hand is at one end of the chosen component: the end nearest to the camera (a hand
-        # reaching towards it), or, when that end is a convex blob (the rounded end of a forearm
-        # that points at the camera, the hand raised behind it), the component's other end.
+        return _no_hand((H, W), first_reason, first_center)
+
+    @staticmethod
+    def _hand(cand: "_Candidate", shape, window) -> Segmentation:
+        r0, r1, c0, c1 = window
+        full = np.zeros(shape, dtype=bool)
+        full[r0:r1, c0:c1] = cand.mask
+        return Segmentation("hand", full, cand.points, cand.center, "", cand.arm_direction)
+
+    def _candidate(self, d, mask, comp, rx, ry, fx):
+        """The hand candidate of one component (a ``_Candidate``, or the reason there is none): at
+        the end nearest to the camera (a hand reaching towards it), or, when the component runs on
+        beyond a hand's reach (an arm) and that end is not a hand's outline (the rounded end of a
+        forearm that points at the camera, the hand raised behind it), at its other end."""
+        cfg = self.config
         z_near = float(np.percentile(d[comp], 2))
-        cand = self._hand_near(d, mask, comp, comp, z_near, rx, ry, frame.intrinsics.fx)
+        cand = self._hand_near(d, mask, comp, comp, z_near, rx, ry, fx)
         far = self._far_end(d, comp, cand.center, rx, ry) if isinstance(cand, _Candidate) else None
         if far is not None:
-            # the component runs on beyond a hand's reach (an arm): its other end is the hand when
-            # that end has the outline of one and the near end has not, or a clearly less convex one
             z_far = float(np.percentile(d[far], 2))
-            other = self._hand_near(d, mask, comp & far, comp, z_far, rx, ry, frame.intrinsics.fx)
+            other = self._hand_near(d, mask, comp & far, comp, z_far, rx, ry, fx)
             if isinstance(other, _Candidate) and not other.not_a_hand(cfg) and (
                     cand.not_a_hand(cfg) or other.solidity < cand.solidity - cfg.end_solidity_margin):
                 cand = other
-        if isinstance(cand, str):
-            return _no_hand((H, W), cand)
-        why = cand.not_a_hand(cfg)
-        if why:
-            return _no_hand((H, W), why, cand.center)
-        full = np.zeros((H, W), dtype=bool)
-        full[r0:r1, c0:c1] = cand.mask
-        return Segmentation("hand", full, cand.points, cand.center, "", cand.arm_direction)
+        return cand
 
     def _far_end(self, d, comp, center, rx, ry) -> np.ndarray | None:
         """The pixels of ``comp`` within ``palm_search_radius`` of its point furthest (in 3-D)
