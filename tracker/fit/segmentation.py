@@ -26,9 +26,12 @@ class SegmentationConfig:
     x_range: tuple | None = None  # (min, max) metres in the camera frame, or None
     y_range: tuple | None = None
     # Depth decides: a fixed skin-colour box passes faces and misses pale, dark, brightly lit or gloved
-    # hands (held-out scenes, dev split: mean keypoint error 179 mm with it, 33 mm without; the
-    # synthetic benchmark the same either way). True: also require skin colour when a frame has colour.
+    # hands (held-out scenes, dev split: mean keypoint error 179 mm when it chose the candidate,
+    # 33 mm without it; the synthetic benchmark the same either way). True: the chosen hand is
+    # trimmed to its skin-coloured pixels when at least skin_trim_fraction of it is skin, and the
+    # crop around a tracked hand keeps skin-coloured pixels only (for skin-coloured hands in good light).
     use_color: bool = False
+    skin_trim_fraction: float = 0.6
     cr_range: tuple = (135, 180)  # YCrCb skin box (Chai & Ngan)
     cb_range: tuple = (80, 135)
     depth_band: float = 0.14  # keep pixels within this depth (metres) behind the hand's near side
@@ -240,8 +243,9 @@ class HandSegmenter:
         if cfg.y_range is not None:
             y = ry * d
             mask &= (y >= cfg.y_range[0]) & (y <= cfg.y_range[1])
-        if cfg.use_color and color is not None:
-            mask &= skin_mask(color, cfg.cr_range, cfg.cb_range)
+        # colour never chooses the candidate (a face is skin, a gloved hand is not): with use_color
+        # it only trims the chosen hand to its skin-coloured pixels, when most of it is skin
+        skin = skin_mask(color, cfg.cr_range, cfg.cb_range) if cfg.use_color and color is not None else None
         if mask.sum() < cfg.min_pixels:
             return _no_hand((H, W), "too few candidate pixels")
         # Break at depth discontinuities so that a hand in front of the body is its own component.
@@ -264,26 +268,30 @@ class HandSegmenter:
                 cand = self._candidate(d, mask, labels == b, rx, ry, frame.intrinsics.fx)
                 why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
                 if not why:
-                    return self._hand(cand, (H, W), (r0, r1, c0, c1))
+                    return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
                 if first_reason is None:
                     first_reason, first_center = why, (None if isinstance(cand, str) else cand.center)
         for comp in large[:1]:  # the nearest of them (one try: a body is never a hand)
             cand = self._candidate(d, mask, comp, rx, ry, frame.intrinsics.fx)
             why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
             if not why:
-                return self._hand(cand, (H, W), (r0, r1, c0, c1))
+                return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
             if first_reason is None:
                 first_reason, first_center = why, (None if isinstance(cand, str) else cand.center)
         if first_reason is None:
             return _no_hand((H, W), f"no component with the area of a hand ({cfg.min_area * 1e4:.0f} cm^2)")
         return _no_hand((H, W), first_reason, first_center)
 
-    @staticmethod
-    def _hand(cand: "_Candidate", shape, window) -> Segmentation:
+    def _hand(self, cand: "_Candidate", shape, window, skin: np.ndarray | None = None) -> Segmentation:
         r0, r1, c0, c1 = window
+        mask, points = cand.mask, cand.points
+        if skin is not None:
+            on_skin = skin[mask]  # row-major, as the points are
+            if on_skin.mean() >= self.config.skin_trim_fraction and on_skin.sum() >= self.config.min_pixels:
+                mask, points = mask & skin, points[on_skin]
         full = np.zeros(shape, dtype=bool)
-        full[r0:r1, c0:c1] = cand.mask
-        return Segmentation("hand", full, cand.points, cand.center, "", cand.arm_direction)
+        full[r0:r1, c0:c1] = mask
+        return Segmentation("hand", full, points, cand.center, "", cand.arm_direction)
 
     def _candidate(self, d, mask, comp, rx, ry, fx):
         """The hand candidate of one component (a ``_Candidate``, or the reason there is none): at

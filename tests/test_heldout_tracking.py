@@ -1,0 +1,88 @@
+"""The tracker on the held-out suites' dev split (another renderer than the tracker's; the motion,
+postures and scenes it was not built on): what the segmentation and the initialisation must get
+right there. The figures per suite, dev and test split, are benchmarks (benchmarks/tracking.py)."""
+import numpy as np
+import pytest
+
+from tracker.fit.segmentation import HandSegmenter, SegmentationConfig, skin_mask
+from tracker.fit.tracker import HandTracker
+from tracker.sim import heldout as H
+from tracker.sim.keypoint_render import LABEL_HAND, LABEL_HEAD
+
+
+def _scene_frames(layout: str, every: int = 5):
+    src = H.HeldoutSource(suite="scenes", split="dev", sequences=16)
+    return [fr for fr in src if fr.meta["layout"] == layout and fr.meta["sequence_frame"] % every == 0]
+
+
+@pytest.fixture(scope="module")
+def face_frames():
+    return _scene_frames("face")
+
+
+@pytest.mark.parametrize("use_color", [False, True], ids=["depth", "depth+colour"])
+def test_the_face_is_never_taken_for_the_hand(face_frames, use_color):
+    """A person with the hand beside the face: whatever the segmentation returns is never mostly
+    face, with the skin box on or off."""
+    seg = HandSegmenter(SegmentationConfig(use_color=use_color))
+    found = 0
+    for fr in face_frames:
+        s = seg(fr)
+        if s.status != "hand":
+            continue
+        found += 1
+        label = fr.meta["label"][s.mask]
+        # a hand touching the face may bring some of it along (measured: at most 24%), never the face
+        assert np.mean(label == LABEL_HEAD) < 0.3, (fr.meta["sequence"], fr.meta["sequence_frame"])
+    assert found > 0
+
+
+def test_no_hand_scenes_give_no_hand():
+    """A person in view with no hand raised (face, body, table): no frame segments to a hand."""
+    frames = _scene_frames("nohand", every=3)
+    assert len(frames) >= 30
+    seg = HandSegmenter()
+    assert [fr.meta["sequence_frame"] for fr in frames if seg(fr).status == "hand"] == []
+
+
+def test_gloved_and_pale_hands_in_front_of_the_body_are_found_by_depth():
+    """Hand colours a fixed skin box misses: the hand is found by depth, with the skin box off and
+    on (colour only trims a hand that is mostly skin; it never chooses the candidate)."""
+    frames = [fr for fr in _scene_frames("front") if fr.meta["hand_color"] in ("glove", "pale")
+              and fr.groundtruth is not None and fr.groundtruth.visible]
+    assert len(frames) >= 15
+    depth_only, with_box = HandSegmenter(), HandSegmenter(SegmentationConfig(use_color=True))
+
+    def right(s, fr):
+        return s.status == "hand" and np.mean(fr.meta["label"][s.mask] == LABEL_HAND) > 0.6
+
+    glove = [fr for fr in frames if fr.meta["hand_color"] == "glove"]
+    assert glove and np.mean([skin_mask(fr.color)[fr.meta["label"] == LABEL_HAND].mean() for fr in glove]) < 0.2
+    ok = np.mean([right(depth_only(fr), fr) for fr in frames])
+    box = np.mean([right(with_box(fr), fr) for fr in frames])
+    assert ok >= 0.9, ok
+    assert box >= 0.9, box
+
+
+# Cold starts on one frame of held-out gestures (dev seeds) that the initialisation gets right; the
+# held-out benchmark reports the classes it does not yet (pointing, thumb up, victory, the hand seen
+# from the thumb's side).
+_COLD = {0: "spread, palm", 1: "fist, back", 6: "relaxed, back", 8: "spread, fingers towards the camera",
+         10: "pinch, back", 14: "relaxed, palm", 15: "ok, back"}
+
+
+@pytest.fixture(scope="module")
+def gesture_frames():
+    src = H.HeldoutSource(suite="gestures", split="dev", sequences=16, frames=40)
+    return {fr.meta["sequence"]: fr for fr in src if fr.meta["sequence_frame"] == 30}
+
+
+@pytest.mark.parametrize("seq", sorted(_COLD), ids=[_COLD[k] for k in sorted(_COLD)])
+def test_a_cold_start_reaches_the_posture(gesture_frames, seq):
+    fr = gesture_frames[seq]
+    tr = HandTracker()
+    first = tr.step(fr)
+    st = tr.step(fr)
+    assert first.status == "init" and st.status == "tracking", (first.reason, st.reason)
+    err = np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean()
+    assert err < 0.015, err
