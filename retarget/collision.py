@@ -30,6 +30,9 @@ from .robot_hand import RobotHand
 log = logging.getLogger(__name__)
 
 FALLBACK_RADIUS = 0.07  # x the finger's length, for a link without collision geometry
+PINCH_TOUCH = -0.001  # m: a pinching pair's fingertip capsules may overlap this much (bounding capsules are
+# rounder than the geometry they hold: at 0 Allegro's tip geometries stayed a few mm apart)
+CONTACT_TOLERANCE_MM = 2.0  # a pinching pair's fingertips touching deeper than this counts as colliding
 
 
 def _shape_points(geom) -> np.ndarray | None:
@@ -108,6 +111,31 @@ def _fit_capsules(parts: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray,
     return out
 
 
+TIP_SLICES = 2  # capsules along a fingertip link made of one dense mesh. Measured: Shadow's sliced
+# fingertips let the ring finger's pinch close (surfaces 4.5 -> 0.4 mm apart); Allegro's fingertip
+# links (a phalanx and a ball, two geometries) sliced took twice the solve time and closed no better
+
+
+def _fit_tip_capsules(parts: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Bounding capsules of a fingertip link: for one mesh (dense vertices, 200 or more), TIP_SLICES
+    slices along its length, each bounded as ``_fit_capsules`` does (together they
+    hold every vertex); otherwise ``_fit_capsules``."""
+    points = np.concatenate(parts)
+    if len(parts) > 1 or len(points) < 200:
+        return _fit_capsules(parts)
+    corners = np.concatenate([_box_corners(p) for p in parts])  # each geometry weighs the same
+    c = corners.mean(axis=0)
+    _, _, vt = np.linalg.svd(corners - c, full_matrices=False)
+    t = (points - c) @ vt[0]
+    edges = np.linspace(t.min(), t.max(), TIP_SLICES + 1)
+    out = []
+    for i in range(TIP_SLICES):
+        sl = points[(t >= edges[i] - 1e-12) & (t <= edges[i + 1] + 1e-12)]
+        if len(sl) >= 4:
+            out.extend(_fit_capsules([sl]))
+    return out
+
+
 def _box_corners(p: np.ndarray) -> np.ndarray:
     lo, hi = p.min(0), p.max(0)
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
@@ -177,16 +205,57 @@ class CapsuleSet:
                     m = on_tip[i] & on_tip[k] & (((fing[i] == f) & (fing[k] == g)) | ((fing[i] == g) & (fing[k] == f)))
                     self._tip_pairs[(f, g)] = m
         self._none = np.zeros(len(self.pairs), dtype=np.bool_)
+        # per finger: how deep its tip frame sits inside its fingertip link's capsules (the distance
+        # from the frame to the surface); a pinch aims the tip frames this far apart (surface contact)
+        depth = np.zeros(len(robot.tip_ids))
+        for f, tid in enumerate(robot.tip_ids):
+            p = np.asarray(robot.model.frames[tid].placement.translation, float)
+            for c in capsules:
+                if c.finger == f and c.joint == tip_joint[f]:
+                    d = c.b - c.a
+                    t = float(np.clip((p - c.a) @ d / max(d @ d, 1e-18), 0.0, 1.0))
+                    depth[f] = max(depth[f], c.radius - float(np.linalg.norm(p - (c.a + t * d))))
+        self.tip_depth = depth
+
+        F = len(robot.tip_ids)
+        # tip-frame distance at which two fingertips touch (surface contact), and how far their
+        # capsules may overlap then: from the capsules, refined on the exact geometry by
+        # ``retarget.pinch.calibrate_contact``
+        self.contact = self.tip_depth[:, None] + self.tip_depth[None, :]
+        np.fill_diagonal(self.contact, 0.0)
+        self.touch = np.full((F, F), -PINCH_TOUCH)
+
+    @staticmethod
+    def _closure(pinch) -> np.ndarray:
+        return np.ones(len(pinch.a)) if pinch.closure is None else np.asarray(pinch.closure, float)
 
     def exempt(self, pinch) -> np.ndarray:
-        """(P,) bool: the pairs left out of the collision rows for this frame, the fingertip links of
-        each pinching thumb/finger pair (``retarget.retargeter.Pinch``: they are meant to meet)."""
+        """(P,) bool: the pairs in contact mode for this frame, the fingertip links of each thumb/finger
+        pair the human is actually pinching (within PINCH_CLOSE: ``Pinch.closure`` 1). These may
+        touch (``rest_for``), never pass through each other."""
         if pinch is None or not len(self.pairs):
             return self._none
         m = self._none.copy()
-        for a, b in zip(pinch.a, pinch.b):
-            m |= self._tip_pairs[(int(a), int(b))]
+        for a, b, k in zip(pinch.a, pinch.b, self._closure(pinch)):
+            if k >= 1.0:
+                m |= self._tip_pairs[(int(a), int(b))]
         return m
+
+    def rest_for(self, pinch, margin: float) -> np.ndarray:
+        """The least distance each pair is held to for this frame: the open hand's (``arrays.rest``,
+        capped by ``margin`` in the solve); for the fingertips of a thumb/finger pair in a pinch, from
+        ``margin`` (the human pair at PINCH_OPEN) down to touching (within PINCH_CLOSE: their capsules
+        overlapping by ``touch``, which leaves the exact geometry touching)."""
+        if pinch is None or not len(self.pairs):
+            return self.arrays.rest
+        rest = self.arrays.rest
+        relief = np.zeros(len(pinch.a)) if pinch.relief is None else pinch.relief
+        for a, b, k, e in zip(pinch.a, pinch.b, self._closure(pinch), relief):
+            a, b = int(a), int(b)
+            touch = self.touch[a, b] - e
+            r = -touch + (1.0 - min(k, 1.0)) * (touch + margin)
+            rest = np.where(self._tip_pairs[(a, b)], np.minimum(rest, r), rest)
+        return rest
 
     @staticmethod
     def build(robot: RobotHand, open_q: np.ndarray | None = None) -> "CapsuleSet":
@@ -208,9 +277,11 @@ class CapsuleSet:
         robot.fingertips(robot.clamp(np.zeros(robot.n)))
         d = robot.data
         caps = []
+        tip_joints = {int(m.frames[t].parentJoint) for t in robot.tip_ids}
         for j, f in sorted(jf.items()):
             if j in pts:
-                for a, b, r in _fit_capsules(pts[j]):
+                fit = _fit_tip_capsules if j in tip_joints else _fit_capsules
+                for a, b, r in fit(pts[j]):
                     caps.append(Capsule(j, f, np.asarray(a, float), np.asarray(b, float), float(r)))
                 continue
             else:
@@ -245,8 +316,9 @@ class CapsuleSet:
 
 
 class Penetration(NamedTuple):
-    depth_mm: float  # the deepest penetration (0: none)
-    pairs: list[tuple[str, str, float]]  # (geometry, geometry, depth mm) with depth > tolerance
+    depth_mm: float  # the deepest penetration that counts (0: none)
+    pairs: list[tuple[str, str, float]]  # (geometry, geometry, depth mm) that count, deeper than the tolerance
+    contact_mm: float = 0.0  # the deepest pinch contact left out (a ``contact`` pair within its tolerance)
 
 
 class CollisionChecker:
@@ -274,27 +346,77 @@ class CollisionChecker:
                     gm.addCollisionPair(pin.CollisionPair(a, b))
         self.model = gm
         self.data = pin.GeometryData(gm)
+        self._tip_index: dict = {}
 
     @property
     def n_pairs(self) -> int:
         return len(self.model.collisionPairs)
 
-    def penetration(self, q: np.ndarray, tolerance_mm: float = 1.0, contact=()) -> Penetration:
+    def penetration(self, q: np.ndarray, tolerance_mm: float = 1.0, contact=(),
+                    contact_tolerance_mm: float = CONTACT_TOLERANCE_MM) -> Penetration:
         """The deepest penetration between different fingers' geometry at q, and the pairs deeper
-        than ``tolerance_mm``. ``contact``: (finger, finger) index pairs whose fingertip links are
-        meant to touch (a pinch): their fingertip-to-fingertip geometry pairs are left out."""
-        pin, r = self.pin, self.robot
-        pin.computeDistances(r.model, r.data, self.model, self.data, r.full(q))
+        than ``tolerance_mm``. ``contact``: (finger, finger) index pairs the human is pinching: their
+        fingertip-to-fingertip geometry pairs may touch, penetrating up to ``contact_tolerance_mm``
+        (reported as ``contact_mm``); deeper, they count like any other pair."""
+        dist = self._distances(q, range(self.n_pairs))
         touch = {frozenset(p) for p in contact}
-        deep, bad = 0.0, []
-        for cp, res in zip(self.model.collisionPairs, self.data.distanceResults):
-            dmm = -1000.0 * res.min_distance
+        deep, bad, touching = 0.0, [], 0.0
+        for cp, dm in zip(self.model.collisionPairs, dist):
+            dmm = -1000.0 * dm
             if dmm > 0:
                 a, b = cp.first, cp.second
-                if touch and self.on_tip[a] and self.on_tip[b] and frozenset((self.finger[a], self.finger[b])) in touch:
+                if (touch and dmm <= contact_tolerance_mm and self.on_tip[a] and self.on_tip[b]
+                        and frozenset((self.finger[a], self.finger[b])) in touch):
+                    touching = max(touching, dmm)
                     continue
-                deep = max(deep, dmm)
+                deep = max(deep, float(dmm))
                 if dmm > tolerance_mm:
                     bad.append((self.model.geometryObjects[a].name, self.model.geometryObjects[b].name,
                                 round(dmm, 2)))
-        return Penetration(deep, bad)
+        return Penetration(deep, bad, touching)
+
+    def _distances(self, q: np.ndarray, indices) -> np.ndarray:
+        """Signed distances (m) of the collision pairs ``indices`` at q, each by coal with a fresh
+        request: through Pinocchio's shared GeometryData the same posture gave penetrations from
+        -6 to +2 mm (Shadow's fingertips; cached GJK/EPA state from the previous call)."""
+        import coal
+
+        pin, r = self.pin, self.robot
+        pin.updateGeometryPlacements(r.model, r.data, self.model, self.data, r.full(q))
+        objs, oMg = self.model.geometryObjects, self.data.oMg
+        out = []
+        for k in indices:
+            cp = self.model.collisionPairs[k]
+            M1, M2 = oMg[cp.first], oMg[cp.second]
+            req = coal.DistanceRequest()
+            req.enable_signed_distance = True
+            out.append(coal.distance(objs[cp.first].geometry, coal.Transform3s(M1.rotation, M1.translation),
+                                     objs[cp.second].geometry, coal.Transform3s(M2.rotation, M2.translation),
+                                     req, coal.DistanceResult()))
+        return np.array(out, dtype=float)
+
+    def _tip_pair_indices(self, a: int, b: int) -> list[int]:
+        key = frozenset((a, b))
+        if key not in self._tip_index:
+            self._tip_index[key] = [k for k, cp in enumerate(self.model.collisionPairs)
+                                    if self.on_tip[cp.first] and self.on_tip[cp.second]
+                                    and frozenset((self.finger[cp.first], self.finger[cp.second])) == key]
+        return self._tip_index[key]
+
+    def tip_gaps_mm(self, q: np.ndarray, pairs) -> np.ndarray:
+        """Signed distances (mm; negative: penetration) between the fingertip link geometries of
+        each (finger, finger) pair at q: how far apart the fingertip surfaces are (only those pairs'
+        geometry is looked at: tens of microseconds)."""
+        idx = [self._tip_pair_indices(int(a), int(b)) for a, b in pairs]
+        d = self._distances(q, [k for ks in idx for k in ks]) * 1000.0
+        out, i = np.full(len(pairs), np.inf), 0
+        for n, ks in enumerate(idx):
+            if ks:
+                out[n] = d[i:i + len(ks)].min()
+                i += len(ks)
+        return out
+
+    def tip_gap_mm(self, q: np.ndarray, a: int, b: int) -> float:
+        """The signed distance (mm; negative: penetration) between fingers a's and b's fingertip
+        link geometries at q: how far apart the fingertip surfaces are."""
+        return float(self.tip_gaps_mm(q, [(a, b)])[0])

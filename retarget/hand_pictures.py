@@ -24,7 +24,7 @@ import numpy as np
 
 from tracker.camera import Intrinsics
 from tracker.errors import InputError
-from tracker.model.hand_model import N_POSE, POSTURE_NAMES, HandModel
+from tracker.model.hand_model import N_POSE, HandModel
 from tracker.model.raster import rasterize
 
 from .robot_hand import RobotHand
@@ -46,31 +46,24 @@ FOV_DEG = 30.0
 FOREARM_CUT_M = 0.02  # the human surface drawn from this far behind the wrist joint
 
 
-def _tripod() -> np.ndarray:
-    # thumb, index and middle tips together (a three-jaw chuck); ring and little finger curled away
-    deg = {"index_mcp_flex": 45, "index_pip_flex": 40, "index_dip_flex": 20, "index_mcp_abd": -4,
-           "middle_mcp_flex": 45, "middle_pip_flex": 45, "middle_dip_flex": 20, "middle_mcp_abd": 4,
-           "ring_mcp_flex": 70, "ring_pip_flex": 80, "ring_dip_flex": 50,
-           "pinky_mcp_flex": 70, "pinky_pip_flex": 80, "pinky_dip_flex": 50,
-           "thumb_cmc_flex": 35, "thumb_cmc_abd": 15, "thumb_mcp_flex": 20, "thumb_ip_flex": 15}
-    q = np.zeros(len(POSTURE_NAMES))
-    for k, v in deg.items():
-        q[POSTURE_NAMES.index(k)] = np.radians(v)
-    return q
-
-
 def gesture_postures(names=None) -> dict[str, np.ndarray]:
-    """The sheet's gestures as 22 posture angles, from ``tracker.model.postures.GESTURES`` (a
-    tripod of this module's own where the tracker names none)."""
+    """The sheet's gestures as 22 posture angles, from ``tracker.model.postures.GESTURES``, except
+    the pinch (``retarget.pinch.human_pinch``: the thumb and index tips 5 mm apart; the tracker's
+    "pinch" gesture holds them 36 mm apart) and the tripod (``human_tripod``: the thumb tip 8 mm
+    from both the index and middle tips)."""
     from tracker.model.postures import GESTURES
+
+    from .pinch import human_pinch, human_tripod
 
     out = {}
     for label in names or SHEET_GESTURES:
         key = SHEET_GESTURES.get(label, label)
-        if key in GESTURES:
-            out[label] = np.asarray(GESTURES[key], dtype=float)
+        if key == "pinch":
+            out[label] = human_pinch("index", 0.005)[N_POSE:]
         elif key == "tripod":
-            out[label] = _tripod()
+            out[label] = human_tripod()[N_POSE:]
+        elif key in GESTURES:
+            out[label] = np.asarray(GESTURES[key], dtype=float)
         else:
             raise InputError(f"unknown gesture '{label}' (known: {', '.join(SHEET_GESTURES)})")
     return out
@@ -85,6 +78,7 @@ class Part:
     faces: np.ndarray  # (F, 3)
     geometry: int  # index into the Pinocchio GeometryModel (placement oMg); -1: capsule fallback
     link: str
+    model: int = 0  # which of RobotGeometry's geometry models: 0 visual (or the only one), 1 collision
 
 
 def _primitive_mesh(geom):
@@ -115,22 +109,65 @@ def _behind_palm(robot: RobotHand) -> set[int]:
     return out
 
 
-def _load_parts(robot: RobotHand, kind: str) -> tuple[object, list[Part]]:
-    """The URDF's geometry of ``kind`` ("visual" | "collision") through Pinocchio, meshes by trimesh.
+def _urdf_without_missing_visuals(robot: RobotHand) -> tuple[str | None, set[str]]:
+    """The URDF's text with each ``<visual>`` whose mesh cannot be found left out (the other meshes'
+    file names made absolute), and the links that lost one; (None, set()) when every mesh is found."""
+    import xml.etree.ElementTree as ET
+
+    from .robot_hand import resolve_mesh
+
+    cfg = robot.config
+    root = ET.parse(cfg.urdf).getroot()
+    dropped = set()
+    for link in root.iter("link"):
+        for vis in list(link.findall("visual")):
+            for m in vis.iter("mesh"):
+                fn = m.get("filename", "")
+                path = resolve_mesh(fn, cfg.package_dir, cfg.urdf)
+                if path is None:
+                    log.warning("%s: link %s: visual mesh %s not found (package_dir %s): that link is drawn with "
+                                "its collision geometry", cfg.urdf, link.get("name", "?"), fn, cfg.package_dir)
+                    link.remove(vis)
+                    dropped.add(link.get("name", "?"))
+                    break
+                m.set("filename", str(path))
+    if not dropped:
+        return None, set()
+    for m in root.iter("mesh"):  # the collision meshes too: the text is loaded from elsewhere
+        path = resolve_mesh(m.get("filename", ""), cfg.package_dir, cfg.urdf)
+        if path is not None:
+            m.set("filename", str(path))
+    return ET.tostring(root, encoding="unicode"), dropped
+
+
+def _load_parts(robot: RobotHand, kind: str, urdf_text: str | None = None,
+                links: set[str] | None = None) -> tuple[object, list[Part]]:
+    """The URDF's geometry of ``kind`` ("visual" | "collision") through Pinocchio, meshes by trimesh
+    (``urdf_text``: the URDF given as text instead of its file; ``links``: only these links').
     Raises when Pinocchio cannot build it (a mesh it cannot find); pieces it cannot read are left out."""
+    import tempfile
+
     import pinocchio as pin
     import trimesh
 
     gtype = pin.GeometryType.VISUAL if kind == "visual" else pin.GeometryType.COLLISION
     cfg = robot.config
-    gmodel = pin.buildGeomFromUrdf(robot.model, str(cfg.urdf), gtype, package_dirs=[str(cfg.package_dir),
-                                                                                     str(cfg.urdf.parent)])
+    dirs = [str(cfg.package_dir), str(cfg.urdf.parent)]
+    if urdf_text is None:
+        gmodel = pin.buildGeomFromUrdf(robot.model, str(cfg.urdf), gtype, package_dirs=dirs)
+    else:
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / cfg.urdf.name
+            path.write_text(urdf_text)
+            gmodel = pin.buildGeomFromUrdf(robot.model, str(path), gtype, package_dirs=dirs)
     parts = []
     behind = _behind_palm(robot)
     for i, obj in enumerate(gmodel.geometryObjects):
         if obj.parentJoint in behind:
             continue
         link = robot.model.frames[obj.parentFrame].name if obj.parentFrame < len(robot.model.frames) else obj.name
+        if links is not None and link not in links:
+            continue
         mesh = None
         path = str(obj.meshPath or "")
         if path and Path(path).is_file():
@@ -144,13 +181,16 @@ def _load_parts(robot: RobotHand, kind: str) -> tuple[object, list[Part]]:
             mesh = _primitive_mesh(obj.geometry)
         if mesh is None or len(mesh.faces) == 0:
             continue
-        parts.append(Part(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64), i, link))
+        parts.append(Part(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64), i, link,
+                          0 if kind == "visual" else 1))
     return gmodel, parts
 
 
 class RobotGeometry:
-    """A robot hand's surface, posed by Pinocchio: visual geometry, else collision geometry, else
-    capsules between the link frames (``source`` says which)."""
+    """A robot hand's surface, posed by Pinocchio: visual geometry, link by link its collision
+    geometry where a visual mesh is missing (or for every link, without visual geometry), else
+    capsules between the link frames (``source`` says which: visual | visual+collision | collision |
+    capsules)."""
 
     def __init__(self, robot: RobotHand) -> None:
         import pinocchio as pin
@@ -158,26 +198,43 @@ class RobotGeometry:
         self.pin = pin
         self.robot = robot
         self.data = robot.model.createData()  # its own: the retargeter's data stays the retargeter's
-        self.gmodel = self.gdata = None
+        self.gmodels: list = [None, None]  # visual, collision
+        self.gdatas: list = [None, None]
         self.parts: list[Part] = []
         self.source = "capsules"
-        for kind in ("visual", "collision"):
+        try:
+            text, dropped = _urdf_without_missing_visuals(robot)
+        except Exception as e:  # noqa: BLE001 - an unreadable URDF text: Pinocchio's own loading below
+            log.warning("%s: cannot look for missing meshes (%s)", robot.config.urdf, e)
+            text, dropped = None, set()
+        for k, kind in enumerate(("visual", "collision")):
+            only = None
+            if kind == "collision" and self.parts:
+                if not dropped:
+                    break
+                only = dropped  # links whose visual meshes are missing
             try:
-                gmodel, parts = _load_parts(robot, kind)
+                gmodel, parts = _load_parts(robot, kind, text, only)
             except Exception as e:  # noqa: BLE001 - Pinocchio raises plain errors for missing meshes
-                log.info("%s: no %s geometry (%s)", robot.name, kind, str(e).splitlines()[0] if str(e) else e)
+                log.warning("%s: no %s geometry (%s)", robot.config.urdf, kind, str(e).splitlines()[0] if str(e) else e)
                 continue
             if parts:
-                self.gmodel, self.parts, self.source = gmodel, parts, kind
-                self.gdata = pin.GeometryData(gmodel)
-                break
+                self.gmodels[k], self.gdatas[k] = gmodel, pin.GeometryData(gmodel)
+                self.source = kind if not self.parts else "visual+collision"
+                self.parts += parts
         if self.source == "capsules":
-            log.info("%s: drawn as capsules between its link frames (no visual or collision geometry found)",
-                     robot.name)
+            log.warning("%s: drawn as capsules between its link frames (no visual or collision geometry found)",
+                        robot.config.urdf)
         self._segments = self._capsule_segments() if self.source == "capsules" else []
+        self._capsule_triangles: int | None = None
 
     @property
     def triangles(self) -> int:
+        """The triangles drawn (for capsules: those of the capsules in the hand's safe posture)."""
+        if self.source == "capsules":
+            if self._capsule_triangles is None:
+                self._capsule_triangles = int(len(self.posed(self.robot.safe)[1]))
+            return self._capsule_triangles
         return int(sum(len(p.faces) for p in self.parts))
 
     def _capsule_segments(self) -> list[tuple[int, int]]:
@@ -209,11 +266,13 @@ class RobotGeometry:
         inv = np.linalg.inv(palm)
         if self.source == "capsules":
             return self._posed_capsules(inv)
-        pin.updateGeometryPlacements(m, self.data, self.gmodel, self.gdata)
+        for gm, gd in zip(self.gmodels, self.gdatas):
+            if gm is not None:
+                pin.updateGeometryPlacements(m, self.data, gm, gd)
         V, F, L = [], [], []
         n = 0
         for k, p in enumerate(self.parts):
-            T = inv @ self.gdata.oMg[p.geometry].homogeneous
+            T = inv @ self.gdatas[p.model].oMg[p.geometry].homogeneous
             V.append(p.vertices @ T[:3, :3].T + T[:3, 3])
             F.append(p.faces + n)
             L.append(np.full(len(p.faces), k, dtype=np.int16))

@@ -9,7 +9,8 @@ Pinocchio's (oMi = oMi[parent] · placement · motion(q)); ``tests/test_retarget
 checks positions and Jacobians against it.
 
 Collision rows (``CapsuleSet``, ``retarget.collision``): for each pair of capsules on different
-fingers not exempted for this frame (a pinching pair's fingertip links must meet), the closest
+fingers (``rest``: each pair's floor this frame, ``CapsuleSet.rest_for``: a pinching pair's
+fingertips may touch), the closest
 points of the two segments in closed form (Ericson 5.1.9); a pair closer than ``margin`` adds the
 row w (margin − d) with its Jacobian n · (J(x₁) − J(x₂)).
 """

@@ -87,6 +87,8 @@ PINCH_WEIGHT = 12.0  # the pinch residual's weight at full closure, against 1 fo
 PINCH_ITERATIONS = 8  # fingertip iterations at least, while a pinch is on
 COLLISION_MARGIN = 0.003  # m between capsules of different fingers (1 and 2 mm left 1-2 Allegro frames colliding)
 COLLISION_WEIGHT = 30.0
+CONTACT_LIMIT_MM = 0.5  # a pinching pair's fingertip geometry (coal) penetrating deeper is solved again, apart
+CONTACT_RETRIES = 3  # such re-solves a frame at most (2 left 2 Shadow frames at 1.0-1.1 mm)
 COLLISION_ITERATIONS = 8  # extra iterations when the solve ends with fingers closer than the margin (4: Allegro
 # pinched 10.4 mm in a frame the index and middle fingers were pushed apart in, 8: 7.8 mm)
 
@@ -102,12 +104,22 @@ class Pinch(NamedTuple):
     b: np.ndarray  # (P,) the other finger
     w: np.ndarray  # (P,) weights
     gap: np.ndarray  # (P, 3) the wanted tips[a] − tips[b], palm frame
+    closure: np.ndarray | None = None  # (P,) 0 (human pair at PINCH_OPEN) .. 1 (within PINCH_CLOSE: the tips touch)
+    relief: np.ndarray | None = None  # (P,) m: this frame's fingertip capsules kept this much less overlapping
 
 
-def pinch_terms(human_vectors: np.ndarray, targets: np.ndarray, human_fingers: list[str]) -> Pinch | None:
+def pinch_terms(human_vectors: np.ndarray, targets: np.ndarray, human_fingers: list[str],
+                contact: np.ndarray | None = None, apart: np.ndarray | None = None) -> Pinch | None:
     """DexPilot-style pinch rows from the human fingertips (wrist-relative, metres): when the human
     thumb tip is within PINCH_OPEN of another fingertip, the robot pair is pulled towards the scaled
-    human gap shrunk to zero at PINCH_CLOSE, with a weight rising as the human pair closes."""
+    human gap shrunk, at PINCH_CLOSE, to surface contact, with a weight rising as the human pair
+    closes. ``contact`` (F, F): the tip-frame distance at which two robot fingertips' surfaces touch
+    (``CapsuleSet.contact``, ``retarget.pinch.calibrate_contact``; aimed at 0 mm, the tip frames of
+    Allegro's and Shadow's fingertips drove their geometry 5-7 mm into each other); None: 0.
+    ``apart`` (F, F): how much further apart the tip frames are when the fingertips' capsules are the
+    collision margin apart (``CapsuleSet.touch`` + margin): between PINCH_CLOSE and PINCH_OPEN the
+    aim stays at least that fraction of it from contact that the collision rows keep the capsules
+    apart (``CapsuleSet.rest_for``), so that the two never pull against each other."""
     if "thumb" not in human_fingers:
         return None
     t = human_fingers.index("thumb")
@@ -117,18 +129,25 @@ def pinch_terms(human_vectors: np.ndarray, targets: np.ndarray, human_fingers: l
     if not len(on):
         return None
     s = np.clip((d[on] - PINCH_CLOSE) / (PINCH_OPEN - PINCH_CLOSE), 0.0, 1.0)
-    gap = (targets[t] - targets[on]) * s[:, None]
-    return Pinch(np.full(len(on), t), on, PINCH_WEIGHT * (1.0 - s) + 1e-3, gap)
+    g = targets[t] - targets[on]
+    n = np.linalg.norm(g, axis=1)
+    c = np.zeros(len(on)) if contact is None else contact[t, on]
+    mag = c + s * np.maximum(n - c, 0.0)
+    if apart is not None:
+        mag = np.maximum(mag, c + s * apart[t, on])
+    gap = g * (mag / np.maximum(n, 1e-9))[:, None]
+    return Pinch(np.full(len(on), t), on, PINCH_WEIGHT * (1.0 - s) + 1e-3, gap, 1.0 - s)
 
 
 def pinch_targets(targets: np.ndarray, pinch: Pinch) -> np.ndarray:
-    """The fingertip targets of a pinching pair drawn towards their meeting point (the midpoint, as
-    closed as the pinch is), so that the position rows agree with the pinch rows."""
+    """The fingertip targets of a pinching pair drawn towards their meeting points (either side of
+    the midpoint, ``pinch.gap`` apart, as closed as the pinch is), so that the position rows agree
+    with the pinch rows."""
     out = targets.copy()
     c = (pinch.w - 1e-3) / PINCH_WEIGHT  # 0 open .. 1 closed
     mid = 0.5 * (targets[pinch.a] + targets[pinch.b])
-    out[pinch.b] += c[:, None] * (mid - targets[pinch.b])
-    out[pinch.a[0]] += np.mean(c[:, None] * (mid - targets[pinch.a]), axis=0)
+    out[pinch.b] += c[:, None] * (mid - 0.5 * pinch.gap - targets[pinch.b])
+    out[pinch.a[0]] += np.mean(c[:, None] * (mid + 0.5 * pinch.gap - targets[pinch.a]), axis=0)
     return out
 
 
@@ -146,21 +165,22 @@ def ik_solve(robot: RobotHand, targets: np.ndarray, q0: np.ndarray, iterations: 
     ``pinch``: extra rows pulling thumb/finger pairs together (``pinch_terms``). ``collision``: a
     ``retarget.collision.CapsuleSet``: pairs of capsules on different fingers closer than ``margin``
     are pushed apart (rows in every iteration and trial step, up to COLLISION_ITERATIONS more
-    iterations while a pair is that close at the end), except the fingertip links of a pinching
-    pair, which are meant to meet."""
+    iterations while a pair is that close at the end); the fingertip links of a pair the human is
+    pinching (within PINCH_CLOSE) may touch (``CapsuleSet.rest_for``), never pass through."""
     k = robot.kin
     margin = COLLISION_MARGIN if margin is None else margin
     pa, pb, pw, pgap = _NO_PINCH if pinch is None else (pinch.a.astype(np.int64), pinch.b.astype(np.int64),
                                                           np.asarray(pinch.w, float), np.asarray(pinch.gap, float))
     if collision is None:
-        caps, skip, use = _NO_CAPSULES, np.zeros(0, dtype=np.bool_), False
+        caps, rest, use = _NO_CAPSULES, _NO_CAPSULES.rest, False
     else:
-        caps, skip, use = collision.arrays, collision.exempt(pinch), True
+        caps, rest, use = collision.arrays, collision.rest_for(pinch, margin), True
+    skip = np.zeros(len(caps.pairs), dtype=np.bool_)
     return solve(np.asarray(q0, dtype=float), robot.lower, robot.upper, int(iterations), float(damping),
                  float(max_step), float(tol), COLLISION_ITERATIONS if use else 0,
                  k.parent, k.place, k.axis, k.kind, k.anc, k.tip_joint, k.tip_place, k.tip_moves, k.palm_joint,
                  k.palm_place, k.E, k.c, np.ascontiguousarray(targets, dtype=float), pa, pb, pw, pgap, use,
-                 caps.joint, caps.a, caps.b, caps.radius, caps.pairs, caps.rest, skip, float(margin), COLLISION_WEIGHT)
+                 caps.joint, caps.a, caps.b, caps.radius, caps.pairs, rest, skip, float(margin), COLLISION_WEIGHT)
 
 
 class SynergyMap(NamedTuple):
@@ -276,11 +296,24 @@ class Retargeter:
             from .collision import CapsuleSet
 
             self.collision = CapsuleSet.build(self.robot, self.targets.open_q)
+        self.checker = None  # the exact fingertip geometry (coal): a pinch's fingertips touch, not overlap
+        if self.collision is not None and pinch:
+            from .collision import CollisionChecker
+
+            try:
+                self.checker = CollisionChecker(self.robot)
+            except Exception as e:  # noqa: BLE001 - no coal or no collision geometry: the capsules alone
+                log.info("%s: pinch contact checked on the capsules alone (%s)", cfg.urdf, e)
+        self.contact = None  # (F, F) tip-frame distance of touching fingertips: a pinch aims at surface contact
         self.map = None
         if method == "synergy":
             from tracker.model.posture_corpus import grasp_corpus
 
             self.map = load_or_fit_map(self.robot, self.human, self.basis, self.targets, grasp_corpus, cache)
+        if pinch:
+            from .pinch import load_or_calibrate_contact
+
+            self.contact = load_or_calibrate_contact(self, cache)
         self.reset()
 
     @property
@@ -308,11 +341,29 @@ class Retargeter:
     def _refine(self, theta: np.ndarray, q: np.ndarray, iterations: int) -> np.ndarray:
         h = human_tip_vectors(self.human, theta, self.robot.human_fingers)
         t = self.targets.targets(h)
-        pinch = pinch_terms(h, t, self.robot.human_fingers) if self.pinch else None
-        if pinch is not None:
-            iterations = max(iterations, PINCH_ITERATIONS)
-            t = pinch_targets(t, pinch)
-        return ik_solve(self.robot, t, q, iterations=iterations, pinch=pinch, collision=self.collision)
+        apart = None if self.collision is None else self.collision.touch + COLLISION_MARGIN
+        pinch = pinch_terms(h, t, self.robot.human_fingers, self.contact, apart) if self.pinch else None
+        if pinch is None:
+            return ik_solve(self.robot, t, q, iterations=iterations, collision=self.collision)
+        iterations = max(iterations, PINCH_ITERATIONS)
+        q = ik_solve(self.robot, pinch_targets(t, pinch), q, iterations=iterations, pinch=pinch,
+                     collision=self.collision)
+        if self.checker is None:
+            return q
+        # the capsules' overlap that leaves the fingertips touching was found in one pinch
+        # (``calibrate_contact``); approached otherwise, the geometry may overlap: solved again apart
+        pairs = list(zip(pinch.a, pinch.b))
+        relief = np.zeros(len(pairs))
+        for _ in range(CONTACT_RETRIES):
+            over = -self.checker.tip_gaps_mm(q, pairs) - CONTACT_LIMIT_MM
+            if not (over > 0).any():
+                break
+            relief += np.where(over > 0, over + CONTACT_LIMIT_MM, 0.0) / 1000.0
+            n = np.linalg.norm(pinch.gap, axis=1)
+            p2 = pinch._replace(gap=pinch.gap * ((n + relief) / np.maximum(n, 1e-9))[:, None], relief=relief)
+            q = ik_solve(self.robot, pinch_targets(t, p2), q, iterations=iterations, pinch=p2,
+                         collision=self.collision)
+        return q
 
     def step(self, theta, alpha=None, t: float | None = None) -> RetargetResult:
         """One frame: ``theta`` (28) from the tracker (None or NaN: hold the last command)."""

@@ -29,11 +29,33 @@ def test_collision_pairs_join_different_fingers_only(name):
     assert {c.finger for c in caps.capsules} == set(range(len(h.finger_names)))
     jf = joint_fingers(h)
     assert all(jf[c.joint] == c.finger for c in caps.capsules)
-    # the open hand is free: no geometry pair penetrating, and the solve's collision rows start from
-    # it (pairs whose bounding capsules overlap at the knuckles are kept as close as they are there)
+    # the open hand is free: no geometry pair penetrating
     q = h.clamp(np.zeros(h.n))
     assert cc.penetration(q).depth_mm == 0.0
-    np.testing.assert_array_equal(caps.arrays.rest, caps.distances(q))
+
+
+@pytest.mark.parametrize("name", ["allegro_right", "shadow_right", "inspire_right"])
+def test_capsules_overlap_in_the_open_hand_only_between_neighbouring_fingers(name):
+    """Bounding capsules are rounder than the links they hold: in the open hand (the calibration's)
+    some overlap where the exact geometry does not (side-by-side knuckles or fingertips), and the
+    solve keeps those no closer than there. Only neighbouring fingers (not the thumb) may do so;
+    fingers further apart, and the thumb, are clear of each other by more than the margin."""
+    from retarget.calibration import calibrate
+    from retarget.retargeter import COLLISION_MARGIN
+
+    h = _hand(name)
+    open_q = calibrate(h).open_q
+    caps = CapsuleSet.build(h, open_q)
+    assert CollisionChecker(h).penetration(open_q).depth_mm == 0.0
+    d = caps.distances(open_q)
+    thumb = h.finger_names.index("thumb")
+    fa, fb = (np.array([caps.capsules[i].finger for i in caps.pairs[:, c]]) for c in (0, 1))
+    neighbours = (np.abs(fa - fb) == 1) & (fa != thumb) & (fb != thumb)
+    assert (d[~neighbours] > COLLISION_MARGIN).all(), [
+        (h.finger_names[a], h.finger_names[b], round(x * 1000, 1)) for a, b, x in
+        zip(fa[~neighbours], fb[~neighbours], d[~neighbours]) if x <= COLLISION_MARGIN]
+    # and the solve's floor for a pair is what it has there, never more overlap
+    np.testing.assert_allclose(np.minimum(caps.arrays.rest, COLLISION_MARGIN)[~neighbours], COLLISION_MARGIN)
 
 
 @pytest.mark.parametrize("name", ["default", "allegro_right", "shadow_right", "inspire_right"])
@@ -67,8 +89,9 @@ def test_capsule_distance_jacobian_matches_finite_differences(name, rng):
     caps = CapsuleSet.build(h)
     q = rng.uniform(h.lower, h.upper)
     d0 = caps.distances(q)
-    rows, d, J = caps.near(q, np.sort(d0)[5] + 1e-9)  # the 6 closest pairs
-    assert len(rows) == 6
+    thr = np.sort(d0)[5] + 1e-9
+    rows, d, J = caps.near(q, thr)  # the 6 closest pairs (more on a tie: a fingertip's slices)
+    assert len(rows) == int((d0 < thr).sum()) >= 6
     np.testing.assert_allclose(d, d0[rows])
     for k in range(h.n):
         dq = np.zeros(h.n)
@@ -113,10 +136,11 @@ def _postures():
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_hands_pinch_without_fingers_passing_through_each_other(name):
     """The shipped configs (self_collision: true): no two fingers' exact collision geometry (coal)
-    penetrates by more than 1 mm in any gesture, a pinching pair's fingertip links excepted, and
-    the pinches still close where the hand can reach (<= 10 mm)."""
+    penetrates by more than 1 mm in any gesture (the fingertips of a pair the human pinches within
+    PINCH_CLOSE may touch, at most CONTACT_TOLERANCE_MM deep), and the pinches close where the hand
+    can reach: the fingertip surfaces <= 2 mm apart or the tip frames <= 10 mm."""
     from retarget.pinch import tip_gaps
-    from retarget.retargeter import PINCH_OPEN, Retargeter, human_tip_vectors
+    from retarget.retargeter import PINCH_CLOSE, Retargeter, human_tip_vectors
 
     if not shared_path("data", "urdf").is_dir():
         pytest.skip("shared URDFs not present")
@@ -126,30 +150,62 @@ def test_shipped_hands_pinch_without_fingers_passing_through_each_other(name):
     cc = CollisionChecker(h)
     t = h.human_fingers.index("thumb")
     reach = {"inspire_right": {"middle": 0.013, "ring": 0.033, "pinky": 0.053}}.get(name, {})  # the kinematics' least gaps
+    # (+2 mm over them: a pinch aims at the fingertips touching, ``calibrate_contact``; Inspire pinky's 1.2 mm)
+    # (+2 mm: a pinch aims at the fingertips touching, ``calibrate_contact``: Inspire pinky 1.2 mm apart)
     for label, th, finger in _postures():
         rt.q_raw = rt.targets.open_q.copy()
         for _ in range(3):
             q, _ = rt.solve(th)
             rt.q_raw = q
         v = human_tip_vectors(rt.human, th, h.human_fingers)  # pinch contact as the benchmark defines it
-        contact = [(t, j) for j in range(len(v)) if j != t and np.linalg.norm(v[j] - v[t]) < PINCH_OPEN]
+        contact = [(t, j) for j in range(len(v)) if j != t and np.linalg.norm(v[j] - v[t]) < PINCH_CLOSE]
         pen = cc.penetration(q, contact=contact)
-        assert pen.depth_mm <= 1.0, (label, pen.pairs)
+        assert pen.depth_mm <= 1.0 and pen.contact_mm <= 2.0, (label, pen)
         if finger in h.human_fingers:
+            j = h.human_fingers.index(finger)
             gap = tip_gaps(h.fingertips(q), h.human_fingers)[finger]
-            assert gap <= max(0.010, reach.get(finger, 0) + 0.001), (label, gap)
+            surface = cc.tip_gap_mm(q, t, j)
+            assert surface <= 2.0 or gap <= max(0.010, reach.get(finger, 0) + 0.002), (label, gap, surface)
 
 
 def test_pinching_fingertips_are_exempt_from_the_collision_rows():
+    """Only a pair the human is actually pinching (closure 1: within PINCH_CLOSE) puts its fingertip
+    capsules in contact mode (allowed to touch, ``rest_for``); half-closed, they are held part of
+    the way to the margin; every other pair keeps its usual floor."""
     h = _hand("allegro_right")
     caps = CapsuleSet.build(h)
-    from retarget.retargeter import Pinch
+    from retarget.retargeter import COLLISION_MARGIN, Pinch
 
     assert not caps.exempt(None).any()
     t, i = h.finger_names.index("thumb"), h.finger_names.index("index")
-    ex = caps.exempt(Pinch(np.array([t]), np.array([i]), np.array([12.0]), np.zeros((1, 3))))
+
+    def pinch(closure):
+        return Pinch(np.array([t]), np.array([i]), np.array([12.0]), np.zeros((1, 3)), np.array([closure]))
+
+    ex = caps.exempt(pinch(1.0))
     tip_joint = {f: h.model.frames[tid].parentJoint for f, tid in enumerate(h.tip_ids)}
     names = {tuple(sorted((caps.capsules[a].finger, caps.capsules[b].finger))) for a, b in caps.pairs[ex]}
     assert ex.any() and names == {tuple(sorted((t, i)))}
     assert all(caps.capsules[a].joint == tip_joint[caps.capsules[a].finger] and
                caps.capsules[b].joint == tip_joint[caps.capsules[b].finger] for a, b in caps.pairs[ex])
+    assert not caps.exempt(pinch(0.5)).any()  # not pinching yet: not exempt
+    rest = caps.rest_for(pinch(1.0), COLLISION_MARGIN)
+    np.testing.assert_allclose(rest[ex], np.minimum(caps.arrays.rest[ex], -caps.touch[t, i]))
+    np.testing.assert_array_equal(rest[~ex], caps.arrays.rest[~ex])
+    half = caps.rest_for(pinch(0.5), COLLISION_MARGIN)[ex]
+    assert (half > rest[ex]).all() and (half < COLLISION_MARGIN).all()
+    np.testing.assert_array_equal(caps.rest_for(pinch(0.0), COLLISION_MARGIN)[ex],
+                                  np.minimum(caps.arrays.rest[ex], COLLISION_MARGIN))
+
+
+def test_penetration_is_the_same_each_time_it_is_asked():
+    """coal through Pinocchio's shared GeometryData gave a different penetration for the same
+    posture on each call (cached GJK/EPA state); the checker's distances must not depend on history."""
+    h = _hand("shadow_right")
+    cc = CollisionChecker(h)
+    rng = np.random.default_rng(3)
+    qs = [rng.uniform(h.lower, h.upper) for _ in range(6)]
+    first = [cc._distances(q, range(cc.n_pairs)) for q in qs]
+    again = [cc._distances(q, range(cc.n_pairs)) for q in reversed(qs)][::-1]
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(a, b)

@@ -115,3 +115,66 @@ def test_cli_hands_show_and_check_out(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["sheet"] == str(tmp_path / "b" / "default_hand.png") and (tmp_path / "b" / "default_hand.png").is_file()
     assert main(["hands", "show", str(HANDS / "default.yaml"), "--out", str(tmp_path / "c"), "--gesture", "wave"]) == 2
+
+
+def test_a_missing_visual_mesh_falls_back_for_its_link_alone(tmp_path, caplog):
+    """One visual mesh missing: a WARNING naming the URDF and the mesh, that link drawn with its
+    collision geometry, every other link with its visual mesh; `hands check` lists it in its warnings."""
+    import logging
+
+    from retarget.hand_report import check_hand
+
+    src = shared_or_skip("data", "urdf", "allegro_hand", "allegro_hand_right.urdf")
+    text = src.read_text()
+    assert '"meshes/visual/link_1.0.obj"' in text  # (the index, middle and ring fingers' second link)
+    (tmp_path / "hand.urdf").write_text(text.replace('"meshes/visual/link_1.0.obj"', '"meshes/visual/gone.obj"'))
+    import xml.etree.ElementTree as ET
+
+    lost = {link.get("name") for link in ET.parse(tmp_path / "hand.urdf").getroot().iter("link")
+            for v in link.iter("visual") for m in v.iter("mesh") if "gone.obj" in m.get("filename", "")}
+    assert lost
+    yaml = re.sub(r"(?m)^urdf:.*$", f"urdf: hand.urdf\npackage_dir: {src.parent}", (HANDS / "allegro_right.yaml").read_text())
+    (tmp_path / "hand.yaml").write_text(yaml)
+    cfg = RobotHandConfig.load(tmp_path / "hand.yaml")
+    with caplog.at_level(logging.WARNING, logger="retarget.hand_pictures"):
+        geo = RobotGeometry(RobotHand(cfg))
+    assert any(r.levelno == logging.WARNING and "hand.urdf" in r.getMessage() and "gone.obj" in r.getMessage()
+               for r in caplog.records)
+    assert geo.source == "visual+collision"
+    by_link = {}
+    for p in geo.parts:
+        by_link.setdefault(p.link, set()).add(p.model)
+    assert {k for k, m in by_link.items() if 1 in m} == lost  # collision geometry for the links that lost theirs
+    assert all(by_link[k] == {1} for k in lost)
+    assert sum(1 for m in by_link.values() if m == {0}) >= 10  # the others keep their visual meshes
+    assert geo.triangles > 10000
+    r = check_hand(tmp_path / "hand.yaml")
+    assert any("gone.obj" in w for w in r["warnings"])
+
+
+def test_capsule_fallback_counts_what_it_draws(tmp_path):
+    urdf = (HANDS / "default_hand" / "default_hand.urdf").read_text()
+    bare = re.sub(r"(?s)<(visual|collision)>.*?</\1>", "", urdf)
+    cfg = _bare_hand(tmp_path, HANDS / "default.yaml", bare)
+    h = RobotHand(cfg)
+    geo = RobotGeometry(h)
+    assert geo.source == "capsules" and geo.triangles == len(geo.posed(h.safe)[1]) > 0
+
+
+def test_the_sheets_pinch_and_tripod_close_the_human_tips():
+    """The sheet's "pinch" is a pinch (thumb and index tips 5 mm apart, not the tracker's 36 mm
+    gesture) and its tripod brings the thumb, index and middle tips together."""
+    from retarget.retargeter import human_tip_vectors
+    from tracker.model.hand_model import HandModel
+
+    m = HandModel()
+    post = gesture_postures(["pinch", "tripod"])
+    for label, close in (("pinch", ["index"]), ("tripod", ["index", "middle"])):
+        th = np.zeros(28)
+        th[6:] = post[label]
+        assert m.within_limits(th)
+        v = human_tip_vectors(m, th, ["thumb", "index", "middle"])
+        gaps = {f: np.linalg.norm(v[0] - v[i]) for i, f in ((1, "index"), (2, "middle"))}
+        assert all(gaps[f] < 0.010 for f in close), (label, gaps)
+        if label == "tripod":
+            assert np.linalg.norm(v[1] - v[2]) < 0.020  # index and middle tips side by side

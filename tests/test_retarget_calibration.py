@@ -118,3 +118,64 @@ def test_hands_check_reports_side_axes_and_per_finger_errors(tmp_path, monkeypat
     r = check_hand(bad)
     assert any("hand_axes.distal" in w for w in r["warnings"])
     assert any("misses its targets" in w for w in r["warnings"])
+
+
+def _need_shared(path):
+    if path.stem != "default" and not shared_path("data", "urdf").is_dir():
+        pytest.skip("shared URDFs not present")
+
+
+@pytest.mark.parametrize("path", sorted(HANDS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_shipped_configs_check_without_warnings(path):
+    """`teleop hands check` on every shipped config: no warnings (a finger the hand cannot bring to
+    its targets, Inspire's thumb, is a note on the hand's reach), the side from the geometry."""
+    from retarget.hand_report import check_hand
+
+    _need_shared(path)
+    r = check_hand(path)
+    assert r["warnings"] == [], r["warnings"]
+    assert r["side"] == r["side_from_hand_axes"] == ("left" if "left" in path.stem else "right")
+
+
+def _allegro_variant(tmp_path, name, **replace):
+    src = HANDS / "allegro_right.yaml"
+    _need_shared(src)
+    text = src.read_text().replace("../../../shared", str(shared_path()))
+    for a, b in replace.items():
+        text = text.replace(a, b)
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("a, b", [("link_15.0_tip", "link_3.0_tip"), ("link_3.0_tip", "link_11.0_tip")],
+                         ids=["thumb-index", "index-ring"])
+def test_check_warns_on_swapped_tip_frames(tmp_path, a, b):
+    from retarget.hand_report import check_hand
+
+    src = HANDS / "allegro_right.yaml"
+    _need_shared(src)
+    text = src.read_text().replace("../../../shared", str(shared_path()))
+    text = text.replace(a, "@@").replace(b, a).replace("@@", b)
+    p = tmp_path / "swapped.yaml"
+    p.write_text(text)
+    assert check_hand(p, cache=False)["warnings"]
+
+
+def test_check_warns_on_axes_turned_90_degrees(tmp_path):
+    """Allegro's geometry gives distal +z, radial +y: the same axes turned 90 deg about the dorsal axis."""
+    from retarget.hand_report import check_hand
+
+    p = _allegro_variant(tmp_path, "turned", **{"hand_axes: auto": "hand_axes: {distal: [0, 1, 0], radial: [0, 0, -1]}"})
+    r = check_hand(p, cache=False)
+    assert any("hand_axes.distal" in w for w in r["warnings"]) and any("hand_axes.radial" in w for w in r["warnings"])
+    assert r["side"] == r["side_from_hand_axes"] == "right"
+
+
+def test_check_reports_the_geometrys_side_and_warns_when_the_axes_imply_the_other(tmp_path):
+    from retarget.hand_report import check_hand
+
+    p = _allegro_variant(tmp_path, "flipped", **{"hand_axes: auto": "hand_axes: {distal: [0, 1, 0], radial: [0, 0, 1]}"})
+    r = check_hand(p, cache=False)
+    assert r["side"] == "right" and r["side_from_hand_axes"] == "left"
+    assert any("make this a left hand but the fingers' geometry is a right hand" in w for w in r["warnings"])
