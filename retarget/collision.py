@@ -183,7 +183,6 @@ class CapsuleSet:
         self.A = np.array([c.a for c in capsules]).reshape(-1, 3)
         self.B = np.array([c.b for c in capsules]).reshape(-1, 3)
         self.radius = np.array([c.radius for c in capsules])
-        self.rsum = self.radius[self.pairs[:, 0]] + self.radius[self.pairs[:, 1]] if len(pairs) else np.zeros(0)
         from .kinematics import Capsules
 
         self.arrays = Capsules(np.array(self.joints, dtype=np.int64).reshape(-1) - 1, np.ascontiguousarray(self.A),

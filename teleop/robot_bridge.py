@@ -279,7 +279,6 @@ class RobotBridge:
         self.bus = bus
         self.cfg = safety or SafetyConfig(**legacy)
         self.timeout = self.cfg.timeout_ms / 1000.0
-        self.safe_mode = self.cfg.safe
         self.status_period = 1.0 / self.cfg.status_hz
         self.validator = CommandValidator(self.hand)
         self.arbiter = SenderArbiter(self.timeout, self.cfg.max_sequence_gap)

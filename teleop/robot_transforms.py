@@ -143,9 +143,9 @@ class RobotTransforms:
         (qw, qx, qy, qz), = quats_from_matrices(WORLD_TO_CAMERA[None])
         self._fixed = [(transform_prefix(WORLD_FRAME, CAMERA_FRAME), transform_tail(0.0, 0.0, 0.0, qw, qx, qy, qz))]
         self._fixed += fixed_tails
-        self.moving_joints = [c for _, c in moving]
         self._placement_prefix = transform_prefix(CAMERA_FRAME, ROBOT_FRAME)
         self._root_prefix = transform_prefix(ROBOT_FRAME, self.root_link)
+        self._all_prefixes = [self._placement_prefix, self._root_prefix] + self._prefixes  # per frame, built once
         R = palm_axes(robot) if axes is None else np.asarray(axes, dtype=float)
         self._align = np.eye(4)
         self._align[:3, :3] = R.T  # robot palm coordinates → the human palm's axes
@@ -212,5 +212,4 @@ class RobotTransforms:
         quats = quats_from_matrices(np.concatenate([head[:, :3, :3], R]))
         stamp = transform_stamp(t_ns)
         extra = b"".join(transform_entry(stamp, p, tail) for p, tail in self._fixed)
-        return transforms_payload([self._placement_prefix, self._root_prefix] + self._prefixes, trans, quats, t_ns,
-                                  extra)
+        return transforms_payload(self._all_prefixes, trans, quats, t_ns, extra)

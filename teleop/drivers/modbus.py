@@ -134,47 +134,39 @@ def parse_config(hand, options: dict, source: str) -> ModbusConfig:
     def bad(field: str, why: str, got=None) -> DriverConfigError:
         return DriverConfigError(f"{source}: driver.{field} {why}" + ("" if got is None else f", got {got!r}"))
 
+    def opt(field: str, default, ok, why: str):
+        """``options[field]`` (else ``default``), which must pass ``ok``."""
+        v = options.get(field, default)
+        if not ok(v):
+            raise bad(field, why, v)
+        return v
+
     unknown = sorted(set(options) - KEYS)
     if unknown:
         raise DriverConfigError(f"{source}: driver: unknown key(s) {unknown} for type modbus (known: {sorted(KEYS)})")
-    transport = options.get("transport", "tcp")
-    if transport not in ("tcp", "rtu"):
-        raise bad("transport", "must be 'tcp' or 'rtu'", transport)
+    transport = opt("transport", "tcp", lambda v: v in ("tcp", "rtu"), "must be 'tcp' or 'rtu'")
     if transport == "tcp":
         for k in RTU_ONLY:
             if k in options:
                 raise bad(k, "is for transport rtu only (this driver's transport is tcp)")
-        host = options.get("host")
-        if not isinstance(host, str) or not host:
-            raise bad("host", "must be the hand's address (a host name or IP) for transport tcp", host)
-        port = options.get("port", 502)
-        if not _is_int(port) or not 1 <= port <= 65535:
-            raise bad("port", "must be a TCP port 1..65535 for transport tcp", port)
+        host = opt("host", None, lambda v: isinstance(v, str) and v != "",
+                   "must be the hand's address (a host name or IP) for transport tcp")
+        port = opt("port", 502, lambda v: _is_int(v) and 1 <= v <= 65535, "must be a TCP port 1..65535 for transport tcp")
     else:
         if "host" in options:
             raise bad("host", "is for transport tcp only (rtu: give the serial device as driver.port)")
         host = None
-        port = options.get("port")
-        if not isinstance(port, str) or not port:
-            raise bad("port", "must be the serial device (e.g. /dev/ttyUSB0) for transport rtu", port)
-    baudrate = options.get("baudrate", 115200)
-    if not _is_int(baudrate) or not 300 <= baudrate <= 10_000_000:
-        raise bad("baudrate", "must be an integer number of bits per second (e.g. 115200)", baudrate)
-    parity = options.get("parity", "N")
-    if parity not in ("N", "E", "O"):
-        raise bad("parity", "must be 'N', 'E' or 'O'", parity)
-    stopbits = options.get("stopbits", 1)
-    if stopbits not in (1, 2) or isinstance(stopbits, bool):
-        raise bad("stopbits", "must be 1 or 2", stopbits)
-    unit = options.get("unit", 1)
-    if not _is_int(unit) or not 0 <= unit <= 255:
-        raise bad("unit", "must be a Modbus unit id 0..255", unit)
-    timeout_ms = options.get("timeout_ms", 50)
-    if not _is_num(timeout_ms) or not 0 < timeout_ms <= 10_000:
-        raise bad("timeout_ms", "must be a number of milliseconds in (0, 10000]", timeout_ms)
-    retries = options.get("retries", 2)
-    if not _is_int(retries) or not 1 <= retries <= 1000:
-        raise bad("retries", "must be an integer 1..1000 (consecutive failed requests before a fault)", retries)
+        port = opt("port", None, lambda v: isinstance(v, str) and v != "",
+                   "must be the serial device (e.g. /dev/ttyUSB0) for transport rtu")
+    baudrate = opt("baudrate", 115200, lambda v: _is_int(v) and 300 <= v <= 10_000_000,
+                   "must be an integer number of bits per second (e.g. 115200)")
+    parity = opt("parity", "N", lambda v: v in ("N", "E", "O"), "must be 'N', 'E' or 'O'")
+    stopbits = opt("stopbits", 1, lambda v: v in (1, 2) and not isinstance(v, bool), "must be 1 or 2")
+    unit = opt("unit", 1, lambda v: _is_int(v) and 0 <= v <= 255, "must be a Modbus unit id 0..255")
+    timeout_ms = opt("timeout_ms", 50, lambda v: _is_num(v) and 0 < v <= 10_000,
+                     "must be a number of milliseconds in (0, 10000]")
+    retries = opt("retries", 2, lambda v: _is_int(v) and 1 <= v <= 1000,
+                  "must be an integer 1..1000 (consecutive failed requests before a fault)")
 
     regs = options.get("registers")
     if not isinstance(regs, dict):

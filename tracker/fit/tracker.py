@@ -21,7 +21,7 @@ from tracker.fit.correspondences import CapsuleSet
 from tracker.fit.energies import (CollisionTerm, DataTerm, PostureTerm, QuadraticPrior, Silhouette, SilhouetteTerm,
                        posture_weights)
 from tracker.frame import Frame
-from tracker.model.hand_model import N_POSE, HandModel, HandShape
+from tracker.model.hand_model import N_POSE, HandModel, HandShape, palm_centre
 from tracker.hand_state import HandState
 from tracker.fit.horn import horn_rigid_fit
 from tracker.fit.monitor import FreeSpaceConfig, fingers_in_free_space
@@ -216,7 +216,7 @@ class HandTracker:
         (a head or a forearm's end that an earlier frame's shape let through)."""
         if seg.status == "hand" or seg.palm_center is None:
             return False
-        palm = self.model.keypoints(self.theta)[[0, 5, 9, 13, 17]].mean(axis=0)
+        palm = palm_centre(self.model.keypoints(self.theta))
         return bool(np.linalg.norm(palm - seg.palm_center) <= self.config.palm_offset)
 
     def _explains(self, points: np.ndarray, palm_center: np.ndarray | None = None) -> bool:
@@ -226,7 +226,7 @@ class HandTracker:
         if palm_center is not None:
             # An estimate on the forearm's end, fingers pointing back along the arm, would have the
             # real hand beyond its stub, where the test below does not look.
-            palm = self.model.keypoints(self.theta)[[0, 5, 9, 13, 17]].mean(axis=0)
+            palm = palm_centre(self.model.keypoints(self.theta))
             if np.linalg.norm(palm - palm_center) > self.config.palm_offset:
                 return False
         # the forearm beyond the model's stub is no evidence against the estimate
@@ -509,7 +509,7 @@ class HandTracker:
         for posture in postures:
             th0 = np.concatenate([np.zeros(N_POSE), posture])
             kp = self.model.keypoints(th0)
-            model_palm = kp[[0, 5, 9, 13, 17]].mean(axis=0) @ self.model.mirror  # root frame
+            model_palm = palm_centre(kp) @ self.model.mirror  # root frame
             for x in axes:
                 x = x / np.linalg.norm(x)
                 # the root frame's z (dorsal) towards the camera at roll 0 (for an axis along the

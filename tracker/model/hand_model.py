@@ -42,6 +42,8 @@ PARAM_NAMES: tuple[str, ...] = POSE_NAMES + POSTURE_NAMES
 N_POSE = 6
 N_POSTURE = 22
 N_PARAMS = 28
+#: the keypoints (MediaPipe order) whose mean is the palm's centre: the wrist and the four knuckles
+PALM_KEYPOINTS = (0, 5, 9, 13, 17)
 assert len(POSTURE_NAMES) == N_POSTURE
 
 #: The 16 joints: the wrist, then three per finger.
@@ -464,3 +466,9 @@ class HandModel:
 def posture_index(name: str) -> int:
     """Index into θ (28) of a posture parameter by name, e.g. ``index_pip_flex``."""
     return N_POSE + POSTURE_NAMES.index(name)
+
+
+def palm_centre(keypoints: np.ndarray) -> np.ndarray:
+    """The palm's centre (3,) of 21 keypoints (MediaPipe order), in their frame: the mean of the
+    wrist and the four knuckles."""
+    return np.asarray(keypoints)[list(PALM_KEYPOINTS)].mean(axis=0)

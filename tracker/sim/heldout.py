@@ -102,6 +102,7 @@ UPPER_ARM = 0.28  # metres, shoulder to elbow (scenes)
 # The hand's data frame (the MediaPipe file's wrist frame): x palmar (the palm's normal), y radial
 # (towards the thumb), z distal (wrist -> middle MCP); a right hand.
 _X, _Y, _Z = np.eye(3)
+_PALM_CENTRE_KP = [0, 5, 9, 13, 17]  # the wrist and the four finger MCPs
 
 _SKIN_BASE = HAND_COLORS["skin"][0]
 _SHIRTS = ((38, 66, 128), (58, 60, 66), (40, 104, 72), (196, 198, 204), (22, 24, 28), (92, 60, 130))
@@ -337,6 +338,11 @@ def smooth_motion(n: int, rng: np.random.Generator, amp_t, amp_r_deg) -> tuple[n
     return trans, Rotation.from_rotvec(rv).as_matrix()
 
 
+def _palm_centre(kp: np.ndarray) -> np.ndarray:
+    """The mean of the wrist and the four finger MCPs of (..., 21, 3) keypoints."""
+    return kp[..., _PALM_CENTRE_KP, :].mean(axis=-2)
+
+
 def _smoothstep(x):
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3 - 2 * x)
@@ -531,7 +537,7 @@ class HeldoutSource:
                 (np.array([0.035, 0.025, 0.05]), np.array([8.0, 12.0, 8.0]))
         trans, wob = smooth_motion(n, rng, amp_t, amp_r)
         rot = wob @ R0
-        pc = data[max(n_empty, 0) if n_empty < n else 0][[0, 5, 9, 13, 17]].mean(axis=0)
+        pc = _palm_centre(data[n_empty if n_empty < n else 0])
         local = np.einsum("nij,nkj->nki", rot, data - pc) + trans[:, None]
         z = rng.uniform(0.5, 1.15)
         uv = np.array([self.intrinsics.cx, self.intrinsics.cy]) + rng.uniform(-1, 1, 2) * [110, 70]
@@ -583,6 +589,9 @@ class HeldoutSource:
         ty = max(ty, -half_h + trad[1] + 0.05 + 2 * hrad[1] + 0.02)
         tx = float(rng.uniform(-0.12, 0.12)) * tz
         torso_c = np.array([tx, ty, tz])
+        # their right shoulder (the image's left) and their left one
+        shoulder_r = torso_c + [-trad[0] * 0.8, -trad[1] * 0.78, 0.0]
+        shoulder_l = torso_c + [trad[0] * 0.8, -trad[1] * 0.78, 0.0]
         head_c = np.array([tx + rng.uniform(-0.02, 0.02), ty - trad[1] - 0.05 - hrad[1], tz - 0.02])
         head_R = Rotation.from_euler("yz", [rng.uniform(-15, 15), rng.uniform(-8, 8)], degrees=True).as_matrix()
         static = Primitives()
@@ -590,8 +599,7 @@ class HeldoutSource:
         static.quad((0.0, 0.0, wz), (4.0, 0.0, 0.0), (0.0, 4.0, 0.0), LABEL_WALL)
         static.ellipsoid(torso_c, trad, LABEL_BODY)
         # shoulders: a bar across the torso's top, so that the arms hang from a person's shoulders
-        static.capsule(torso_c + [-trad[0] * 0.8, -trad[1] * 0.78, 0.0],
-                       torso_c + [trad[0] * 0.8, -trad[1] * 0.78, 0.0], 0.06, LABEL_BODY)
+        static.capsule(shoulder_r, shoulder_l, 0.06, LABEL_BODY)
         static.capsule(torso_c + [0, -trad[1] + 0.04, 0.0], head_c + [0, 0.07, 0.01], 0.055, LABEL_HEAD)
         static.ellipsoid(head_c, hrad, LABEL_HEAD, head_R)
         table = bool(rng.random() < 0.4)
@@ -619,7 +627,7 @@ class HeldoutSource:
             lcam = (Rl @ lkp.T).T + wrist
             lg = HandGeometry().with_scale(lscale)
             hand_primitives(lcam, lg, LABEL_OTHER_HAND, LABEL_OTHER_ARM, static)
-            static.capsule(forearm_end(lcam, lg), torso_c + [trad[0] * 0.8, -trad[1] * 0.78, 0.0], 0.042, LABEL_SLEEVE)
+            static.capsule(forearm_end(lcam, lg), shoulder_l, 0.042, LABEL_SLEEVE)
             meta["second_hand"] = True
         else:
             meta["second_hand"] = False
@@ -651,7 +659,7 @@ class HeldoutSource:
         data = np.stack([gesture_keypoints(q) for q in params[:n]]) * scale
         trans, wob = smooth_motion(n, rng, [0.03, 0.025, 0.04], [8.0, 12.0, 8.0])
         j0 = min(n_empty, n - 1)
-        pc = data[j0][[0, 5, 9, 13, 17]].mean(axis=0)
+        pc = _palm_centre(data[j0])
         if layout == "front":
             target = [tx + rng.uniform(-0.1, 0.1), ty + rng.uniform(-0.25, 0.05), tz - trad[2] - rng.uniform(0.25, 0.5)]
         elif layout == "side":
@@ -662,7 +670,7 @@ class HeldoutSource:
         target = np.array(target, dtype=float)
         target[2] = float(np.clip(target[2], 0.5, 1.2))
         geometry = HandGeometry().with_scale(scale)
-        shoulder = torso_c + [-trad[0] * 0.8, -trad[1] * 0.78, 0.0]  # their right shoulder: the image's left
+        shoulder = shoulder_r
         cover = (head_c, hrad) if layout == "face" else None
         orient, rot, kp = self._reach(rng, data, pc, trans, wob, j0, geometry, shoulder, target, avoid, cover)
         meta.update({"orientation": orient, "hand_scale": round(scale, 4)})
@@ -693,9 +701,10 @@ class HeldoutSource:
             p = elbow - geometry.forearm_length * geometry.scale * f - ref[0]
             kp = local + p
             pts = kp[sel]
-            score = float(np.linalg.norm(kp[j0][[0, 5, 9, 13, 17]].mean(axis=0) - target))
+            pcen = _palm_centre(kp[j0])
+            score = float(np.linalg.norm(pcen - target))
             zmin = float(pts[..., 2].min())
-            palm_z = pts[:, [0, 5, 9, 13, 17], 2].mean(axis=1)
+            palm_z = pts[:, _PALM_CENTRE_KP, 2].mean(axis=1)
             if zmin < MIN_KEYPOINT_Z or palm_z.min() < 0.5 or palm_z.max() > 1.2:
                 score += 1.0
             if any(_inside_ellipsoid(pts, c, r, 0.015) for c, r in avoid):
@@ -704,7 +713,6 @@ class HeldoutSource:
                 score += 0.5
             if cover is not None:  # the palm's centre in front of the face, as the camera sees it
                 c, r = cover
-                pcen = kp[j0][[0, 5, 9, 13, 17]].mean(axis=0)
                 ray = pcen / pcen[2] * c[2]
                 if np.sum(((ray - c)[:2] / np.asarray(r)[:2]) ** 2) < 1.0:
                     score += 0.1

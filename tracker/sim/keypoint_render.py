@@ -34,7 +34,7 @@ import numpy as np
 from numba import njit
 
 from tracker.camera import KINECT_V1, Intrinsics
-from tracker.sim.kinect_noise import KinectNoiseModel, gaussian_texture
+from tracker.sim.kinect_noise import KinectNoiseModel, gaussian_texture, pixel_light, to_byte
 
 # Scene labels (the first five as in tracker.sim.render).
 LABEL_NONE, LABEL_HAND, LABEL_ARM, LABEL_BODY, LABEL_HEAD, LABEL_WALL = -1, 1, 2, 3, 4, 5
@@ -247,14 +247,39 @@ def _sphere_t(ox, oy, oz, dx, dy, dz, rdrd, sx, sy, sz, r):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _store(zbuf, cosb, labb, v, u, t, cos, lab):
+    """Write a hit that passed the z-buffer test: depth ``t``, view cosine ``cos``, label ``lab``."""
+    zbuf[v, u] = t
+    cosb[v, u] = cos
+    labb[v, u] = lab
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _hit(zbuf, cosb, labb, v, u, t, nx, ny, nz, dx, dy, ray_len, lab):
     """A surface hit at ray parameter ``t`` (the z-buffer test passed): its depth, the cosine
     between its normal (nx, ny, nz, any length) and the view ray (dx, dy, 1) of length ``ray_len``,
     and its label."""
     nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-    zbuf[v, u] = t
-    cosb[v, u] = -(nx * dx + ny * dy + nz) / (nn * ray_len) if nn > 0 else 1.0
-    labb[v, u] = lab
+    _store(zbuf, cosb, labb, v, u, t, -(nx * dx + ny * dy + nz) / (nn * ray_len) if nn > 0 else 1.0, lab)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _plane_normal(ux, uy, uz, vx, vy, vz):
+    """The unit normal u x v / |u x v| of the plane spanned by u and v, and False where u and v
+    are (nearly) parallel."""
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn < 1e-15:
+        return 0.0, 0.0, 0.0, False
+    return nx / nn, ny / nn, nz / nn, True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _ray_dn(u, v, fx, fy, cx, cy, nx, ny, nz):
+    """Pixel (u, v)'s ray direction (dx, dy, 1) and its dot product with the unit normal n."""
+    dx = (u - cx) / fx
+    dy = (v - cy) / fy
+    return dx, dy, dx * nx + dy * ny + nz
 
 
 @njit(cache=True, nogil=True)
@@ -323,11 +348,9 @@ def _draw_triangles(tris, labels, ox, fx, fy, cx, cy, zbuf, cosb, labb):
         e1x, e1y, e1z = tris[k, 3] - ax, tris[k, 4] - ay, tris[k, 5] - az
         e2x, e2y, e2z = tris[k, 6] - ax, tris[k, 7] - ay, tris[k, 8] - az
         r = tris[k, 9]
-        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
-        nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-        if nn < 1e-15:
+        nx, ny, nz, ok = _plane_normal(e1x, e1y, e1z, e2x, e2y, e2z)
+        if not ok:
             continue
-        nx, ny, nz = nx / nn, ny / nn, nz / nn
         d00 = e1x * e1x + e1y * e1y + e1z * e1z
         d01 = e1x * e2x + e1y * e2y + e1z * e2z
         d11 = e2x * e2x + e2y * e2y + e2z * e2z
@@ -341,10 +364,8 @@ def _draw_triangles(tris, labels, ox, fx, fy, cx, cy, zbuf, cosb, labb):
         u0, u1, v0, v1 = _bbox(lx, ly, lz, hx, hy, hz, ox, fx, fy, cx, cy, W, H)
         lab = labels[k]
         for v in range(v0, v1):
-            dy = (v - cy) / fy
             for u in range(u0, u1):
-                dx = (u - cx) / fx
-                dn = dx * nx + dy * ny + nz
+                dx, dy, dn = _ray_dn(u, v, fx, fy, cx, cy, nx, ny, nz)
                 if abs(dn) < 1e-12:
                     continue
                 best = 1e30
@@ -364,9 +385,7 @@ def _draw_triangles(tris, labels, ox, fx, fy, cx, cy, zbuf, cosb, labb):
                         sgn = s
                 if sgn == 0.0 or best >= zbuf[v, u]:
                     continue
-                zbuf[v, u] = best
-                cosb[v, u] = -sgn * dn / np.sqrt(dx * dx + dy * dy + 1.0)
-                labb[v, u] = lab
+                _store(zbuf, cosb, labb, v, u, best, -sgn * dn / np.sqrt(dx * dx + dy * dy + 1.0), lab)
 
 
 @njit(cache=True, nogil=True)
@@ -416,11 +435,9 @@ def _draw_quads(quads, labels, ox, fx, fy, cx, cy, zbuf, cosb, labb):
     for k in range(quads.shape[0]):
         c0, c1, c2 = quads[k, 0], quads[k, 1], quads[k, 2]
         Ux, Uy, Uz, Vx, Vy, Vz = quads[k, 3], quads[k, 4], quads[k, 5], quads[k, 6], quads[k, 7], quads[k, 8]
-        nx, ny, nz = Uy * Vz - Uz * Vy, Uz * Vx - Ux * Vz, Ux * Vy - Uy * Vx
-        nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-        if nn < 1e-15:
+        nx, ny, nz, ok = _plane_normal(Ux, Uy, Uz, Vx, Vy, Vz)
+        if not ok:
             continue
-        nx, ny, nz = nx / nn, ny / nn, nz / nn
         UU = Ux * Ux + Uy * Uy + Uz * Uz
         VV = Vx * Vx + Vy * Vy + Vz * Vz
         lx = hx = c0
@@ -435,10 +452,8 @@ def _draw_quads(quads, labels, ox, fx, fy, cx, cy, zbuf, cosb, labb):
         num = (c0 - ox) * nx + c1 * ny + c2 * nz
         lab = labels[k]
         for v in range(v0, v1):
-            dy = (v - cy) / fy
             for u in range(u0, u1):
-                dx = (u - cx) / fx
-                dn = dx * nx + dy * ny + nz
+                dx, dy, dn = _ray_dn(u, v, fx, fy, cx, cy, nx, ny, nz)
                 if abs(dn) < 1e-12:
                     continue
                 t = num / dn
@@ -447,9 +462,7 @@ def _draw_quads(quads, labels, ox, fx, fy, cx, cy, zbuf, cosb, labb):
                 px, py, pz = ox + t * dx - c0, t * dy - c1, t - c2
                 if abs(px * Ux + py * Uy + pz * Uz) > UU or abs(px * Vx + py * Vy + pz * Vz) > VV:
                     continue
-                zbuf[v, u] = t
-                cosb[v, u] = abs(dn) / np.sqrt(dx * dx + dy * dy + 1.0)
-                labb[v, u] = lab
+                _store(zbuf, cosb, labb, v, u, t, abs(dn) / np.sqrt(dx * dx + dy * dy + 1.0), lab)
 
 
 @njit(cache=True, nogil=True)
@@ -459,18 +472,13 @@ def _shade_kernel(label, cosv, palette, noise, tex, offs, out):
     H, W = label.shape
     for v in range(H):
         for u in range(W):
-            lab = label[v, u]
-            if lab < 0:
-                out[v, u, 0] = 0
-                out[v, u, 1] = 0
-                out[v, u, 2] = 0
+            light = pixel_light(label, cosv, out, v, u, 0.55, 0.45)
+            if light < 0.0:
                 continue
-            c = cosv[v, u]
-            light = 0.55 + 0.45 * (0.0 if c < 0.0 else (1.0 if c > 1.0 else c))
+            lab = label[v, u]
             for k in range(3):
                 n = noise * tex[v + offs[2 * k], u + offs[2 * k + 1]]
-                x = palette[lab, k] * light + n
-                out[v, u, k] = int(0.0 if x < 0.0 else (255.0 if x > 255.0 else x + 0.5))
+                out[v, u, k] = to_byte(palette[lab, k] * light + n + 0.5)  # rounded
 
 
 class RenderResult(NamedTuple):

@@ -17,7 +17,7 @@ from numba import njit
 
 from tracker.sources.kinect_disparity import RAW_INVALID, DisparityModel
 
-__all__ = ["RAW_INVALID", "KinectNoiseModel", "gaussian_texture"]
+__all__ = ["RAW_INVALID", "KinectNoiseModel", "gaussian_texture", "pixel_light", "to_byte"]
 
 
 _TEXTURE_SHAPE = (1031, 1283)  # primes larger than the image: random offsets decorrelate frames
@@ -29,6 +29,29 @@ def gaussian_texture() -> np.ndarray:
     if not _TEXTURE:
         _TEXTURE.append(np.random.default_rng(20240611).standard_normal(_TEXTURE_SHAPE))
     return _TEXTURE[0]
+
+
+# Colour-shading pieces shared by the renderers (generic pixel code, nothing about the hand). Note
+# that numba's cache does not notice edits of these inlined helpers in the callers' cached kernels:
+# clear the __pycache__ numba files after changing them.
+@njit(cache=True, nogil=True, inline="always")
+def pixel_light(label, cosv, out, v, u, ambient, gain):
+    """Lambert shading of pixel (v, u) from a light at the camera: ``ambient + gain * cos`` (the
+    cosine clamped to [0, 1]); a pixel without a surface (label < 0) is set to black in ``out``
+    and gets -1."""
+    if label[v, u] < 0:
+        out[v, u, 0] = 0
+        out[v, u, 1] = 0
+        out[v, u, 2] = 0
+        return -1.0
+    c = cosv[v, u]
+    return ambient + gain * (0.0 if c < 0.0 else (1.0 if c > 1.0 else c))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def to_byte(x):
+    """``x`` clamped to [0, 255] and truncated to an int."""
+    return int(0.0 if x < 0.0 else (255.0 if x > 255.0 else x))
 
 
 @njit(cache=True, nogil=True)

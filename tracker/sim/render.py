@@ -17,7 +17,7 @@ from numba import njit
 from tracker.camera import KINECT_V1, Intrinsics
 from tracker.model.hand_mesh import HandMesh, build_hand_mesh
 from tracker.model.hand_model import HandModel
-from tracker.sim.kinect_noise import KinectNoiseModel, gaussian_texture
+from tracker.sim.kinect_noise import KinectNoiseModel, gaussian_texture, pixel_light, to_byte
 from tracker.model.raster import rasterize
 from tracker.model.rotations import rot_y
 
@@ -225,18 +225,13 @@ def _shade_kernel(label, cosv, palette, noise, tex, oy, ox, out):
     for v in range(H):
         trow = tex[(v + oy) % TH]
         for u in range(W):
-            lab = label[v, u]
-            if lab < 0:
-                out[v, u, 0] = 0
-                out[v, u, 1] = 0
-                out[v, u, 2] = 0
+            light = pixel_light(label, cosv, out, v, u, 0.6, 0.4)
+            if light < 0.0:
                 continue
-            c = cosv[v, u]
-            light = 0.6 + 0.4 * (0.0 if c < 0.0 else (1.0 if c > 1.0 else c))
+            lab = label[v, u]
             n = noise * trow[(u + ox) % TW]
             for k in range(3):
-                x = palette[lab, k] * light + n
-                out[v, u, k] = int(0.0 if x < 0.0 else (255.0 if x > 255.0 else x))
+                out[v, u, k] = to_byte(palette[lab, k] * light + n)
 
 
 def _merge_parts(depth: np.ndarray, part: np.ndarray, bones: tuple, grow: int = 4) -> np.ndarray:
