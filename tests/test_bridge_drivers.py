@@ -100,7 +100,9 @@ def test_the_bridge_drives_the_hand_and_faults_when_it_goes_silent(hand, make):
             sender.send(target)
             time.sleep(0.02)
         assert time.monotonic() - t_silent < 1.0  # within a few servo ticks (timeouts of 50 ms)
-        while bridge.info()["torque"] and time.monotonic() - t_silent < 3:  # torque-off sent (unconfirmed: slow)
+        # the bridge drops its torque flag before it writes the torque-off (no target goes out from
+        # then on), and the servos hear that write a moment later over the serial line
+        while (bridge.info()["torque"] or not torque_off_heard()) and time.monotonic() - t_silent < 3:
             time.sleep(0.02)
         info = bridge.info()
         assert info["state"] == "fault" and info["fault"], info
@@ -137,6 +139,8 @@ def test_a_modbus_hand_reporting_an_error_takes_the_bridge_to_fault(hand):
         info = bridge.info()
         assert info["state"] == "fault" and "error code 0x0008" in info["fault"], info
         assert time.monotonic() - t_err < 1.5
+        while torque_on() and time.monotonic() - t_err < 3:  # the torque-off follows the fault state
+            time.sleep(0.02)
         assert not torque_on()  # the hand heard the torque-off (it still answers)
     finally:
         stop.set()
