@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.errors import InputError
+from tracker.hand_state import STATUSES, drives_robot
 
 from retarget.retargeter import Retargeter
 
@@ -27,12 +28,17 @@ def retarget_file(src: str | Path, out: str | Path, rt: Retargeter) -> dict:
                 continue
             try:
                 rec = json.loads(line)
-                theta = None if rec.get("theta") is None or rec.get("status") == "lost" else np.asarray(rec["theta"], float)
+                status = rec.get("status")
+                theta = None if rec.get("theta") is None else np.asarray(rec["theta"], float)
                 t_ns = int(rec.get("t_ns", 0))
             except (ValueError, TypeError, AttributeError) as e:
                 raise InputError(f"{src}:{lineno}: not a hand-state record ({e})") from e
+            if status not in STATUSES:
+                raise InputError(f"{src}:{lineno}: field 'status' must be one of {', '.join(STATUSES)}, got {status!r}")
             if theta is not None and theta.shape != (28,):
                 raise InputError(f"{src}:{lineno}: field 'theta' must hold 28 numbers")
+            if not drives_robot(status):
+                theta = None  # init and lost: the robot holds its last command
             r = rt.step(theta, None, t_ns / 1e9)
             held += r.status == "held"
             fout.write(json.dumps({"frame": rec.get("frame", n), "t_ns": t_ns, "status": r.status,

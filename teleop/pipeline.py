@@ -16,6 +16,7 @@ from pathlib import Path
 
 from .bus import BusConfig, free_port
 from tracker.stats import summary
+from tracker.hand_state import drives_robot
 
 from .command_sender import CommandSender
 from .realtime import FrameGc
@@ -164,7 +165,7 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
             a = time.perf_counter()
             hs = tracker.step(fr)
             b = time.perf_counter()
-            theta = hs.theta if hs.status != "lost" else None
+            theta = hs.theta if drives_robot(hs.status) else None  # init and lost: the robot holds
             t_sample = time.time_ns()  # one clock for the retargeter's rate limit and the robot's check
             rr = retargeter.step(theta, hs.alpha, t=t_sample / 1e9)
             c = time.perf_counter()

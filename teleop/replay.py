@@ -23,6 +23,7 @@ from tracker.errors import InputError
 from tracker.sources.pacing import paced
 from tracker.stats import summary
 from tracker.frame import Frame, GroundTruth
+from tracker.hand_state import drives_robot
 
 from .mcap_read import Recording, check_mcap, continuation_files
 from .mcap_schema import decode_raw_image
@@ -189,7 +190,7 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
         t = time.perf_counter()
         hs = tracker.step(fr)
         t_step = old_cmd[1] if old_cmd is not None else fr.t_ns / 1e9
-        rr = retargeter.step(hs.theta if hs.status != "lost" else None, hs.alpha, t=t_step) if retargeter else None
+        rr = retargeter.step(hs.theta if drives_robot(hs.status) else None, hs.alpha, t=t_step) if retargeter else None
         ms.append((time.perf_counter() - t) * 1000)
         n += 1
         tracking += hs.status == "tracking"

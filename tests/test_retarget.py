@@ -154,15 +154,19 @@ def test_synergy_map_is_cached_and_invalidated_by_config_changes(tmp_path, monke
     assert a.map.fingertip_error_mm < 15.0
 
 
-def test_retarget_cli_bad_input_and_held_frames(tmp_path, capsys):
+def test_retarget_cli_bad_input_and_held_frames(tmp_path, capsys, caplog):
     import json
 
     from teleop.cli import main
 
     assert main(["retarget", str(tmp_path / "none.jsonl"), "--out", str(tmp_path / "o.jsonl")]) == 2
     bad = tmp_path / "bad.jsonl"
-    bad.write_text('{"frame": 0, "theta": [1, 2]}\n')
+    bad.write_text('{"frame": 0, "status": "tracking", "theta": [1, 2]}\n')
     assert main(["retarget", str(bad), "--out", str(tmp_path / "o.jsonl")]) == 2
+    assert "field 'theta'" in caplog.text
+    bad.write_text('{"frame": 0, "theta": [0.0, 0.0]}\n')  # no status: the contract's field is named
+    assert main(["retarget", str(bad), "--out", str(tmp_path / "o.jsonl")]) == 2
+    assert "field 'status'" in caplog.text
     good = tmp_path / "s.jsonl"
     theta = [0.0] * 28
     nan_theta = list(theta)
@@ -170,13 +174,15 @@ def test_retarget_cli_bad_input_and_held_frames(tmp_path, capsys):
     good.write_text("\n".join(json.dumps(r) for r in [
         {"frame": 0, "t_ns": 0, "status": "init", "theta": theta},
         {"frame": 1, "t_ns": 33_333_333, "status": "lost", "theta": None},
-        {"frame": 2, "t_ns": 66_666_666, "status": "tracking", "theta": nan_theta}]) + "\n")
+        {"frame": 2, "t_ns": 66_666_666, "status": "tracking", "theta": nan_theta},
+        {"frame": 3, "t_ns": 99_999_999, "status": "tracking", "theta": theta}]) + "\n")
     capsys.readouterr()
     assert main(["retarget", str(good), "--out", str(tmp_path / "q.jsonl")]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["frames"] == 3 and summary["held"] == 2
+    assert summary["frames"] == 4 and summary["held"] == 3
     rows = [json.loads(x) for x in (tmp_path / "q.jsonl").read_text().splitlines()]
-    assert [r["status"] for r in rows] == ["ok", "held", "held"] and rows[1]["q"] == rows[0]["q"]
+    # a cold start's first fit (init) does not move the robot; only a tracked frame does
+    assert [r["status"] for r in rows] == ["held", "held", "held", "ok"]
 
 
 def test_meshes_resolve_under_package_dir(tmp_path):

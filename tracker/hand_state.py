@@ -8,6 +8,13 @@ import numpy as np
 STATUSES = ("tracking", "lost", "init")
 
 
+def drives_robot(status: str | None) -> bool:
+    """Whether a hand state of this status may move a robot: only ``tracking``. An ``init`` state is
+    a cold start's first fit, not yet confirmed by a tracked frame (on held-out gestures some are
+    50-80 mm off), and ``lost`` has no pose; for both the robot holds its last command."""
+    return status == "tracking"
+
+
 @dataclass
 class HandState:
     """One frame's estimate. ``keypoints_m`` (21, 3) in the source's camera frame, metres;
