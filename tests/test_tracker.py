@@ -227,3 +227,14 @@ def test_eval_cli_json_contract(tmp_path, capsys):
         assert key in out
     assert set(out["keypoint_error_mm"]) == {"mean", "p95"} and set(out["ms_per_frame"]) == {"median", "p95"}
     assert (tmp_path / "e.png").stat().st_size > 10000
+
+
+def test_initial_hypotheses_for_a_hand_pointing_at_the_camera_are_finite():
+    """A long blob along the view ray (fingers towards the camera, not compact): every hypothesis
+    is a valid pose (the roll's reference axis once came out as 0/0 there and crashed the fit)."""
+    tr = HandTracker()
+    z = np.linspace(0.55, 0.70, 200)  # four lines of points along the optical axis
+    pts = np.concatenate([np.stack([np.full(200, d), np.zeros(200), z], 1) for d in (-0.005, 0.005)]
+                         + [np.stack([np.zeros(200), np.full(200, d), z], 1) for d in (-0.004, 0.004)])
+    hyps = tr._hypotheses(pts, np.array([0.0, 0.0, 0.55]))
+    assert hyps and all(np.all(np.isfinite(h)) for h in hyps)

@@ -108,6 +108,14 @@ class TrackerConfig:
     free_space: FreeSpaceConfig | None = FreeSpaceConfig()
 
 
+def _across(x: np.ndarray) -> np.ndarray:
+    """A unit vector perpendicular to the unit vector ``x`` (any one: for an axis along the view ray)."""
+    a = np.zeros(3)
+    a[int(np.argmin(np.abs(x)))] = 1.0
+    v = np.cross(x, a)
+    return v / np.linalg.norm(v)
+
+
 class HandTracker:
     """Stateful per-sequence tracker (holds the warm start, the size calibration, the status)."""
 
@@ -516,7 +524,7 @@ class HandTracker:
                 # view ray: any direction across it)
                 z0 = x * (view @ x) - view
                 if np.linalg.norm(z0) < 0.2:
-                    z0 = np.cross(x, e1)
+                    z0 = _across(x)
                 z0 /= np.linalg.norm(z0)
                 y0 = np.cross(z0, x)
                 for a in rolls:
