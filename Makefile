@@ -6,7 +6,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEBS := libusb-1.0-0 libfreenect0.5
 
-.PHONY: demo test bench setup debs clean synergies bench-env certs
+.PHONY: demo test bench setup debs clean synergies proposals bench-env certs
 
 setup: debs $(STAMP)
 
@@ -41,6 +41,10 @@ clean:
 # The shipped default synergy basis, refitted from the project's grasp corpus (repeatable).
 synergies: setup
 	$(VENV)/bin/teleop synergies fit corpus --out tracker/data/synergies_default.npz --plot out/synergies/corpus
+
+# The shipped table of initial poses (tracker.fit.proposals), rebuilt from renders of the model (repeatable).
+proposals: setup
+	$(VPY) -m tracker.sim.proposal_table --out tracker/data/init_proposals.npz
 
 # The benchmark-only environment of the retargeting peer (dex-retargeting imports torch at run time
 # without declaring it; torch==2.13.0 is a CPU build). Never part of the product's or the tests'.

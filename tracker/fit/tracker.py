@@ -52,6 +52,13 @@ class TrackerConfig:
     init_compact: float = 1.6
     # rounds of the initialisation's race: (candidates kept, iterations each); see _initialise
     init_race: tuple = ((8, 4), (4, 6), (2, 8))
+    # Initial poses looked up in a table of rendered hands (tracker.fit.proposals): how many join
+    # the hypotheses, and how many of them are sure of a place in the race's first round (the
+    # held-out dev split, 16 sequences a suite: gestures 38 -> 27 mm, scenes 26 -> 18 mm, motion
+    # 25 -> 24 mm; none sure of a place: motion 29 mm). 0: off.
+    init_proposals: int = 6
+    init_proposal_slots: int = 2
+    init_proposal_table: str | None = None  # None: the shipped table
     # Pull of the posture towards the last frame (energy per rad²). Off by default: at 30 Hz real
     # hands move fast enough that it lags (benchmark: mean keypoint error 3.5 mm without, 6 mm at
     # 2e-5); smoothing for the robot is the retargeter's low-pass filter.
@@ -124,6 +131,11 @@ class HandTracker:
         self.config = config or TrackerConfig()
         self.base_shape = shape or HandShape()
         self.segmenter = HandSegmenter(segmentation)
+        self.proposals = None
+        if self.config.init_proposals > 0:
+            from tracker.fit.proposals import DEFAULT_TABLE, ProposalTable
+
+            self.proposals = ProposalTable.load(self.config.init_proposal_table or DEFAULT_TABLE)
         self.solver_config = solver or SolverConfig()
         self.scale = 1.0
         if self.config.mode not in ("full", "pc", "hierarchical"):
@@ -457,6 +469,16 @@ class HandTracker:
             theta_r = self._rigid_icp(theta0, sparse)
             ranked.append((self.solver.energy(theta_r, sparse_terms), theta_r))
         ranked.sort(key=lambda x: x[0])
+        if self.proposals is not None:
+            looked_up = []
+            for theta0 in self.proposals.propose(seg.points, seg.palm_center, cfg.init_proposals, cfg.side):
+                theta_r = self._rigid_icp(self.model.clamp(theta0), sparse)
+                looked_up.append((self.solver.energy(theta_r, sparse_terms), theta_r))
+            looked_up.sort(key=lambda x: x[0])
+            keep0 = cfg.init_race[0][0]
+            sure = looked_up[:cfg.init_proposal_slots]
+            rest = sorted(ranked + looked_up[cfg.init_proposal_slots:], key=lambda x: x[0])
+            ranked = rest[:max(keep0 - len(sure), 0)] + sure + rest[max(keep0 - len(sure), 0):]
         data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
         terms = self._terms(data, sil, frame.intrinsics, None)
         thetas = [th for _, th in ranked]
