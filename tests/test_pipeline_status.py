@@ -1,5 +1,6 @@
 """Only a ``tracking`` hand state moves the robot: a cold start's first fit (``init``) and a lost
-frame leave the command where it was, in the live pipeline and in a retracked replay alike."""
+frame leave the command where it was, in the live pipeline (``teleop retarget``'s file loop:
+tests/test_retarget.py; the retracked replay uses the same ``drives_robot``)."""
 from __future__ import annotations
 
 from types import SimpleNamespace

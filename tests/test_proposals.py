@@ -93,6 +93,25 @@ def test_a_table_file_that_is_missing_or_malformed_is_a_clear_error(tmp_path):
     np.savez(tmp_path / "s.npz", **{**dict(np.load(tmp_path / "t.npz")), "poses": np.zeros((2, 28))})
     with pytest.raises(InputError, match="'descriptors'.*'poses'"):
         ProposalTable.load(tmp_path / "s.npz")
+    np.savez(tmp_path / "w.npz", **{**dict(np.load(tmp_path / "t.npz")), "poses": np.zeros((3, 27))})
+    with pytest.raises(InputError, match="w.npz: field 'poses' has 27 columns"):
+        ProposalTable.load(tmp_path / "w.npz")
+    np.savez(tmp_path / "side.npz", **{**dict(np.load(tmp_path / "t.npz")), "side": "up"})
+    with pytest.raises(InputError, match="field 'side'"):
+        ProposalTable.load(tmp_path / "side.npz")
+    z = dict(np.load(tmp_path / "t.npz"))
+    del z["grid"]
+    np.savez(tmp_path / "g.npz", **z)
+    with pytest.raises(InputError, match="no field 'grid'"):
+        ProposalTable.load(tmp_path / "g.npz")
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(DEFAULT_TABLE.read_bytes()[:100_000])  # a copy cut short
+    with pytest.raises(InputError, match="cut.npz: not an initial-pose table"):
+        ProposalTable.load(cut)
+    with pytest.raises(ValueError, match="init_proposals"):
+        from tracker.fit.tracker import HandTracker, TrackerConfig
+
+        HandTracker(config=TrackerConfig(init_proposals=-1))
 
 
 def test_the_shipped_table_loads_and_was_built_by_this_builder():

@@ -30,7 +30,11 @@ def test_left_allegro_follows_a_left_hand_tracked_with_side_left(tmp_path):
                      "--cutoff", "0"]) == 0
         rows[hand] = [json.loads(x) for x in q.read_text().splitlines()]
     left, right = rows["allegro_left"], rows["allegro_right"]
-    assert all(r["status"] == "ok" for r in left)
+    # a cold start's first fit (init) holds the robot; every tracked frame moves it
+    assert [r["status"] for r in left] == ["ok" if s == "tracking" else "held" for s in tracked]
+    keep = [k for k, s in enumerate(tracked) if s == "tracking"]
+    assert len(keep) >= FRAMES - 2
+    left, right = [left[k] for k in keep], [right[k] for k in keep]
     rl, rr = Retargeter(HANDS / "allegro_left.yaml", cache=False), Retargeter(HANDS / "allegro_right.yaml", cache=False)
     assert rl.targets.handedness == -1 and rr.targets.handedness == 1
     mirror = np.diag([1.0, -1.0, 1.0])  # the Allegro's left URDF is its right one mirrored in the palm's y

@@ -16,6 +16,8 @@ held-out suites, which another renderer draws."""
 from __future__ import annotations
 
 import logging
+import zipfile
+import zlib
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -24,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.model.hand_model import N_POSE
+from tracker.model.hand_model import N_PARAMS, N_POSE
 from tracker.model.rotations import exp_so3, log_so3
 
 log = logging.getLogger(__name__)
@@ -94,6 +96,9 @@ def pose_from_frame(rel: np.ndarray, frame: HandFrame) -> np.ndarray:
     return th
 
 
+_FIELDS = ("version", "grid", "half", "clip", "points", "side", "descriptors", "poses")
+
+
 @lru_cache(maxsize=4)
 def _load_cached(cls, path: Path, stamp) -> "ProposalTable":
     return cls._read(path)
@@ -104,12 +109,14 @@ class ProposalTable:
 
     def __init__(self, descriptors: np.ndarray, poses: np.ndarray, config: DescriptorConfig, side: str = "right",
                  source: str = "") -> None:
-        self.descriptors = np.ascontiguousarray(descriptors, dtype=np.float32)
-        self.poses = np.asarray(poses, dtype=np.float64)
+        self.descriptors = np.array(descriptors, dtype=np.float32, order="C")  # copies: frozen below
+        self.poses = np.array(poses, dtype=np.float64)
         self.config = config
         self.side = side
         self.source = source
         self._sq = np.einsum("ij,ij->i", self.descriptors, self.descriptors)
+        for a in (self.descriptors, self.poses, self._sq):
+            a.setflags(write=False)  # one table is shared by every tracker of the process
 
     def __len__(self) -> int:
         return len(self.descriptors)
@@ -126,17 +133,26 @@ class ProposalTable:
         if not path.is_file():
             raise InputError(f"initial-pose table not found: {path} (build it: make proposals)")
         try:
-            z = np.load(path, allow_pickle=False)
-            version = int(z["version"])
-            cfg = DescriptorConfig(int(z["grid"]), float(z["half"]), float(z["clip"]), int(z["points"]))
-            desc, poses, side = z["descriptors"], z["poses"], str(z["side"])
-        except (KeyError, ValueError, OSError) as e:
+            with np.load(path, allow_pickle=False) as z:
+                missing = [f for f in _FIELDS if f not in z.files]
+                if missing:
+                    raise InputError(f"{path}: not an initial-pose table (no field {', '.join(map(repr, missing))})")
+                version = int(z["version"])
+                cfg = DescriptorConfig(int(z["grid"]), float(z["half"]), float(z["clip"]), int(z["points"]))
+                desc, poses, side = z["descriptors"], z["poses"], str(z["side"])
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:
             raise InputError(f"{path}: not an initial-pose table ({e})") from e
         if version != VERSION:
             raise InputError(f"{path}: field 'version' is {version}, this tracker reads {VERSION} (rebuild: make proposals)")
         if desc.ndim != 2 or desc.shape[1] != cfg.grid ** 2 or poses.ndim != 2 or len(poses) != len(desc):
             raise InputError(f"{path}: fields 'descriptors' {desc.shape} and 'poses' {poses.shape} do not match "
                              f"a {cfg.grid}x{cfg.grid} grid")
+        if poses.shape[1] != N_PARAMS:
+            raise InputError(f"{path}: field 'poses' has {poses.shape[1]} columns, a pose has {N_PARAMS}")
+        if side not in ("right", "left"):
+            raise InputError(f"{path}: field 'side' must be right or left, got {side!r}")
+        if not (np.all(np.isfinite(desc)) and np.all(np.isfinite(poses))):
+            raise InputError(f"{path}: fields 'descriptors' and 'poses' must be finite")
         return cls(desc, poses, cfg, side, str(path))
 
     def save(self, path: str | Path, **meta) -> None:

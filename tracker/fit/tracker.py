@@ -132,6 +132,9 @@ class HandTracker:
         self.base_shape = shape or HandShape()
         self.segmenter = HandSegmenter(segmentation)
         self.proposals = None
+        if self.config.init_proposals < 0 or self.config.init_proposal_slots < 0:
+            raise ValueError(f"init_proposals and init_proposal_slots must be >= 0, got "
+                             f"{self.config.init_proposals} and {self.config.init_proposal_slots}")
         if self.config.init_proposals > 0:
             from tracker.fit.proposals import DEFAULT_TABLE, ProposalTable
 
