@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.model.hand_model import FINGERS, N_POSE, HandModel
+from tracker.model.hand_model import FINGERS, N_PARAMS, N_POSE, HandModel
 from tracker.paths import cache_dir
 from tracker.fit.synergies import SynergyBasis, default_basis_path
 
@@ -314,6 +314,10 @@ class Retargeter:
             from .pinch import load_or_calibrate_contact
 
             self.contact = load_or_calibrate_contact(self, cache)
+        # The first solve compiles the IK kernels (numba, cached on disk: 12 s on a fresh install
+        # here). Done now, so that the first command of a session does not stall for it (the
+        # robot's watchdog would see a silent sender).
+        self.solve(self.human.clamp(np.zeros(N_PARAMS)), q0=self.robot.safe.copy())
         self.reset()
 
     @property
