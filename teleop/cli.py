@@ -110,6 +110,10 @@ def _tracker_from_args(args):
         kw["side"] = args.side
     if getattr(args, "verify_every", None) is not None:
         kw["verify_every"] = args.verify_every
+    if getattr(args, "rerace_every", None) is not None:
+        if args.rerace_every < 0:
+            raise InputError(f"--rerace-every must be >= 0, got {args.rerace_every}")
+        kw["rerace_every"] = args.rerace_every
     return HandTracker(config=TrackerConfig(**kw))
 
 
@@ -403,6 +407,9 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--side", choices=("right", "left"), help="the tracked hand (default right)")
     p.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate "
                    "(default 10; 1 for recordings whose frames lie far apart in time)")
+    p.add_argument("--rerace-every", type=int, metavar="N",
+                   help="every N tracked frames, search the frame afresh and take the better fit (default 0: "
+                        "off; costs an initialisation, ~90 ms, on those frames: for recordings, not live work)")
 
 
 def _add_ros2_args(p: argparse.ArgumentParser) -> None:

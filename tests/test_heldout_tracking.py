@@ -99,3 +99,27 @@ def test_a_cold_start_reaches_the_fist_seen_from_the_back(gesture_frames):
     st = tr.step(fr)
     assert st.status == "tracking", st.reason
     assert np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean() < 0.018
+
+
+def test_searching_again_while_tracking_leaves_a_wrong_posture():
+    """A held-out dev sequence (a fist seen from the back) whose tracking settles 45 mm off with the
+    fingers in the wrong places and stays there: with the search run again every 10 tracked frames
+    (``rerace_every``), a better fit is found and taken (19 mm over the last 15 frames)."""
+    from tracker.fit.tracker import TrackerConfig
+
+    frames = list(H.HeldoutSource(suite="gestures", split="dev", seed=1, sequences=1))
+
+    def last15(tr):
+        errs = []
+        for fr in frames:
+            st = tr.step(fr)
+            gt = fr.groundtruth
+            if gt is not None and gt.visible and st.status == "tracking":
+                errs.append(np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1).mean())
+        return float(np.mean(errs[-15:]))
+
+    off = HandTracker()
+    assert last15(off) > 0.035 and off.reraces == 0
+    on = HandTracker(config=TrackerConfig(rerace_every=10))
+    assert last15(on) < 0.025
+    assert on.rerace_switches >= 1 and on.reraces >= 3

@@ -145,3 +145,13 @@ def test_a_left_hand_is_looked_up_as_its_mirror_image():
     s_l = _render(left, SyntheticKinect(left, KINECT_V1, KinectNoiseModel(enabled=True)), th_l, 5)
     got = table.propose(s_l.points, s_l.palm_center, 1, side="left")[0]
     assert np.linalg.norm(left.keypoints(got) - left.keypoints(th_l), axis=1).mean() < 0.015
+
+
+def test_a_negative_rerace_interval_is_an_error(caplog):
+    from teleop.cli import main
+    from tracker.fit.tracker import HandTracker, TrackerConfig
+
+    assert main(["track", "synthetic:frames=2", "--rerace-every", "-1", "--out", "/dev/null"]) == 2
+    assert "--rerace-every must be >= 0" in caplog.text
+    with pytest.raises(ValueError, match="rerace_margin"):
+        HandTracker(config=TrackerConfig(rerace_margin=1.0))

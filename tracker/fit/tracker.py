@@ -91,6 +91,13 @@ class TrackerConfig:
     init_point_to_point: float = 0.1  # ... and at initialisation, where the start is far (stabilises sliding)
     verify_every: int = 10  # frames between checks of the estimate against the whole frame (0: never)
     defer_verify: bool = False  # leave the check to ``idle()`` (a pipeline calls it after publishing)
+    # While tracking, every so many tracked frames the initialisation's whole search runs again on
+    # the frame, and its winner replaces the estimate when its energy is lower by ``rerace_margin``
+    # (a share) and it has no finger in free space (or the estimate has one): a wrong posture that
+    # lies on the data is left. It costs an initialisation (~90 ms) on those frames, so it is off
+    # for live work and an option for recordings (``teleop track --rerace-every N``). 0: off.
+    rerace_every: int = 0
+    rerace_margin: float = 0.15
     min_points: int = 60
     silhouette_weight: float = 0.5  # the 2-D model-to-data term, relative to the data term
     collision_weight: float = 0.05  # fingers must not interpenetrate (energy per m² of penetration)
@@ -132,6 +139,9 @@ class HandTracker:
         self.base_shape = shape or HandShape()
         self.segmenter = HandSegmenter(segmentation)
         self.proposals = None
+        if self.config.rerace_every < 0 or not 0.0 <= self.config.rerace_margin < 1.0:
+            raise ValueError(f"rerace_every must be >= 0 and rerace_margin in [0, 1), got "
+                             f"{self.config.rerace_every} and {self.config.rerace_margin}")
         if self.config.init_proposals < 0 or self.config.init_proposal_slots < 0:
             raise ValueError(f"init_proposals and init_proposal_slots must be >= 0, got "
                              f"{self.config.init_proposals} and {self.config.init_proposal_slots}")
@@ -176,9 +186,35 @@ class HandTracker:
         #: the target points (N, 3), camera frame, metres, that the last step fitted (for logging)
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
+        self.reraces = self.rerace_switches = 0
 
     # ------------------------------------------------------------------ per frame
     def step(self, frame: Frame) -> HandState:
+        """One frame → its hand state (the camera frame of ``frame``, metres)."""
+        state = self._step(frame)
+        every = self.config.rerace_every
+        if every > 0 and state.status == "tracking" and self._frame_count % every == 0:
+            self._rerace(frame)
+        return state
+
+    def _rerace(self, frame: Frame) -> None:
+        """The initialisation's search again on this frame; its winner replaces the estimate for
+        the next frame when it explains the frame clearly better (``rerace_margin``)."""
+        seg = self.segmenter(frame)
+        if seg.status != "hand" or len(seg.points) < self.config.min_points:
+            return
+        self.reraces += 1
+        res, _, terms = self._search(frame, seg)
+        cur = self._continue(self.theta, terms, self.config.init_iterations)
+        ghost_new = bool(self._ghost_fingers(res.theta, frame))
+        ghost_cur = bool(self._ghost_fingers(cur.theta, frame))
+        if not ghost_new and (ghost_cur or res.energy < (1.0 - self.config.rerace_margin) * cur.energy):
+            log.debug("frame %d: the search again found a better fit (energy %.3g vs %.3g)", frame.index,
+                      res.energy, cur.energy)
+            self.theta = res.theta.copy()
+            self.rerace_switches += 1
+
+    def _step(self, frame: Frame) -> HandState:
         ms: dict[str, float] = {}
         t0 = time.perf_counter()
         if self.tracking and self.theta is not None:
@@ -450,8 +486,16 @@ class HandTracker:
 
     # ------------------------------------------------------------------ initialisation
     def _initialise(self, frame: Frame, seg, ms: dict) -> HandState:
-        cfg = self.config
         t = time.perf_counter()
+        res, data, _ = self._search(frame, seg)
+        self.frames_since_init = 0
+        ms["init"] = (time.perf_counter() - t) * 1000
+        return self._finish(frame, res.theta, data, res.iterations, ms, "init")
+
+    def _search(self, frame: Frame, seg):
+        """The initialisation's search on a segmented hand: (the winner's solver result, the data
+        term on the initialisation's points, the terms it was refined on)."""
+        cfg = self.config
         pts = self._subsample(seg.points, cfg.init_points)
         ys, xs = np.nonzero(seg.mask)
         pad = 20
@@ -498,11 +542,7 @@ class HandTracker:
             scored.sort(key=lambda x: x[0])
             thetas = [th for _, th in scored]
         res = self._continue(thetas[0], terms, cfg.init_iterations)
-        res = res._replace(iterations=iterations + res.iterations)
-        self.frames_since_init = 0
-        ms["init"] = (time.perf_counter() - t) * 1000
-        state = self._finish(frame, res.theta, data, res.iterations, ms, "init")
-        return state
+        return res._replace(iterations=iterations + res.iterations), data, terms
 
     def _ghost_fingers(self, theta: np.ndarray, frame: Frame) -> list[str]:
         if self.config.free_space is None:
