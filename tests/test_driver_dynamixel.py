@@ -220,6 +220,10 @@ def test_disable_sends_torque_off_to_every_id(hand, sim, drv):
         assert not s.torque and torque_writes(s)[-1] == b"\x00"
     drv.disable()  # idempotent
     assert not drv.info()["enabled"]
+    sync_writes = len(sim.packets(ds.SYNC_WRITE))
+    with pytest.raises(DriverFault, match="while disabled"):  # a servo that missed the torque-off would follow
+        drv.write(hand.safe)
+    assert not sim.wait_until(lambda s: len(s.packets(ds.SYNC_WRITE)) > sync_writes, 0.05)  # nothing went out
     drv.close()
     drv.close()
 

@@ -365,7 +365,8 @@ class DynamixelDriver(HandDriver):
 
     def write(self, q: np.ndarray) -> None:
         """Goal positions (rad, hand.actuated order), clipped to the hand's limits (widened to the last
-        measured position: ``HandDriver.reach``), as ONE sync write."""
+        measured position: ``HandDriver.reach``), as ONE sync write. Refused (DriverFault) while
+        disabled."""
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n,) or not np.all(np.isfinite(q)):
             raise ValueError(f"dynamixel: write needs {self.n} finite joint positions, got shape {q.shape}")
@@ -374,6 +375,9 @@ class DynamixelDriver(HandDriver):
         ticks = np.clip(ticks, *POSITION_TICKS)
         with self._lock:
             self._require_open()
+            if not self._enabled:
+                # a servo that missed the torque-off would still follow a goal (as the Modbus driver)
+                raise DriverFault(f"dynamixel on {self._where()}: write() while disabled (call enable() first)")
             try:
                 self._send_goal_ticks(ticks)
             except PORT_ERRORS as e:
