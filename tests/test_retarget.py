@@ -123,6 +123,16 @@ def test_bad_configs_name_the_file_and_field(tmp_path):
         RobotHandConfig.load(_write(tmp_path, "urdf: [\n"))
     with pytest.raises(InputError, match="joint_overrides.bogus"):
         RobotHand(RobotHandConfig.load(_write(tmp_path, base + "joint_overrides: {bogus: {lower: 0}}\n")))
+    for extra, field in (("hand_axes: sideways\n", "field 'hand_axes' must be"),
+                         ("hand_axes: {distal: [1, 0, 0]}\n", "field 'hand_axes' must be"),
+                         ("hand_axes: {distal: [0, 0, 0], radial: [0, 1, 0]}\n", "field 'hand_axes.distal'"),
+                         ("hand_axes: {distal: [1, 0], radial: [0, 1, 0]}\n", "field 'hand_axes.distal'"),
+                         ("hand_axes: {distal: [1, 0, 0], radial: [x, 1, 0]}\n", "field 'hand_axes.radial'"),
+                         ("hand_axes: {distal: [1, 0, 0], radial: [2, 0, 0]}\n", "must not be parallel"),
+                         ("driver: dynamixel\n", "field 'driver' must be a mapping"),
+                         ("self_collision: yes please\n", "field 'self_collision' must be true or false")):
+        with pytest.raises(InputError, match=field):
+            RobotHandConfig.load(_write(tmp_path, base + extra))
 
 
 def test_joint_overrides_narrow_the_urdf_limits(tmp_path):
