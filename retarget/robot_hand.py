@@ -117,8 +117,15 @@ class RobotHandConfig:
                     a = np.zeros(0)
                 if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-9:
                     raise InputError(f"{path}: field 'hand_axes.{k}' must be a non-zero vector [x, y, z], got {v!r}")
-            if np.linalg.norm(np.cross(np.asarray(axes["distal"], float), np.asarray(axes["radial"], float))) < 1e-6:
+            normal = np.cross(np.asarray(axes["distal"], float), np.asarray(axes["radial"], float))
+            if np.linalg.norm(normal) < 1e-6:
                 raise InputError(f"{path}: field 'hand_axes': distal and radial must not be parallel")
+            if "dorsal" in axes:
+                dorsal = np.asarray(axes["dorsal"], float)
+                # it only tells which side of the palm plane the back is (a right or a left hand)
+                if abs(dorsal @ normal) / (np.linalg.norm(dorsal) * np.linalg.norm(normal)) < 0.3:
+                    raise InputError(f"{path}: field 'hand_axes.dorsal' {list(axes['dorsal'])} lies (nearly) in the "
+                                     "palm's plane of distal and radial: it must point out of the palm, to its back")
         overrides = doc.get("joint_overrides") or {}
         if not isinstance(overrides, dict):
             raise InputError(f"{path}: field 'joint_overrides' must map joint names to {{lower, upper}}")

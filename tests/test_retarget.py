@@ -129,6 +129,8 @@ def test_bad_configs_name_the_file_and_field(tmp_path):
                          ("hand_axes: {distal: [1, 0], radial: [0, 1, 0]}\n", "field 'hand_axes.distal'"),
                          ("hand_axes: {distal: [1, 0, 0], radial: [x, 1, 0]}\n", "field 'hand_axes.radial'"),
                          ("hand_axes: {distal: [1, 0, 0], radial: [2, 0, 0]}\n", "must not be parallel"),
+                         ("hand_axes: {distal: [1, 0, 0], radial: [0, 1, 0], dorsal: [1, 1, 0.1]}\n",
+                          "field 'hand_axes.dorsal'.*palm's plane"),
                          ("driver: dynamixel\n", "field 'driver' must be a mapping"),
                          ("self_collision: yes please\n", "field 'self_collision' must be true or false")):
         with pytest.raises(InputError, match=field):
