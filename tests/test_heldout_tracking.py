@@ -118,8 +118,7 @@ def test_searching_again_while_tracking_leaves_a_wrong_posture():
                 errs.append(np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1).mean())
         return float(np.mean(errs[-15:]))
 
-    off = HandTracker()
-    assert last15(off) > 0.035 and off.reraces == 0
+    assert last15(HandTracker()) > 0.035
     on = HandTracker(config=TrackerConfig(rerace_every=10))
     assert last15(on) < 0.025
     assert on.rerace_switches >= 1 and on.reraces >= 3

@@ -93,8 +93,7 @@ class TrackerConfig:
     defer_verify: bool = False  # leave the check to ``idle()`` (a pipeline calls it after publishing)
     # While tracking, every so many tracked frames the initialisation's whole search runs again on
     # the frame, and its winner replaces the estimate when its energy is lower by ``rerace_margin``
-    # (a share) and it has no finger in free space (or the estimate has one): a wrong posture that
-    # lies on the data is left. It costs an initialisation (~90 ms) on those frames, so it is off
+    # (a share) and it has no finger in free space: a wrong posture that lies on the data is left. It costs an initialisation (~90 ms) on those frames, so it is off
     # for live work and an option for recordings (``teleop track --rerace-every N``). 0: off.
     rerace_every: int = 0
     rerace_margin: float = 0.15
@@ -194,21 +193,24 @@ class HandTracker:
         state = self._step(frame)
         every = self.config.rerace_every
         if every > 0 and state.status == "tracking" and self._frame_count % every == 0:
+            t = time.perf_counter()
             self._rerace(frame)
+            state.ms["rerace"] = (time.perf_counter() - t) * 1000
+            state.ms["total"] = state.ms.get("total", 0.0) + state.ms["rerace"]
         return state
 
     def _rerace(self, frame: Frame) -> None:
         """The initialisation's search again on this frame; its winner replaces the estimate for
-        the next frame when it explains the frame clearly better (``rerace_margin``)."""
+        the next frame (this frame's state stays the tracked one) when it explains the frame
+        clearly better (``rerace_margin``) without a finger in free space. The estimate itself has
+        none: it was reported ``tracking``."""
         seg = self.segmenter(frame)
         if seg.status != "hand" or len(seg.points) < self.config.min_points:
             return
         self.reraces += 1
         res, _, terms = self._search(frame, seg)
         cur = self._continue(self.theta, terms, self.config.init_iterations)
-        ghost_new = bool(self._ghost_fingers(res.theta, frame))
-        ghost_cur = bool(self._ghost_fingers(cur.theta, frame))
-        if not ghost_new and (ghost_cur or res.energy < (1.0 - self.config.rerace_margin) * cur.energy):
+        if not self._ghost_fingers(res.theta, frame) and res.energy < (1.0 - self.config.rerace_margin) * cur.energy:
             log.debug("frame %d: the search again found a better fit (energy %.3g vs %.3g)", frame.index,
                       res.energy, cur.energy)
             self.theta = res.theta.copy()
