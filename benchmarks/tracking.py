@@ -44,6 +44,38 @@ def bench_synthetic(spec: str, label: str) -> None:
                       "machine": platform.processor() or platform.machine(), "cores": __import__("os").cpu_count()}))
 
 
+def bench_proposals(spec: str) -> None:
+    """The initial-pose look-up: its time per call, and the initialisation's median time with and
+    without it on the same frames (run back to back)."""
+    import time
+
+    from tracker.fit.proposals import ProposalTable
+
+    frames = _frames(spec)
+    table = ProposalTable.load()
+    seg = HandTracker().segmenter(frames[0])
+    t = []
+    for _ in range(50):
+        t0 = time.perf_counter()
+        table.propose(seg.points, seg.palm_center, 6)
+        t.append((time.perf_counter() - t0) * 1000)
+    init = {}
+    for label, k in (("without", 0), ("with", 6)):
+        tracker = HandTracker(config=TrackerConfig(init_proposals=k))
+        tracker.step(frames[0])
+        tracker.reset()
+        _, records, _ = evaluate(frames, tracker)
+        init[label] = stage_times(records).get("init")
+    # searching again every 10 tracked frames (teleop track --rerace-every 10): its time on those frames
+    tracker = HandTracker(config=TrackerConfig(rerace_every=10))
+    _, _, states = evaluate(frames, tracker, keep_states=True)
+    rerace = [s.ms["rerace"] for s in states if "rerace" in s.ms]
+    print(json.dumps({"bench": "tracking.proposals", "source": spec, "entries": len(table),
+                      "lookup_ms": stats_summary(t, ("median", "p95")), "init_ms_median": init,
+                      "rerace_every_10": {"reraces": len(rerace), "switches": tracker.rerace_switches,
+                                          "ms": stats_summary(rerace, ("median", "p95"))}}))
+
+
 def bench_sr305(out_dir: Path) -> None:
     from tracker.sources.frames_dir import FramesDirSource
     from tracker.preview import model_overlay, save_png
@@ -141,6 +173,7 @@ def main() -> None:
         for seed in (1, 2):
             bench_synthetic(f"synthetic:frames=300,seed={seed},motion=mixed,exit_every=150", f"seed {seed}")
         bench_modes(BENCHMARK_SPEC, "benchmark")
+        bench_proposals(BENCHMARK_SPEC)
         for inc in ("occlude_ring_pinky", "merge_ring_pinky"):
             bench_modes(f"synthetic:frames=240,seed=3,motion=mixed,incomplete={inc}", inc)
         bench_sr305(Path(args.out) / "sr305")

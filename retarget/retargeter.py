@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.model.hand_model import FINGERS, N_PARAMS, N_POSE, HandModel
+from tracker.model.hand_model import N_PARAMS, N_POSE, HandModel
 from tracker.paths import cache_dir
 from tracker.fit.synergies import SynergyBasis, default_basis_path
 
@@ -296,6 +296,7 @@ class Retargeter:
             from .collision import CapsuleSet
 
             self.collision = CapsuleSet.build(self.robot, self.targets.open_q)
+        self._set_apart()
         self.checker = None  # the exact fingertip geometry (coal): a pinch's fingertips touch, not overlap
         if self.collision is not None and pinch:
             from .collision import CollisionChecker
@@ -317,8 +318,14 @@ class Retargeter:
         # The first solve compiles the IK kernels (numba, cached on disk: 12 s on a fresh install
         # here). Done now, so that the first command of a session does not stall for it (the
         # robot's watchdog would see a silent sender).
+        self._set_apart()  # the contact calibration may have moved the touching distances
         self.solve(self.human.clamp(np.zeros(N_PARAMS)), q0=self.robot.safe.copy())
         self.reset()
+
+    def _set_apart(self) -> None:
+        """How far apart two fingertips' frames keep when they may not touch: fixed once the
+        touching distances are known, so not worked out again every frame."""
+        self._apart = None if self.collision is None else self.collision.touch + COLLISION_MARGIN
 
     @property
     def lag_ms(self) -> float:
@@ -345,8 +352,7 @@ class Retargeter:
     def _refine(self, theta: np.ndarray, q: np.ndarray, iterations: int) -> np.ndarray:
         h = human_tip_vectors(self.human, theta, self.robot.human_fingers)
         t = self.targets.targets(h)
-        apart = None if self.collision is None else self.collision.touch + COLLISION_MARGIN
-        pinch = pinch_terms(h, t, self.robot.human_fingers, self.contact, apart) if self.pinch else None
+        pinch = pinch_terms(h, t, self.robot.human_fingers, self.contact, self._apart) if self.pinch else None
         if pinch is None:
             return ik_solve(self.robot, t, q, iterations=iterations, collision=self.collision)
         iterations = max(iterations, PINCH_ITERATIONS)

@@ -409,7 +409,7 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
                    "(default 10; 1 for recordings whose frames lie far apart in time)")
     p.add_argument("--rerace-every", type=int, metavar="N",
                    help="every N tracked frames, search the frame afresh and take the better fit (default 0: "
-                        "off; costs an initialisation, ~90 ms, on those frames: for recordings, not live work)")
+                        "off; costs an initialisation, about 100 ms, on those frames: for recordings, not live work)")
 
 
 def _add_ros2_args(p: argparse.ArgumentParser) -> None:

@@ -1,5 +1,5 @@
 """The one summary-statistics helper of the project: figures of a sample by name, rounded, for
-JSON lines (benchmarks, evaluation, latency reports)."""
+JSON lines (benchmarks, evaluation, latency reports); and the one even subsample of rows."""
 from __future__ import annotations
 
 from typing import Iterable, Sequence
@@ -33,3 +33,10 @@ def summary(values: Iterable[float], keys: Sequence[str] = LATENCY_KEYS, digits:
         else:
             raise ValueError(f"unknown statistic '{k}'")
     return out
+
+
+def evenly(rows: np.ndarray, n: int) -> np.ndarray:
+    """At most ``n`` rows, evenly spaced (deterministic: the same points every call)."""
+    if len(rows) <= n:
+        return rows
+    return rows[np.linspace(0, len(rows) - 1, n).astype(int)]

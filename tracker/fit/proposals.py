@@ -27,7 +27,8 @@ import numpy as np
 
 from tracker.errors import InputError
 from tracker.model.hand_model import N_PARAMS, N_POSE
-from tracker.model.rotations import exp_so3, log_so3
+from tracker.model.rotations import exp_so3, log_so3, perpendicular
+from tracker.stats import evenly
 
 log = logging.getLogger(__name__)
 
@@ -54,9 +55,7 @@ def canonical_frame(origin: np.ndarray, axis: np.ndarray) -> HandFrame:
     v = origin / np.linalg.norm(origin)
     x = axis - (axis @ v) * v
     if np.linalg.norm(x) < 1e-6:  # the long axis along the view ray: any direction across it
-        a = np.zeros(3)
-        a[int(np.argmin(np.abs(v)))] = 1.0
-        x = np.cross(v, a)
+        x = perpendicular(v)
     x = x / np.linalg.norm(x)
     y = np.cross(v, x)
     return HandFrame(np.stack([x, y, v], axis=1), np.asarray(origin, dtype=float))
@@ -64,15 +63,26 @@ def canonical_frame(origin: np.ndarray, axis: np.ndarray) -> HandFrame:
 
 def describe(points: np.ndarray, frame: HandFrame, cfg: DescriptorConfig = DescriptorConfig()) -> np.ndarray:
     """(grid², ) float32: the nearest depth per cell of the hand's raster (see the module doc)."""
-    if len(points) > cfg.points:
-        points = points[np.linspace(0, len(points) - 1, cfg.points).astype(int)]
-    local = (points - frame.origin) @ frame.R
+    local = (evenly(points, cfg.points) - frame.origin) @ frame.R
     g = cfg.grid
     ij = np.floor((local[:, :2] + cfg.half) / (2 * cfg.half) * g).astype(np.int64)
     ok = np.all((ij >= 0) & (ij < g), axis=1)
     out = np.full(g * g, cfg.clip, dtype=np.float64)
     np.minimum.at(out, ij[ok, 1] * g + ij[ok, 0], np.clip(local[ok, 2], -cfg.clip, cfg.clip))
     return out.astype(np.float32)
+
+
+def hand_descriptors(points: np.ndarray, origin: np.ndarray, cfg: DescriptorConfig = DescriptorConfig(),
+                     signs: tuple = (1.0,)) -> list[tuple[HandFrame, np.ndarray]]:
+    """A segmented hand (points, palm centre: camera frame, metres) described in its own frame,
+    once per direction of its long axis in ``signs``: [(frame, descriptor)]. The one way a hand is
+    described, for the table's renders and for live frames alike."""
+    axis = long_axis(points)
+    out = []
+    for sign in signs:
+        fr = canonical_frame(origin, sign * axis)
+        out.append((fr, describe(points, fr, cfg)))
+    return out
 
 
 def long_axis(points: np.ndarray) -> np.ndarray:
@@ -181,11 +191,8 @@ class ProposalTable:
         return out
 
     def _propose(self, points: np.ndarray, origin: np.ndarray, k: int) -> list[np.ndarray]:
-        axis = long_axis(points)
         best = []
-        for sign in (1.0, -1.0):
-            fr = canonical_frame(origin, sign * axis)
-            q = describe(points, fr, self.config)
+        for fr, q in hand_descriptors(points, origin, self.config, (1.0, -1.0)):
             d2 = self._sq - 2.0 * (self.descriptors @ q) + float(q @ q)
             idx = np.argpartition(d2, min(k, len(d2) - 1))[:k]
             best += [(float(d2[i]), int(i), fr) for i in idx]

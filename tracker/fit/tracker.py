@@ -26,7 +26,8 @@ from tracker.hand_state import HandState
 from tracker.fit.horn import horn_rigid_fit
 from tracker.fit.monitor import FreeSpaceConfig, fingers_in_free_space
 from tracker.model.postures import GESTURES
-from tracker.model.rotations import exp_so3, log_so3
+from tracker.model.rotations import exp_so3, log_so3, perpendicular
+from tracker.stats import evenly
 from tracker.fit.segmentation import HandSegmenter, SegmentationConfig, window_candidates
 from tracker.fit.solver import DampedLeastSquares, SolverConfig
 
@@ -55,7 +56,8 @@ class TrackerConfig:
     # Initial poses looked up in a table of rendered hands (tracker.fit.proposals): how many join
     # the hypotheses, and how many of them are sure of a place in the race's first round (the
     # held-out dev split, 16 sequences a suite: gestures 38 -> 27 mm, scenes 26 -> 18 mm, motion
-    # 25 -> 24 mm; none sure of a place: motion 29 mm). 0: off.
+    # 25 -> 24 mm; none sure of a place: motion 29 mm; the test split, not tuned on: gestures
+    # 36 -> 18 mm, scenes 30 -> 24 mm, motion 20 -> 17 mm). 0: off.
     init_proposals: int = 6
     init_proposal_slots: int = 2
     init_proposal_table: str | None = None  # None: the shipped table
@@ -93,8 +95,9 @@ class TrackerConfig:
     defer_verify: bool = False  # leave the check to ``idle()`` (a pipeline calls it after publishing)
     # While tracking, every so many tracked frames the initialisation's whole search runs again on
     # the frame, and its winner replaces the estimate when its energy is lower by ``rerace_margin``
-    # (a share) and it has no finger in free space: a wrong posture that lies on the data is left. It costs an initialisation (~90 ms) on those frames, so it is off
-    # for live work and an option for recordings (``teleop track --rerace-every N``). 0: off.
+    # (a share) and it has no finger in free space: a wrong posture that lies on the data is left.
+    # It costs an initialisation (about 100 ms) on those frames, so it is off for live work and an
+    # option for recordings (``teleop track --rerace-every N``). 0: off.
     rerace_every: int = 0
     rerace_margin: float = 0.15
     min_points: int = 60
@@ -119,14 +122,6 @@ class TrackerConfig:
     # The fit must not put a finger where the depth image shows free space (tracker.fit.monitor):
     # such a fit is not ``tracking``, and initialisation prefers hypotheses without one. None: off.
     free_space: FreeSpaceConfig | None = FreeSpaceConfig()
-
-
-def _across(x: np.ndarray) -> np.ndarray:
-    """A unit vector perpendicular to the unit vector ``x`` (any one: for an axis along the view ray)."""
-    a = np.zeros(3)
-    a[int(np.argmin(np.abs(x)))] = 1.0
-    v = np.cross(x, a)
-    return v / np.linalg.norm(v)
 
 
 class HandTracker:
@@ -306,10 +301,7 @@ class HandTracker:
         return HandState(frame.index, frame.t_ns, "lost", kp, self.theta, None, None, 0, ms, reason, 0, self.scale)
 
     def _subsample(self, pts: np.ndarray, n: int) -> np.ndarray:
-        if len(pts) <= n:
-            return pts
-        idx = np.linspace(0, len(pts) - 1, n).astype(int)  # even, deterministic
-        return pts[idx]
+        return evenly(pts, n)
 
     def _terms(self, data: DataTerm, sil: Silhouette | None, intr, theta_prev: np.ndarray | None) -> list:
         terms = [data] + self._priors(theta_prev)
@@ -591,7 +583,7 @@ class HandTracker:
                 # view ray: any direction across it)
                 z0 = x * (view @ x) - view
                 if np.linalg.norm(z0) < 0.2:
-                    z0 = _across(x)
+                    z0 = perpendicular(x)  # an axis along the view ray: any direction across it
                 z0 /= np.linalg.norm(z0)
                 y0 = np.cross(z0, x)
                 for a in rolls:

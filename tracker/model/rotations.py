@@ -7,6 +7,14 @@ from numba import njit
 _EPS = 1e-9
 
 
+def perpendicular(v: np.ndarray) -> np.ndarray:
+    """A unit vector perpendicular to ``v`` (any one: v × the coordinate axis least along v)."""
+    a = np.zeros(3)
+    a[int(np.argmin(np.abs(v)))] = 1.0
+    w = np.cross(v, a)
+    return w / np.linalg.norm(w)
+
+
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix [v]x of a 3-vector, so that skew(a) @ b == cross(a, b)."""
     x, y, z = v

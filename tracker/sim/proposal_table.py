@@ -16,8 +16,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tracker.camera import KINECT_V1
-from tracker.fit.proposals import DEFAULT_TABLE, VERSION, DescriptorConfig, ProposalTable, canonical_frame, describe, \
-    long_axis, pose_to_frame
+from tracker.fit.proposals import DEFAULT_TABLE, VERSION, DescriptorConfig, ProposalTable, hand_descriptors, \
+    pose_to_frame
 from tracker.fit.segmentation import HandSegmenter
 from tracker.frame import Frame
 from tracker.model.hand_model import N_POSE, HandModel, HandShape, palm_centre
@@ -84,8 +84,8 @@ def build(n: int, seed: int = 0, config: DescriptorConfig = DescriptorConfig(), 
         s = seg(frame)
         if s.status != "hand" or np.linalg.norm(s.palm_center - want) > 0.08:
             continue
-        fr = canonical_frame(s.palm_center, long_axis(s.points))
-        desc.append(describe(s.points, fr, config))
+        [(fr, q)] = hand_descriptors(s.points, s.palm_center, config)
+        desc.append(q)
         poses.append(pose_to_frame(th, fr))
         if progress is not None and len(desc) % 500 == 0:
             progress(len(desc), tried, time.monotonic() - t0)
