@@ -150,3 +150,21 @@ def test_a_nearer_object_that_is_no_hand_does_not_hide_the_hand():
     assert np.linalg.norm(s.palm_center - palm) < 0.06
     alone = HandSegmenter(replace(seg.config, max_candidates=1))(frame)
     assert alone.status == "no_hand" and "convex" in alone.reason
+
+
+def test_a_rejected_region_keeps_its_centre_after_a_rejection_without_one(monkeypatch):
+    """The tracker drops an estimate that sits on a region the segmentation rejected (a head);
+    that region's centre must come back even when a nearer candidate was rejected first for a
+    reason that has no centre ('hand candidate too small')."""
+    from tracker.fit import segmentation as S
+
+    depth = np.zeros((KINECT_V1.height, KINECT_V1.width), dtype=np.float32)
+    depth[100:160, 100:160] = 0.6  # two separate blobs: two candidates
+    depth[300:380, 400:480] = 0.9
+    head = np.array([0.1, 0.1, 0.9])
+    answers = iter(["hand candidate too small",
+                    S._Candidate(np.zeros(depth.shape, bool), np.zeros((0, 3)), head, 0.99, None, 0.06)])
+    monkeypatch.setattr(S.HandSegmenter, "_candidate", lambda self, *a: next(answers))
+    seg = HandSegmenter(S.SegmentationConfig(max_candidates=2))(Frame(0, depth, KINECT_V1))
+    assert seg.status == "no_hand" and seg.reason == "hand candidate too small"
+    assert seg.palm_center is not None and np.array_equal(seg.palm_center, head)

@@ -169,6 +169,16 @@ class _Candidate(NamedTuple):
         return ""
 
 
+def _first_rejection(reason, center, why: str, cand):
+    """The reason of the first rejected candidate, and the centre of the first rejected one that
+    has a centre (a candidate too small to be one has none): a tracker checks whether its estimate
+    sits on a rejected region (a head, a forearm's end), so a centre must not be lost because an
+    earlier rejection had none."""
+    if center is None and not isinstance(cand, str):
+        center = cand.center
+    return (why if reason is None else reason), center
+
+
 def _no_hand(shape, reason: str, center: np.ndarray | None = None) -> Segmentation:
     """No hand; ``center``: where the rejected candidate was (camera frame), if there was one."""
     return Segmentation("no_hand", np.zeros(shape, dtype=bool), np.zeros((0, 3)), center, reason)
@@ -269,15 +279,13 @@ class HandSegmenter:
                 why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
                 if not why:
                     return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
-                if first_reason is None:
-                    first_reason, first_center = why, (None if isinstance(cand, str) else cand.center)
+                first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
         for comp in large[:1]:  # the nearest of them (one try: a body is never a hand)
             cand = self._candidate(d, mask, comp, rx, ry, frame.intrinsics.fx)
             why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
             if not why:
                 return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
-            if first_reason is None:
-                first_reason, first_center = why, (None if isinstance(cand, str) else cand.center)
+            first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
         if first_reason is None:
             return _no_hand((H, W), f"no component with the area of a hand ({cfg.min_area * 1e4:.0f} cm^2)")
         return _no_hand((H, W), first_reason, first_center)
