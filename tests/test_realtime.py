@@ -183,6 +183,9 @@ def _fake_pipeline_parts(calls: list):
 
 
 def test_the_stall_watcher_marks_intervals_that_met_a_stop():
+    """A stopped watcher (as the host stopping the machine) logs one gap across the stop. Other
+    gaps may come at any time on a loaded machine (an idle-class process yields to everything), so
+    only the stop's own gap is asserted here; which intervals meet which gaps is the next test."""
     import signal
     import time
 
@@ -190,19 +193,31 @@ def test_the_stall_watcher_marks_intervals_that_met_a_stop():
 
     w = StallWatcher(min_gap_ms=5.0)
     time.sleep(0.2)
-    before = (time.time_ns() - 150_000_000, time.time_ns() - 100_000_000)
     t0 = time.time_ns()
-    os.kill(w.proc.pid, signal.SIGSTOP)  # as the host stopping the machine, for the watcher
+    os.kill(w.proc.pid, signal.SIGSTOP)
     time.sleep(0.06)
     os.kill(w.proc.pid, signal.SIGCONT)
     t1 = time.time_ns()
     time.sleep(0.1)
     gaps = w.stop()
-    assert any(ms >= 50 for _, ms in gaps), gaps
+    across = [(t, ms) for t, ms in gaps if t <= t0 + 10_000_000 and t + ms * 1e6 >= t1 - 10_000_000]
+    assert across and all(ms >= 50 for _, ms in across), gaps
     assert w.overlapping(t0 + 10_000_000, t0 + 20_000_000)  # inside the stop
-    assert not w.overlapping(*before)
-    assert not w.overlapping(t1 + 60_000_000, t1 + 80_000_000)
     assert w.proc.returncode == 0
+
+
+def test_the_stall_watcher_says_which_intervals_met_its_gaps():
+    from teleop.realtime import StallWatcher
+
+    w = StallWatcher.__new__(StallWatcher)  # the gaps as a watcher would have logged them
+    w.gaps = [(1_000_000_000, 50.0), (2_000_000_000, 5.0)]
+    assert w.overlapping(1_010_000_000, 1_020_000_000)  # inside
+    assert w.overlapping(990_000_000, 1_001_000_000)  # across its start
+    assert w.overlapping(1_049_000_000, 1_100_000_000)  # across its end
+    assert w.overlapping(900_000_000, 2_100_000_000)  # around both
+    assert not w.overlapping(900_000_000, 999_000_000)  # before
+    assert not w.overlapping(1_051_000_000, 1_999_000_000)  # between
+    assert not w.overlapping(2_006_000_000, 2_100_000_000)  # after
 
 
 def test_end_to_end_runs_from_capture_with_the_queue_as_its_own_stage():
