@@ -121,7 +121,8 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         retargeter = Retargeter(opts.hand)
         sender = CommandSender(bus if bridge is None else bridge.client_bus(bus), retargeter.robot.name,
                                retargeter.robot.actuated, name="pipeline", takeover=opts.takeover)
-        ready = wait_for_robot(sender, bridge, stop=stop)
+        # Ctrl-C while the tracker and retargeter were built (up to a second each) counts too
+        ready = not stop.is_set() and wait_for_robot(sender, bridge, stop=stop)
         frames = camera if camera is not None else open_source(opts.source)
         live = bool(getattr(frames, "live", False))
         if live:  # a live camera paces itself: take frames as they come, the newest when behind
@@ -152,7 +153,9 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
                 except InputError as e:  # the original error matters more; this one is logged
                     log.error("%s", e)
             raise
-        info = await_delivery(sender, stats.commands_sent)
+        # nothing was sent before the robot was ready: no need to wait for its count (a bridge
+        # still starting would not answer within the wait)
+        info = await_delivery(sender, stats.commands_sent) if ready else {}
         rec_stats = None
         if recorder is not None:
             recorder.add_metadata("robot_info", info)
