@@ -18,12 +18,11 @@ from tracker.paths import REPO_ROOT
 HAND = REPO_ROOT / "configs" / "hands" / "default.yaml"
 
 
-@pytest.fixture(scope="module")
-def bridge():
+def _start_bridge(timeout_ms: int):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     proc = subprocess.Popen([sys.executable, "-m", "teleop.cli", "robot", "--hand", str(HAND), "--listen", endpoint,
-                             "--timeout-ms", "200", "--session", "test", "--exit-with-parent"],
+                             "--timeout-ms", str(timeout_ms), "--session", "test", "--exit-with-parent"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     bus = BusConfig(connect=[endpoint], session="test")
     hand = RobotHand(RobotHandConfig.load(HAND))
@@ -34,10 +33,21 @@ def bridge():
         assert proc.poll() is None, proc.stderr.read()
         assert time.monotonic() - t0 < 30, "the bridge did not come up"
         time.sleep(0.2)
-    yield proc, bus, hand, sender, endpoint
+    return proc, bus, hand, sender, endpoint
+
+
+def _stop_bridge(b) -> None:
+    proc, _, _, sender, _ = b
     sender.close()
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def bridge():
+    b = _start_bridge(200)
+    yield b
+    _stop_bridge(b)
 
 
 def _wait_status(sender, pred, timeout=2.0):
@@ -50,22 +60,40 @@ def _wait_status(sender, pred, timeout=2.0):
     return None, timeout
 
 
+def _received(info: dict) -> int:
+    from teleop.pipeline import commands_received
+
+    return commands_received(info)
+
+
 def test_good_commands_arrive_in_order(bridge):
+    from teleop.pipeline import await_delivery
+
     _, _, hand, sender, _ = bridge
-    before = sender.robot_info()["accepted"]
+    before = sender.robot_info()
     q = hand.safe.copy()
+    sent = 0
     for k in range(20):
         q = hand.clamp(q + 0.005)
         sender.send(q)
+        sent += 1
         time.sleep(0.01)
-    # the last command is in while the state is still ok: the bridge reports ok only within its
-    # 200 ms watchdog of that command, so the predicate itself bounds the time (our wait need not)
-    st, _ = _wait_status(sender, lambda s: s.last_seq == sender.seq - 1 and s.state == "ok", timeout=1.0)
-    assert st is not None
-    measured = np.array([j.position for j in st.measured.joints])
-    assert np.abs(measured - q).max() < 0.05  # the simulated servo follows
-    info = sender.robot_info()
-    assert info["accepted"] - before == 20  # all of them, none out of order
+    # the simulated servo follows: the last posture, held (re-sent, as a live sender would, so that
+    # a stall of this machine cannot let the watchdog's 200 ms run out), is reached
+    deadline, st = time.monotonic() + 5.0, None
+    while time.monotonic() < deadline:
+        st = sender.latest_status()
+        if st is not None and st.state == "ok" and st.last_seq == sender.seq - 1 and \
+                np.abs(np.array([j.position for j in st.measured.joints]) - q).max() < 0.05:
+            break
+        sender.send(q)
+        sent += 1
+        time.sleep(0.02)
+    else:
+        pytest.fail(f"the servo did not reach the last command: {st}")
+    info = await_delivery(sender, _received(before) + sent, timeout_s=5.0)
+    assert info["accepted"] - before["accepted"] == sent  # all of them, none out of order
+    assert info["rejected"] == before["rejected"] and info["missed"] == before["missed"]
 
 
 def test_a_burst_of_commands_is_not_dropped(bridge):
@@ -106,18 +134,20 @@ def test_bad_commands_are_rejected_and_counted(bridge):
             sender.send_raw(b"\x07not a protobuf\xff\xff")
         time.sleep(0.01)
     sender.send(q)
-    time.sleep(0.15)
-    after = sender.robot_info()
+    from teleop.pipeline import await_delivery
+
+    after = await_delivery(sender, _received(before) + 11, timeout_s=5.0)  # 6 good, 5 bad
     assert after["accepted"] - before["accepted"] == 6  # the good ones keep flowing
     for reason in ("not_finite", "out_of_limits", "wrong_names", "wrong_length", "garbled"):
         assert after["rejected"].get(reason, 0) - before["rejected"].get(reason, 0) == 1, (reason, after)
 
 
 def test_watchdog_fires_on_silence(bridge):
-    """Commands stop → stale within timeout + 20 ms by the bridge's own clock (its status reason
-    says how long the silence was), and the stale status reaches us within timeout + 100 ms. Three
-    trials, judged by their median: one stall of this 2-core machine (seen once in four suite runs:
-    320 ms) is the machine's, not the watchdog's; every trial must still go stale for silence."""
+    """Commands stop → stale, for silence (its status reason says how long by the bridge's own
+    clock), and the stale status reaches us; a good command resumes. The exact moment (the first
+    servo tick past the timeout) is tested on a simulated clock in tests/test_bridge_safety.py;
+    here, across processes, the bounds only rule out a watchdog that waits far too long (a stall of
+    this 2-core machine delays the bridge's thread by tens, once 320, of ms)."""
     import re
 
     _, _, hand, sender, _ = bridge
@@ -127,20 +157,28 @@ def test_watchdog_fires_on_silence(bridge):
         t_last = time.monotonic()  # silence starts with the last command sent
         st, _ = _wait_status(sender, lambda s: s.state == "ok")
         assert st is not None
-        st, _ = _wait_status(sender, lambda s: s.state == "stale", timeout=2.0)
+        st, _ = _wait_status(sender, lambda s: s.state == "stale", timeout=5.0)
         observed.append(time.monotonic() - t_last)
         assert st is not None and "no command" in st.reason, st
         own.append(float(re.search(r"no command for (\d+) ms", st.reason).group(1)) / 1000)
     assert all(t >= 0.2 for t in own + observed)
-    assert np.median(own) <= 0.2 + 0.02, own
-    assert np.median(observed) < 0.2 + 0.1, observed
+    assert np.median(own) < 0.2 + 0.3, own
+    assert np.median(observed) < 0.2 + 0.8, observed
     sender.send(hand.clamp(hand.safe + 0.01))  # a good command resumes
     st, _ = _wait_status(sender, lambda s: s.state == "ok")
     assert st is not None
 
 
-def test_killed_sender_is_noticed_and_a_restarted_one_is_accepted(bridge):
-    _, bus, hand, sender, endpoint = bridge
+@pytest.fixture()
+def patient_bridge():
+    """A bridge whose silence timeout (5 s) cannot beat a lost liveliness token to the stale state."""
+    b = _start_bridge(5000)
+    yield b
+    _stop_bridge(b)
+
+
+def test_killed_sender_is_noticed_and_a_restarted_one_is_accepted(patient_bridge):
+    _, bus, hand, sender, endpoint = patient_bridge
     code = (
         "import time, numpy as np\n"
         "from teleop.bus import BusConfig\n"
@@ -160,9 +198,9 @@ def test_killed_sender_is_noticed_and_a_restarted_one_is_accepted(bridge):
         assert st is not None, "the sender's commands were not accepted"
         os.kill(child.pid, signal.SIGKILL)
         child.wait()
-        st, dt = _wait_status(sender, lambda s: s.state == "stale", timeout=3.0)
+        st, dt = _wait_status(sender, lambda s: s.state == "stale", timeout=4.0)
         assert st is not None and st.reason == "sender gone", st  # liveliness, not the silence timeout
-        assert dt < 0.5
+        assert dt < 2.0  # well inside the 5 s silence timeout
     assert sender.robot_info()["state"] == "stale"
 
 

@@ -41,6 +41,24 @@ def _near_lower(hand):
     return q
 
 
+def test_the_watchdog_goes_stale_at_the_first_tick_past_the_timeout(hand):
+    rig = Rig(hand)
+    q0 = hand.safe.copy()
+    rig.run(0.5, lambda t: rig.cmd(q0))
+    assert rig.bridge.state == "ok"
+    t_last = rig.bridge.last_cmd_time
+    timeout = rig.bridge.cfg.timeout_ms / 1000
+    states = []
+    while rig.clock.t < t_last + timeout + 0.1:
+        rig.run(0.01)  # one servo tick (100 Hz)
+        states.append((rig.clock.t, rig.bridge.state))
+    first_stale = next(t for t, st in states if st == "stale")
+    assert all(st == "ok" for t, st in states if t < first_stale)
+    # the tick that saw the silence pass the timeout ran at first_stale - 0.01
+    assert t_last + timeout <= first_stale - 0.01 + 1e-9 <= t_last + timeout + 0.01 + 1e-9, (first_stale, t_last)
+    assert "no command for" in rig.bridge.reason
+
+
 def test_a_jump_after_a_silence_moves_at_the_resume_speed(hand):
     rig = Rig(hand)
     q0 = _near_lower(hand)

@@ -23,31 +23,62 @@ def test_source_process_reports_a_bad_source(tmp_path):
         list(SourceProcess(str(tmp_path / "missing")))
 
 
-def test_pacer_holds_the_rate():
+class _FakeClock:
+    """``time`` for tracker.sources.pacing: sleeping advances it at once; each read ticks 1 µs (so
+    a spin loop ends). Release times are then exact, whatever the machine's load."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def monotonic(self) -> float:
+        self.now += 1e-6
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.now += s
+
+
+def test_pacer_holds_the_rate_and_never_runs_ahead_after_a_late_release(monkeypatch):
+    from tracker.sources import pacing
+
+    clock = _FakeClock()
+    monkeypatch.setattr(pacing, "time", clock)
+    p = Pacer(100.0)
+    out = []
+    for k in range(7):
+        p.wait()
+        out.append(clock.now)
+        if k == 2:
+            clock.now += 0.035  # the work after the third release took 3.5 periods
+    t0 = out[0]
+    got = [round((t - t0) * 1000, 2) for t in out]
+    # on time; then late: released at once, the schedule kept at most one period behind now (the
+    # releases due at 45 and 55 ms follow at once), then on the period again
+    assert got[:3] == [0.0, 10.0, 20.0], got
+    assert got[3:] == pytest.approx([55.0, 55.0, 55.0, 65.0], abs=0.02), got
+
+
+def test_paced_releases_items_at_their_own_times(monkeypatch):
+    from tracker.sources import pacing
+    from tracker.sources.pacing import paced
+
+    clock = _FakeClock()
+    monkeypatch.setattr(pacing, "time", clock)
+    times_ns = [0, 20_000_000, 60_000_000]  # items due at 0, 20 and 60 ms
+    for rate, want in ((1.0, [0, 20, 60]), (2.0, [0, 10, 30]), (0.0, [0, 0, 0])):
+        t0 = clock.now
+        seen = [round((clock.now - t0) * 1000, 1) for _ in paced(times_ns, rate, time_ns=lambda t: t)]
+        assert seen == pytest.approx(want, abs=0.05), (rate, seen)
+
+
+def test_pacing_on_the_real_clock_is_never_early():
     import time
 
     p = Pacer(100.0)
-    t = time.perf_counter()
+    t = time.monotonic()
     for _ in range(11):
         p.wait()
-    assert 0.09 <= time.perf_counter() - t < 0.2
-
-
-def test_paced_releases_items_at_their_own_times():
-    import time
-
-    from tracker.sources.pacing import paced
-
-    times_ns = [0, 20_000_000, 60_000_000]  # items due at 0, 20 and 60 ms
-    t0 = time.monotonic()
-    seen = [(time.monotonic() - t0) for _ in paced(times_ns, 1.0, time_ns=lambda t: t)]
-    assert seen[0] < 0.005 and 0.019 <= seen[1] < 0.03 and 0.059 <= seen[2] < 0.08
-    t0 = time.monotonic()
-    list(paced(times_ns, 2.0, time_ns=lambda t: t))  # twice as fast
-    assert 0.029 <= time.monotonic() - t0 < 0.05
-    t0 = time.monotonic()
-    list(paced(times_ns, 0.0, time_ns=lambda t: t))  # as fast as they come
-    assert time.monotonic() - t0 < 0.005
+    assert 0.1 - 1e-3 <= time.monotonic() - t < 1.0  # the upper bound: no gross hang (a loaded machine may be late)
 
 
 def _open_three(spec: str, **overrides):
