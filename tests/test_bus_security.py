@@ -87,13 +87,14 @@ def _status(sender, timeout=2.0):
 
 def test_the_authorised_pipeline_commands_the_robot(secure_bridge):
     hand, _, pipeline = secure_bridge
-    before = pipeline.robot_info()["accepted"]
+    from teleop.pipeline import await_delivery, commands_received
+
+    before = pipeline.robot_info()
     for _ in range(10):
         pipeline.send(hand.safe)
         time.sleep(0.02)
-    time.sleep(0.2)
-    info = pipeline.robot_info()
-    assert info["accepted"] - before == 10
+    info = await_delivery(pipeline, commands_received(before) + 10, timeout_s=5.0)
+    assert info["accepted"] - before["accepted"] == 10
     assert info["active_sender"]["name"] == "pipeline"
 
 
@@ -102,9 +103,14 @@ def test_an_unauthorised_session_moves_nothing(secure_bridge, who):
     """intruder: a certificate of the right authority but no role; operator: a viewer; stranger:
     another authority's certificate. Their commands (with a takeover request) never reach the servo."""
     hand, buses, pipeline = secure_bridge
-    pipeline.send(hand.safe)  # the pipeline holds the robot at the safe posture
-    time.sleep(0.1)
+    from teleop.pipeline import await_delivery, commands_received
+
+    # the pipeline holds the robot at the safe posture; its command counted before the baseline
+    # is taken (a count that came in late would otherwise read as the intruder's)
     before = pipeline.robot_info()
+    pipeline.send(hand.safe)
+    before = await_delivery(pipeline, commands_received(before) + 1, timeout_s=5.0)
+    assert commands_received(before) >= 1
     j = 1
     q = hand.safe.copy()
     q[j] = hand.lower[j] + 0.05
@@ -152,12 +158,18 @@ def test_through_a_router_only_the_robot_publishes_status_and_only_the_pipeline_
     subs = [s[who].declare_subscriber(key, lambda x, k=(who, key): seen[k].add(x.payload.to_bytes().decode()))
             for who, key in seen]
     try:
-        time.sleep(1.5)
-        for who in names:
-            for key in (cmd, st):
-                s[who].put(key, who.encode())
-                time.sleep(0.05)
-        time.sleep(1.0)
+        # every identity puts on both keys, round after round, until what must arrive has (the
+        # subscriptions take a moment to reach the router); then a last pause for any forged put
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline:
+            for who in names:
+                for key in (cmd, st):
+                    s[who].put(key, who.encode())
+            time.sleep(0.2)
+            if "pipeline" in seen[("bridge", cmd)] and "robot" in seen[("watcher", st)] and \
+                    "robot" in seen[("operator", st)]:
+                break
+        time.sleep(0.5)
         assert seen[("bridge", cmd)] == {"pipeline"}  # not the operator, the intruder, nor another robot
         assert seen[("watcher", st)] == {"robot"}  # a forged status from anyone else never arrives
         assert seen[("operator", st)] - {"operator"} == {"robot"}  # a viewer watches (its own put is local)

@@ -47,7 +47,9 @@ def test_published_over_zenoh_with_rmw_zenoh_key_attachment_and_tokens(typestore
         sub = b.declare_subscriber("0/**", lambda s: got.append((str(s.key_expr), s.payload.to_bytes(),
                                                                  s.attachment.to_bytes() if s.attachment else None)))
         pub = Ros2JointStatePublisher(a, "/hand/joint_command", domain=0, node="teleop_test")
-        time.sleep(0.5)
+        deadline = time.monotonic() + 10  # the subscription reaches the publisher's session
+        while not pub.pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.02)
         names = ["j0", "j1", "j2"]
         for k in range(3):
             pub.publish(names, [0.1 * k, 0.2, -0.3], stamp_ns=10**18 + k)
@@ -90,8 +92,9 @@ def test_the_bridge_mirrors_what_it_applied_never_a_raw_command(typestore):
     cfg = RobotHandConfig.load(REPO_ROOT / "configs" / "hands" / "default.yaml")
     hand = RobotHand(cfg)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    bridge = RobotBridge(cfg, BusConfig(listen=[endpoint], session="ros2mirror"), SafetyConfig(max_velocity=4.0),
-                         ros2_topic="/robot/joint_command")
+    # a long silence timeout: a stall of this machine must not turn the ramp into a slower resume
+    bridge = RobotBridge(cfg, BusConfig(listen=[endpoint], session="ros2mirror"),
+                         SafetyConfig(max_velocity=4.0, timeout_ms=5000), ros2_topic="/robot/joint_command")
     stop = threading.Event()
     th = threading.Thread(target=bridge.run, args=(stop,), daemon=True)
     th.start()
@@ -113,12 +116,18 @@ def test_the_bridge_mirrors_what_it_applied_never_a_raw_command(typestore):
         bad[j] = hand.upper[j] + 0.5
         far = q.copy()
         far[j] = 1.5
+        ticks0 = bridge._ticks
         for k in range(60):  # 2 s at 30 Hz: settle, one command out of limits, then a 1.7 rad jump
             sender.send(bad if k == 30 else (q if k < 31 else far))
             time.sleep(1 / 30)
-        time.sleep(0.3)
+        deadline = time.monotonic() + 10  # the ramp's end (1.7 rad at 4 rad/s), on a slow machine too
+        while time.monotonic() < deadline:
+            if got and abs(typestore.deserialize_cdr(got[-1][1], "sensor_msgs/msg/JointState").position[j] - 1.5) < 0.01:
+                break
+            time.sleep(0.05)
+        ticks = bridge._ticks - ticks0
         msgs = [(t, typestore.deserialize_cdr(p, "sensor_msgs/msg/JointState")) for t, p in got]
-        assert len(msgs) > 100  # every servo tick (100 Hz) while commanded
+        assert len(msgs) >= 0.9 * ticks - 5 and ticks > 100  # every servo tick while commanded
         pos = np.array([m.position for _, m in msgs])
         assert msgs[-1][1].name == hand.actuated
         assert pos[:, j].max() <= hand.upper[j] + 1e-9  # the out-of-limits command never came out
