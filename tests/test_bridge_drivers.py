@@ -69,7 +69,8 @@ def test_the_bridge_drives_the_hand_and_faults_when_it_goes_silent(hand, make):
     sim, drv, silence, torque_on, close_sim, torque_off_heard = make(hand)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(listen=[endpoint], session="drv")
-    bridge = RobotBridge(HAND, bus, SafetyConfig(max_velocity=2.0, resume_speed=1.0), driver=drv)
+    # a long silence timeout: a stall of this machine must not make the bridge stale mid-ramp
+    bridge = RobotBridge(HAND, bus, SafetyConfig(max_velocity=2.0, resume_speed=1.0, timeout_ms=5000), driver=drv)
     stop = threading.Event()
     th = threading.Thread(target=bridge.run, args=(stop,), daemon=True)
     th.start()
@@ -86,20 +87,24 @@ def test_the_bridge_drives_the_hand_and_faults_when_it_goes_silent(hand, make):
         start = bridge.measured.copy()  # where the device stood at power-up
         ramp_s = float(np.max(np.abs(target - start))) / 1.0  # the resume speed
         t_start = time.monotonic()
-        while time.monotonic() - t_start < ramp_s + 0.6:  # the ramp from where it stands, then settle
+        # the ramp from where it stands, then settle (commands keep coming, as from a live sender)
+        while time.monotonic() - t_start < ramp_s + 10:
             sender.send(target)
             time.sleep(1 / 30)
+            if time.monotonic() - t_start > ramp_s and abs(bridge.measured[j] - target[j]) < 0.03:
+                break
         info = bridge.info()
         assert info["state"] == "ok", info
         measured = bridge.measured.copy()
         assert abs(measured[j] - target[j]) < 0.03, (measured[j], target[j])  # the device followed
         assert info["applied_velocity_max"] <= 2.0 + 1e-6 and info["applied_ticks_over_limit"] == 0
         silence()  # the device stops answering
-        t_silent = time.monotonic()
-        while bridge.info()["state"] != "fault" and time.monotonic() - t_silent < 3:
+        t_silent, ticks0 = time.monotonic(), bridge._ticks
+        while bridge.info()["state"] != "fault" and time.monotonic() - t_silent < 5:
             sender.send(target)
             time.sleep(0.02)
-        assert time.monotonic() - t_silent < 1.0  # within a few servo ticks (timeouts of 50 ms)
+        assert bridge.info()["state"] == "fault"
+        assert bridge._ticks - ticks0 <= 3  # the first servo tick that met the silence (its timeouts: 50 ms)
         # the bridge drops its torque flag before it writes the torque-off (no target goes out from
         # then on), and the servos hear that write a moment later over the serial line
         while (bridge.info()["torque"] or not torque_off_heard()) and time.monotonic() - t_silent < 3:
@@ -108,7 +113,9 @@ def test_the_bridge_drives_the_hand_and_faults_when_it_goes_silent(hand, make):
         assert info["state"] == "fault" and info["fault"], info
         assert info["torque"] is False and torque_off_heard()
         sender.send(target)
-        time.sleep(0.1)
+        deadline = time.monotonic() + 5
+        while bridge.info()["rejected"].get("fault", 0) < 1 and time.monotonic() < deadline:
+            time.sleep(0.02)
         assert bridge.info()["rejected"].get("fault", 0) >= 1
     finally:
         sender.close()
@@ -133,12 +140,13 @@ def test_a_modbus_hand_reporting_an_error_takes_the_bridge_to_fault(hand):
             time.sleep(0.02)
         assert torque_on()
         sim.set_error(2, 0x08)
-        t_err = time.monotonic()
-        while bridge.info()["state"] != "fault" and time.monotonic() - t_err < 3:
+        t_err, ticks0 = time.monotonic(), bridge._ticks
+        while bridge.info()["state"] != "fault" and time.monotonic() - t_err < 5:
             time.sleep(0.02)
         info = bridge.info()
         assert info["state"] == "fault" and "error code 0x0008" in info["fault"], info
-        assert time.monotonic() - t_err < 1.5
+        # at the next poll of the error registers (every fault_poll_ticks servo ticks)
+        assert bridge._ticks - ticks0 <= drv.fault_poll_ticks + 2, (bridge._ticks - ticks0, drv.fault_poll_ticks)
         while torque_on() and time.monotonic() - t_err < 3:  # the torque-off follows the fault state
             time.sleep(0.02)
         assert not torque_on()  # the hand heard the torque-off (it still answers)

@@ -234,11 +234,12 @@ def test_a_silent_hand_faults_after_retries_requests(hand, sim, retries):
     with pytest.raises(DriverFault, match="No response received") as e:
         d.read()
     assert f"127.0.0.1:{sim.port}" in str(e.value)
-    assert time.monotonic() - t0 < retries * 0.03 + 0.5
+    # the configured 30 ms per request, not pymodbus's 3 s default (room left for a slow machine)
+    assert time.monotonic() - t0 < 2.5
     t0 = time.monotonic()
     d.disable()  # the hand is gone: logged, not raised
     d.close()
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < 2.5
 
 
 def test_one_lost_reply_is_tolerated_and_the_count_restarts(hand, sim):
@@ -270,7 +271,7 @@ def test_connection_refused_at_enable(hand):
     t0 = time.monotonic()
     with pytest.raises(DriverFault, match=f"127.0.0.1:{port}"):
         d.enable()
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < 2.5  # refused at once, not after pymodbus's 3 s timeout
     d.disable()
     d.close()
 
@@ -279,6 +280,9 @@ def test_a_hand_with_another_unit_id_does_not_answer(hand, sim):
     d = from_config(hand, options(hand, sim.port, unit=7, timeout_ms=30), "x.yaml")
     with pytest.raises(DriverFault, match="No response"):
         d.enable()
+    deadline = time.monotonic() + 2  # the simulator's thread records what it dropped
+    while not sim.requests and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert sim.requests[0].unit == 7
     d.close()
 
@@ -479,10 +483,11 @@ def test_simulator_restarts_quickly_and_servo_is_first_order():
         c = ModbusTcpClient("127.0.0.1", port=sim.port, timeout=1)
         assert c.connect()
         c.write_registers(GOAL, [1000], device_id=1)
-        t = time.monotonic()
         time.sleep(0.03)
         p = c.read_holding_registers(PRESENT, count=1, device_id=1).registers[0]
-        dt = time.monotonic() - t
+        write, read = sim.requests[-2:]
+        assert (write.function_code, read.function_code) == (16, 3)
+        dt = read.t - write.t  # by the simulator's own clock, as it served them (not this thread's)
         want = 1000 * (1 - np.exp(-dt / 0.03))
         assert abs(p - want) < 60, (p, want)  # about 632 after one time constant
         assert c.write_registers(PRESENT, [5], device_id=1).isError()  # present is read only

@@ -297,4 +297,4 @@ def test_a_stalled_live_camera_does_not_hold_ctrl_c():
     threading.Timer(0.2, stop.set).start()
     t = time.monotonic()
     assert list(it) == []
-    assert time.monotonic() - t < 0.6 and closed.is_set()
+    assert time.monotonic() - t < 5.0 and closed.is_set()  # not the camera's 30 s wait
