@@ -101,24 +101,42 @@ def test_a_cold_start_reaches_the_fist_seen_from_the_back(gesture_frames):
     assert np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean() < 0.018
 
 
-def test_searching_again_while_tracking_leaves_a_wrong_posture():
-    """A held-out dev sequence (a fist seen from the back) whose tracking settles 45 mm off with the
-    fingers in the wrong places and stays there: with the search run again every 10 tracked frames
-    (``rerace_every``), a better fit is found and taken (19 mm over the last 15 frames)."""
+def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_the_margin():
+    """``rerace_every``: the initialisation's search runs again every 10 tracked frames; its winner
+    replaces the estimate only when its energy is lower by ``rerace_margin``. A held-out dev
+    sequence started with the palm flipped (a wrong pose that lies on the data): the search finds
+    fits it takes; with a margin no fit can clear, it takes none and the run is the plain tracker's.
+    (Since the size calibration's fix it no longer lowers the held-out dev errors: docs/architecture.md.)"""
+    from tracker.fit.keypoint_fit import fit_keypoints
     from tracker.fit.tracker import TrackerConfig
+    from tracker.model.hand_model import palm_centre
+    from tracker.model.rotations import exp_so3, log_so3
 
-    frames = list(H.HeldoutSource(suite="gestures", split="dev", seed=1, sequences=1))
+    frames = list(H.HeldoutSource(suite="gestures", split="dev", seed=3, sequences=1))
+    vis = [f for f in frames if f.groundtruth is not None and f.groundtruth.visible and not f.meta.get("entering")]
+    th = fit_keypoints(vis[0].groundtruth.keypoints_m[None]).theta[0]
+    kp = HandTracker().model.keypoints(th)
+    R = exp_so3(np.pi * (kp[9] - kp[0]) / np.linalg.norm(kp[9] - kp[0]))  # about the hand's long axis
+    c = palm_centre(kp)
+    flipped = th.copy()
+    flipped[3:6], flipped[0:3] = log_so3(R @ exp_so3(th[3:6])), c + R @ (th[0:3] - c)
 
-    def last15(tr):
-        errs = []
-        for fr in frames:
+    def run(tr):
+        tr.theta, tr.tracking = tr.model.clamp(flipped), True
+        out = []
+        for fr in frames[frames.index(vis[0]):]:
             st = tr.step(fr)
-            gt = fr.groundtruth
-            if gt is not None and gt.visible and st.status == "tracking":
-                errs.append(np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1).mean())
-        return float(np.mean(errs[-15:]))
+            out.append((st.status, None if st.keypoints_m is None else st.keypoints_m.copy()))
+        return out
 
-    assert last15(HandTracker()) > 0.035
+    plain = run(HandTracker())
+    tracked = sum(s == "tracking" for s, _ in plain)
     on = HandTracker(config=TrackerConfig(rerace_every=10))
-    assert last15(on) < 0.025
-    assert on.rerace_switches >= 1 and on.reraces >= 3
+    run(on)
+    assert on.reraces >= 3 and on.rerace_switches >= 1
+    never = HandTracker(config=TrackerConfig(rerace_every=10, rerace_margin=0.999))
+    same = run(never)
+    assert never.reraces >= tracked // 10 - 1 and never.rerace_switches == 0
+    assert [s for s, _ in same] == [s for s, _ in plain]
+    for (_, a), (_, b) in zip(same, plain):
+        assert (a is None) == (b is None) and (a is None or np.array_equal(a, b))

@@ -238,3 +238,55 @@ def test_initial_hypotheses_for_a_hand_pointing_at_the_camera_are_finite():
                          + [np.stack([np.zeros(200), np.full(200, d), z], 1) for d in (-0.004, 0.004)])
     hyps = tr._hypotheses(pts, np.array([0.0, 0.0, 0.55]))
     assert hyps and all(np.all(np.isfinite(h)) for h in hyps)
+
+
+def _scale_after(shape, frames=60, seed=3):
+    """The tracker's size calibration after tracking, from the true start, a hand of ``shape``."""
+    from tracker.sim.render import SyntheticKinect
+
+    src = SyntheticSource(frames=frames, seed=seed, motion="gestures", shape="default")
+    src.model = HandModel(shape)
+    src.renderer = SyntheticKinect(src.model, src.intrinsics, src.renderer.noise)
+    tr = HandTracker()
+    first = src.frame(0)
+    tr.theta, tr.tracking = first.groundtruth.theta.copy(), True
+    for fr in src:
+        tr.step(fr)
+    return tr.scale
+
+
+@pytest.mark.parametrize("true_scale", [0.9, 1.12])
+def test_size_calibration_moves_towards_the_hands_size(true_scale):
+    from tracker.model.hand_model import HandShape
+
+    s = _scale_after(HandShape().variant(scale=true_scale))
+    assert abs(s - true_scale) < abs(1.0 - true_scale) / 2, s  # at least half way there
+    assert abs(s - true_scale) < 0.05, s
+
+
+def test_size_calibration_holds_on_another_renderers_hands():
+    """Held-out hands (capsules around real keypoints, not the model's surface): tracked from the
+    true start, the size settles near the hand's own (its wrist to middle-knuckle length against
+    the model's). The residuals along the normals, mostly depth, had run it to 1.25 on the first
+    hand here (1.04) and to 1.09 on the second (0.91)."""
+    from tests.conftest import shared_or_skip
+    from tracker.fit.keypoint_fit import fit_keypoints
+    from tracker.sim.heldout import HeldoutSource
+
+    shared_or_skip("data", "postures", "mediapipe_right_hand_621.npy")
+    kp0 = HandModel().keypoints(np.zeros(N_PARAMS))
+    src = HeldoutSource(suite="motion", split="dev", sequences=5)
+    by_seq = {}
+    for fr in src:
+        by_seq.setdefault(fr.meta["sequence"], []).append(fr)
+    for seq in (3, 4):
+        frames = [f for f in by_seq[seq] if f.groundtruth is not None and f.groundtruth.visible
+                  and not f.meta.get("entering")]
+        kps = np.array([f.groundtruth.keypoints_m for f in frames])
+        true_scale = np.median(np.linalg.norm(kps[:, 9] - kps[:, 0], axis=1)) / np.linalg.norm(kp0[9] - kp0[0])
+        tr = HandTracker()
+        tr.theta, tr.tracking = tr.model.clamp(fit_keypoints(kps[:1]).theta[0]), True
+        for fr in frames:
+            tr.step(fr)
+        assert abs(tr.scale - true_scale) < 0.12, (seq, tr.scale, true_scale)  # measured: 0.00, 0.09
+        assert abs(tr.scale - true_scale) < abs(1.25 - true_scale) / 2, (seq, tr.scale, true_scale)

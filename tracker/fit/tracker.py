@@ -453,26 +453,34 @@ class HandTracker:
 
     # ------------------------------------------------------------------ size calibration
     def _calibrate_scale(self, theta: np.ndarray, data: DataTerm) -> None:
+        """One damped Gauss-Newton step on the model's log scale, from the matches' residuals in
+        the image plane (across the view ray). The residuals along the surface normal, which the
+        data term fits, are mostly depth: there a hand whose fingers are thicker or thinner than
+        the model's, or a sensor's depth bias, reads as a size, and the scale ran away (held-out
+        dev split, 16 sequences a suite: to 1.25 on a hand of 1.04; mean keypoint error with that
+        step: motion 24.5, gestures 26.6, scenes 18.4 mm; with this one: 16.8, 24.1, 13.9 mm; the
+        synthetic benchmark 3.49 -> 3.57 mm, and 4.38 mm with no calibration at all)."""
         corr = data.corr
         w = data.robust_weights(corr)
+        view = corr.model_points / np.linalg.norm(corr.model_points, axis=1, keepdims=True)
+        d = data.points - corr.model_points
         # Only clean evidence: front-facing matches (rim matches of points behind the model, e.g.
         # a sensor's flying pixels at depth edges, would always ask for a bigger hand) within 6 mm.
-        view = corr.model_points / np.linalg.norm(corr.model_points, axis=1, keepdims=True)
         front = np.einsum("ij,ij->i", corr.normals, view) < -0.2
-        w = w * (front & (np.abs(corr.distance) < 0.006))
-        # The forearm stub is no measure of the hand's size (a thicker arm asked for a bigger hand:
-        # held-out motion, dev split, the scale ran to its bound of 1.25 on a hand of 1.04)
+        w = w * (front & (np.linalg.norm(d, axis=1) < 0.006))
+        # The forearm stub is no measure of the hand's size (a thicker arm asked for a bigger hand)
         w = w * (corr.bones != FOREARM_BONE)
         if w.sum() <= 0:
             return
-        t = theta[0:3]
-        # d(model point)/d(log scale) = c - t (the model scales about its root); point-to-plane
-        Js = np.einsum("ij,ij->i", corr.normals, corr.model_points - t)
-        e = np.einsum("ij,ij->i", corr.normals, data.points - corr.model_points)
-        den = float(np.sum(w * Js * Js))
+        # d(model point)/d(log scale) = c - t (the model scales about its root), and the residual,
+        # both with their components along the view ray taken out
+        Js = corr.model_points - theta[0:3]
+        Js = Js - view * np.einsum("ij,ij->i", Js, view)[:, None]
+        e = d - view * np.einsum("ij,ij->i", d, view)[:, None]
+        den = float(np.sum(w[:, None] * Js * Js))
         if den <= 1e-12:
             return
-        dlog = float(np.sum(w * Js * e)) / den
+        dlog = float(np.sum(w[:, None] * Js * e)) / den
         dlog = float(np.clip(0.8 * dlog, -0.03, 0.03))  # damped steps: noise averages out over frames
         new = float(np.clip(self.scale * np.exp(dlog), *self.config.scale_range))
         if abs(new / self.scale - 1.0) > 1e-4:
