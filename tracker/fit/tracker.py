@@ -57,7 +57,8 @@ class TrackerConfig:
     # the hypotheses, and how many of them are sure of a place in the race's first round (the
     # held-out dev split, 16 sequences a suite: gestures 38 -> 27 mm, scenes 26 -> 18 mm, motion
     # 25 -> 24 mm; none sure of a place: motion 29 mm; the test split, not tuned on: gestures
-    # 36 -> 18 mm, scenes 30 -> 24 mm, motion 20 -> 17 mm). 0: off.
+    # 36 -> 18 mm, scenes 30 -> 24 mm, motion 20 -> 17 mm; measured before the size calibration's
+    # fix, _calibrate_scale). 0: off.
     init_proposals: int = 6
     init_proposal_slots: int = 2
     init_proposal_table: str | None = None  # None: the shipped table
@@ -97,7 +98,8 @@ class TrackerConfig:
     # the frame, and its winner replaces the estimate when its energy is lower by ``rerace_margin``
     # (a share) and it has no finger in free space: a wrong posture that lies on the data is left.
     # It costs an initialisation (about 100 ms) on those frames, so it is off for live work and an
-    # option for recordings (``teleop track --rerace-every N``). 0: off.
+    # option for recordings (``teleop track --rerace-every N``); since the size calibration's
+    # fix it no longer lowers the held-out dev errors (docs/architecture.md). 0: off.
     rerace_every: int = 0
     rerace_margin: float = 0.15
     min_points: int = 60
