@@ -107,10 +107,10 @@ def test_an_unauthorised_session_moves_nothing(secure_bridge, who):
 
     # the pipeline holds the robot at the safe posture; its command counted before the baseline
     # is taken (a count that came in late would otherwise read as the intruder's)
-    before = pipeline.robot_info()
+    first = pipeline.robot_info()
     pipeline.send(hand.safe)
-    before = await_delivery(pipeline, commands_received(before) + 1, timeout_s=5.0)
-    assert commands_received(before) >= 1
+    before = await_delivery(pipeline, commands_received(first) + 1, timeout_s=5.0)
+    assert commands_received(before) >= commands_received(first) + 1
     j = 1
     q = hand.safe.copy()
     q[j] = hand.lower[j] + 0.05

@@ -234,8 +234,13 @@ def test_a_silent_hand_faults_after_retries_requests(hand, sim, retries):
     with pytest.raises(DriverFault, match="No response received") as e:
         d.read()
     assert f"127.0.0.1:{sim.port}" in str(e.value)
-    # the configured 30 ms per request, not pymodbus's 3 s default (room left for a slow machine)
+    # the configured 30 ms per request, not pymodbus's 3 s default: by the simulator's clock, each
+    # unanswered request followed the last after that timeout (room left for a slow machine)
     assert time.monotonic() - t0 < 2.5
+    t_dropped = [r.t for r in sim.requests if r.t >= t0]
+    if len(t_dropped) > 1:
+        gaps = np.diff(t_dropped)
+        assert gaps.min() >= 0.025 and gaps.max() < 1.0, gaps
     t0 = time.monotonic()
     d.disable()  # the hand is gone: logged, not raised
     d.close()

@@ -39,7 +39,7 @@ def _python_children(pid: int) -> list[int]:
 
 @pytest.mark.parametrize("running", [False, True], ids=["starting", "running"])
 def test_ctrl_c_exits_promptly_with_the_summary(running, tmp_path):
-    """Starting: Ctrl-C once the demo's camera process is up (the handler is in place by then),
+    """Starting: Ctrl-C once the demo's camera and bridge processes are up (the handler is in place by then),
     while the tracker, the retargeter and the bridge are still being made ready. Running: once the
     recording has frames in it. The bounds lie below the hangs they guard against (a 3 s wait for
     a bridge that never answered, on top of the start-up; the bridge's 5 s kill) and leave room
@@ -51,11 +51,12 @@ def test_ctrl_c_exits_promptly_with_the_summary(running, tmp_path):
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and p.poll() is None:
         kids = _python_children(p.pid)
-        if kids and (not running or (rec.exists() and rec.stat().st_size > 1_000_000)):
+        # both the camera and the bridge process: the signal must leave neither behind
+        if len(kids) >= 2 and (not running or (rec.exists() and rec.stat().st_size > 1_000_000)):
             break
         time.sleep(0.05)
     assert p.poll() is None, p.stderr.read()
-    assert kids, "the demo started no camera or bridge process"
+    assert len(kids) >= 2, f"the demo did not start its camera and bridge processes: {kids}"
     t = time.monotonic()
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=20)

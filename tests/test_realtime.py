@@ -202,6 +202,7 @@ def test_the_stall_watcher_marks_intervals_that_met_a_stop():
     gaps = w.stop()
     across = [(t, ms) for t, ms in gaps if t <= t0 + 10_000_000 and t + ms * 1e6 >= t1 - 10_000_000]
     assert across and all(ms >= 50 for _, ms in across), gaps
+    assert all(ms >= 5.0 for _, ms in gaps), gaps  # only gaps over min_gap_ms are logged
     assert w.overlapping(t0 + 10_000_000, t0 + 20_000_000)  # inside the stop
     assert w.proc.returncode == 0
 

@@ -38,7 +38,7 @@ class _FakeClock:
         self.now += s
 
 
-def test_pacer_holds_the_rate_and_never_runs_ahead_after_a_late_release(monkeypatch):
+def test_pacer_holds_the_rate_and_catches_up_at_most_a_period_after_a_late_release(monkeypatch):
     from tracker.sources import pacing
 
     clock = _FakeClock()

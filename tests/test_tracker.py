@@ -290,3 +290,29 @@ def test_size_calibration_holds_on_another_renderers_hands():
             tr.step(fr)
         assert abs(tr.scale - true_scale) < 0.12, (seq, tr.scale, true_scale)  # measured: 0.00, 0.09
         assert abs(tr.scale - true_scale) < abs(1.25 - true_scale) / 2, (seq, tr.scale, true_scale)
+    # (that the size moves at all, towards a hand's own, is the synthetic tests' above: here a
+    # scale held at 1 would pass too)
+
+
+def test_size_calibration_does_not_creep_over_re_initialisations():
+    """The hand leaves the view and comes back, four times: each return initialises afresh, but
+    the size is the sequence's, calibrated once (each fresh window had started from the last
+    one's drift: 1.04 -> 1.10 -> 1.14 -> 1.21). ``reset()`` starts it again at 1."""
+    import dataclasses
+
+    from tests.conftest import shared_or_skip
+    from tracker.sim.heldout import HeldoutSource
+
+    shared_or_skip("data", "postures", "mediapipe_right_hand_621.npy")
+    src = HeldoutSource(suite="motion", split="dev", sequences=4)
+    frames = [f for f in src if f.meta["sequence"] == 3]
+    blank = [dataclasses.replace(frames[0], depth=np.zeros_like(frames[0].depth), color=None, groundtruth=None)] * 3
+    tr = HandTracker()
+    after = []
+    for _ in range(4):
+        for fr in frames + blank:
+            tr.step(fr)
+        after.append(tr.scale)
+    assert max(after) - min(after) < 0.01, after
+    tr.reset()
+    assert tr.scale == 1.0 and tr.model.shape.scale == tr.base_shape.scale

@@ -106,7 +106,7 @@ class TrackerConfig:
     silhouette_weight: float = 0.5  # the 2-D model-to-data term, relative to the data term
     collision_weight: float = 0.05  # fingers must not interpenetrate (energy per m² of penetration)
     calibrate_scale: bool = True
-    scale_frames: int = 45  # frames of online size calibration after each initialisation
+    scale_frames: int = 45  # fits of online size calibration per sequence (from the first; reset() starts again at 1)
     scale_range: tuple = (0.8, 1.25)
     side: str = "right"
     # Synergies (paper §V and beyond): "full" (28-DoF), "pc" (6 + l PC space, eq. 11) or
@@ -178,6 +178,13 @@ class HandTracker:
         self.theta: np.ndarray | None = None
         self.tracking = False
         self.frames_since_init = 0
+        # The size is the sequence's (one person): calibrated over its first ``scale_frames``
+        # fits, not again after each re-initialisation (each fresh window had started from the
+        # last one's drift: four passes of a held-out sequence with the hand leaving between them
+        # crept 1.04 -> 1.21).
+        self._scale_steps = 0
+        if self.scale != 1.0:
+            self._set_model(1.0)
         self._frame_count = 0
         #: the target points (N, 3), camera frame, metres, that the last step fitted (for logging)
         self.last_points: np.ndarray | None = None
@@ -384,8 +391,9 @@ class HandTracker:
             # were culled to those near the model, so they cannot tell that the hand moved away).
             dc = self.capsules.distances(pose, check)
             outliers = max(outliers, float(np.mean(dc > cfg.outlier_mm / 1000)))
-        if cfg.calibrate_scale and self.frames_since_init < cfg.scale_frames:
+        if cfg.calibrate_scale and self._scale_steps < cfg.scale_frames:
             self._calibrate_scale(theta, data)
+            self._scale_steps += 1
         self.frames_since_init += 1
         lost = residual > cfg.lost_residual_mm or outliers > cfg.lost_outlier_fraction
         keypoints = self.model.keypoints(theta)
@@ -455,13 +463,17 @@ class HandTracker:
 
     # ------------------------------------------------------------------ size calibration
     def _calibrate_scale(self, theta: np.ndarray, data: DataTerm) -> None:
-        """One damped Gauss-Newton step on the model's log scale, from the matches' residuals in
-        the image plane (across the view ray). The residuals along the surface normal, which the
-        data term fits, are mostly depth: there a hand whose fingers are thicker or thinner than
-        the model's, or a sensor's depth bias, reads as a size, and the scale ran away (held-out
-        dev split, 16 sequences a suite: to 1.25 on a hand of 1.04; mean keypoint error with that
-        step: motion 24.5, gestures 26.6, scenes 18.4 mm; with this one: 16.8, 24.1, 13.9 mm; the
-        synthetic benchmark 3.49 -> 3.57 mm, and 4.38 mm with no calibration at all)."""
+        """One damped step on the model's log scale from the matches' residuals across the view
+        ray. For closest-point matches the residual lies along the surface normal, so this is the
+        normal residual weighted by how far the normal tilts away from the ray: the evidence comes
+        from the hand's outline in the image, not from the surfaces facing the camera, where any
+        depth offset between the model's surface and the hand's reads as a size. The step along
+        the normals had run the scale away on held-out hands (to 1.25 on a hand of 1.04); this one
+        stays near (1.04 there) but is still biased upwards, only less (0.91 -> 1.00), and moves
+        slowly (synthetic hands of 0.90 and 1.12: 0.93 and 1.10 after 60 frames). Held-out dev
+        split, 16 sequences a suite, mean keypoint error: motion 24.5 -> 16.7, gestures 26.6 ->
+        24.1, scenes 18.4 -> 13.9 mm; the synthetic benchmark 3.49 -> 3.54 mm (4.38 with no
+        calibration at all)."""
         corr = data.corr
         w = data.robust_weights(corr)
         view = corr.model_points / np.linalg.norm(corr.model_points, axis=1, keepdims=True)

@@ -27,8 +27,8 @@ def sleep_until(due: float, spin: float = SPIN_S) -> None:
 
 class Pacer:
     """Releases at a fixed rate (``wait()`` before each frame); ``rate_hz <= 0`` means as fast as
-    possible. A late release does not make the next ones early: the schedule never lags more than
-    one period behind now."""
+    possible. After a late release the schedule is kept at most one period behind now: the
+    releases that fell due meanwhile follow at once (two at most), then the period again."""
 
     def __init__(self, rate_hz: float, spin: float = SPIN_S) -> None:
         self.period = 1.0 / rate_hz if rate_hz > 0 else 0.0
