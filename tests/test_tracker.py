@@ -316,3 +316,15 @@ def test_size_calibration_does_not_creep_over_re_initialisations():
     assert max(after) - min(after) < 0.01, after
     tr.reset()
     assert tr.scale == 1.0 and tr.model.shape.scale == tr.base_shape.scale
+
+
+@pytest.mark.parametrize("field, value", [("init_race", ()), ("init_race", ((0, 4),)), ("init_rolls", 0),
+                                          ("init_compact", 0.0), ("explained_fraction", 0.0),
+                                          ("lost_outlier_fraction", 1.5), ("palm_offset", -0.1),
+                                          ("scale_range", (1.1, 1.25)), ("init_gestures", ("wave",)),
+                                          ("max_points", 0), ("side", "both")])
+def test_a_setting_the_tracker_cannot_work_with_is_refused_by_name(field, value):
+    from tracker.fit.tracker import TrackerConfig
+
+    with pytest.raises(ValueError, match=f"TrackerConfig.{field} must be"):
+        HandTracker(config=TrackerConfig(**{field: value}))

@@ -126,6 +126,39 @@ class TrackerConfig:
     free_space: FreeSpaceConfig | None = FreeSpaceConfig()
 
 
+def _check_config(cfg: TrackerConfig) -> None:
+    """A ValueError naming the field for a setting the tracker cannot work with (it would fail
+    later, on some frame, with an IndexError or a division by zero, or silently do nothing)."""
+    def bad(field: str, want: str) -> None:
+        raise ValueError(f"TrackerConfig.{field} must be {want}, got {getattr(cfg, field)!r}")
+
+    for f in ("max_points", "init_screen_points", "init_points", "check_points", "min_points", "init_rolls"):
+        if not isinstance(getattr(cfg, f), int) or getattr(cfg, f) < 1:
+            bad(f, "an integer >= 1")
+    for f in ("iterations", "init_iterations", "icp_iterations", "scale_frames", "verify_every", "pc_iterations",
+              "refine_iterations", "pc_only_iterations"):
+        if not isinstance(getattr(cfg, f), int) or getattr(cfg, f) < 0:
+            bad(f, "an integer >= 0")
+    race = cfg.init_race
+    if not race or any(len(r) != 2 or int(r[0]) < 1 or int(r[1]) < 0 for r in race):
+        bad("init_race", "one or more (candidates kept >= 1, iterations >= 0) pairs")
+    unknown = [g for g in cfg.init_gestures if g not in GESTURES]
+    if unknown:
+        bad("init_gestures", f"names of gestures ({', '.join(sorted(GESTURES))})")
+    for f in ("lost_outlier_fraction", "explained_fraction"):
+        if not 0.0 < getattr(cfg, f) <= 1.0:
+            bad(f, "in (0, 1]")
+    for f in ("init_compact", "palm_offset", "lost_residual_mm", "outlier_mm", "roi_margin", "depth_margin",
+              "cull_distance"):
+        if not getattr(cfg, f) > 0:
+            bad(f, "> 0")
+    lo, hi = cfg.scale_range
+    if not 0.0 < lo <= 1.0 <= hi:
+        bad("scale_range", "(low, high) with 0 < low <= 1 <= high")
+    if cfg.side not in ("right", "left"):
+        bad("side", "right or left")
+
+
 class HandTracker:
     """Stateful per-sequence tracker (holds the warm start, the size calibration, the status)."""
 
@@ -135,6 +168,7 @@ class HandTracker:
         self.base_shape = shape or HandShape()
         self.segmenter = HandSegmenter(segmentation)
         self.proposals = None
+        _check_config(self.config)
         if self.config.rerace_every < 0 or not 0.0 <= self.config.rerace_margin < 1.0:
             raise ValueError(f"rerace_every must be >= 0 and rerace_margin in [0, 1), got "
                              f"{self.config.rerace_every} and {self.config.rerace_margin}")
