@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from tracker.segments import closest_params
+from tracker.errors import InputError
 
 if TYPE_CHECKING:
     from .robot_hand import RobotHand
@@ -54,7 +55,9 @@ class Kinematics(NamedTuple):
         for j in range(1, m.njoints):
             name = m.joints[j].shortname()
             if m.joints[j].idx_q != j - 1:
-                raise ValueError(f"{robot.config.urdf}: joint {m.names[j]} is not the {j}th coordinate")
+                raise InputError(f"{robot.config.urdf}: joint {m.names[j]} takes more than one coordinate "
+                                 f"(a continuous, planar or floating joint): only revolute and prismatic "
+                                 f"joints with limits are supported")
             if name.startswith("JointModelR") and name[-1] in "XYZ" and "Unaligned" not in name:
                 axis[j - 1, "XYZ".index(name[-1])] = 1.0
             elif name.startswith("JointModelP") and name[-1] in "XYZ" and "Unaligned" not in name:
@@ -64,7 +67,7 @@ class Kinematics(NamedTuple):
                 axis[j - 1] = m.joints[j].extract().axis
                 kind[j - 1] = PRISMATIC if "Prismatic" in name else REVOLUTE
             else:
-                raise ValueError(f"{robot.config.urdf}: joint {m.names[j]} ({name}) is not revolute or prismatic")
+                raise InputError(f"{robot.config.urdf}: joint {m.names[j]} ({name}) is not revolute or prismatic")
         anc = np.zeros((nj, nj), dtype=np.bool_)
         for j in range(1, m.njoints):
             for s in m.supports[j]:

@@ -216,8 +216,10 @@ class RobotHand:
             raise InputError(f"{config.path}: field 'urdf': Pinocchio cannot load {config.urdf}: {e}") from e
         self.data = self.model.createData()
         m = self.model
-        if any(m.joints[i].nq != 1 for i in range(1, m.njoints)):
-            raise InputError(f"{config.urdf}: only 1-DoF (revolute/prismatic) joints are supported")
+        multi = [m.names[i] for i in range(1, m.njoints) if m.joints[i].nq != 1]
+        if multi:
+            raise InputError(f"{config.urdf}: joint(s) {', '.join(multi)} take more than one coordinate (continuous, "
+                             f"planar or floating): only 1-DoF (revolute/prismatic) joints are supported")
         self.joint_names = [m.names[i] for i in range(1, m.njoints)]  # q order
         for jn, (src, _, _) in mimic.items():
             if jn in self.joint_names and src not in self.joint_names:

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from retarget import kinematics as kn
-from retarget.collision import CapsuleSet
 from retarget.robot_hand import RobotHand, RobotHandConfig
 from tracker.paths import REPO_ROOT, shared_path
 
@@ -50,3 +49,23 @@ def test_segment_closest_points_against_brute_force():
         # 2001 samples a segment: the brute force lies above the true minimum by < (|d|/2000)²-ish
         # (a segment shorter than 1e-6 is taken as its first end: within 1e-6 of the true minimum)
         assert brute - 1e-3 <= np.linalg.norm(x1 - x2) <= brute + 1e-6
+
+
+def test_a_urdf_with_a_continuous_joint_is_an_error_naming_the_file_and_joint(tmp_path):
+    """Pinocchio gives a continuous joint two coordinates (cos, sin), which neither the
+    retargeter nor the compiled kinematics can take: loading the hand says so, naming the file and
+    the joint (it had named only the file)."""
+    import re
+    import shutil
+
+    from tracker.errors import InputError
+
+    src = HANDS / "default_hand" / "default_hand.urdf"
+    text = src.read_text()
+    name = re.search(r'<joint name="([^"]+)" type="revolute"', text).group(1)
+    text = text.replace(f'<joint name="{name}" type="revolute"', f'<joint name="{name}" type="continuous"', 1)
+    (tmp_path / "default_hand").mkdir()
+    (tmp_path / "default_hand" / "default_hand.urdf").write_text(text)
+    shutil.copy(HANDS / "default.yaml", tmp_path / "hand.yaml")
+    with pytest.raises(InputError, match=rf"default_hand\.urdf: joint\(s\) {name} take more than one coordinate"):
+        RobotHand(RobotHandConfig.load(tmp_path / "hand.yaml"))
