@@ -282,8 +282,7 @@ def cmd_robot(args) -> int:
     if not bus.listen and not bus.connect:
         bus.listen = ["tcp/127.0.0.1:7447"]
     safety = SafetyConfig(timeout_ms=args.timeout_ms, safe=args.safe, max_velocity=args.max_velocity,
-                          resume_speed=args.resume_speed, safe_speed=args.safe_speed, jump=args.jump,
-                          max_lead=args.max_lead)
+                          resume_speed=args.resume_speed, safe_speed=args.safe_speed, jump=args.jump)
     bridge = RobotBridge(args.hand, bus, safety, ros2_topic=args.ros2_topic, ros2_domain=args.ros2_domain)
     print(json.dumps(serve(bridge, args.seconds, args.exit_with_parent)))
     return 0
@@ -605,9 +604,6 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--safe-speed", type=float, default=0.5, metavar="RAD_S", help="speed towards the safe posture")
     rb.add_argument("--jump", choices=("ramp", "reject"), default="ramp",
                     help="a command beyond the speed limit: accept and move at the limit, or reject it (too_fast)")
-    rb.add_argument("--max-lead", type=float, default=0.5, metavar="RAD",
-                    help="the applied target never runs further ahead of the measured position (a finger held "
-                         "back does not build up a target to jump to)")
     _add_ros2_args(rb)
     rb.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds (0: until Ctrl-C)")
     rb.add_argument("--exit-with-parent", action="store_true", help="stop when the starting process dies")

@@ -76,10 +76,6 @@ class SafetyConfig:
     jump: str = "ramp"  # a command beyond the speed limit: ramp (accept, move at the limit) | reject
     jitter_s: float = 0.05  # arrival jitter a command may carry before it counts as a jump
     max_sequence_gap: int = 30  # sequence numbers leaping further ahead are not believed (1 s at 30 Hz)
-    # rad (m): the applied target never moves further ahead of the measured position than this (a
-    # following-error limit): a finger held back (an object, a hand) does not build up a target that
-    # it would jump to at its own speed when let go
-    max_lead: float = 0.5
     servo_hz: float = 100.0
     status_hz: float = 50.0
 
@@ -89,7 +85,7 @@ class SafetyConfig:
             raise InputError(f"robot bridge: safe must be hold or safe, got {self.safe!r}")
         if self.jump not in ("ramp", "reject"):
             raise InputError(f"robot bridge: jump must be ramp or reject, got {self.jump!r}")
-        for k in ("timeout_ms", "max_velocity", "resume_speed", "safe_speed", "servo_hz", "status_hz", "max_lead"):
+        for k in ("timeout_ms", "max_velocity", "resume_speed", "safe_speed", "servo_hz", "status_hz"):
             if not getattr(self, k) > 0:
                 raise InputError(f"robot bridge: {k} must be > 0, got {getattr(self, k)!r}")
         if self.jitter_s < 0 or self.max_sequence_gap < 1:
@@ -213,7 +209,6 @@ class MotionGuard:
         self.last_tick: float | None = None
         self.max_velocity_seen = 0.0  # rad/s of the applied target, over all ticks
         self.ticks_over_limit = 0
-        self.lead_limited_ticks = 0  # ticks where a joint's target was held back by max_lead
 
     def is_jump(self, q: np.ndarray, now: float) -> bool:
         """Further from the applied target than the speed limit allows since the last command."""
@@ -262,15 +257,6 @@ class MotionGuard:
         # a stalled loop does not earn a longer step: at most two nominal servo periods
         step_dt = min(dt, 2.0 / self.cfg.servo_hz)
         delta = np.clip(goal - self.applied, -speed * step_dt, speed * step_dt)
-        # The following-error limit: no joint's target moves further ahead of where the hand is
-        # than max_lead (or than it already was: the target is never pulled back, so it only
-        # stops). The new target lies between the old one and the old one plus delta.
-        lead = self.applied + delta - measured
-        allowed = np.maximum(self.cfg.max_lead, np.abs(self.applied - measured))
-        held = np.abs(lead) > allowed
-        if held.any():
-            self.lead_limited_ticks += 1
-            delta = np.where(held, measured + np.clip(lead, -allowed, allowed) - self.applied, delta)
         if dt > 0:
             v = float(np.max(np.abs(delta))) / dt
             self.max_velocity_seen = max(self.max_velocity_seen, v)
@@ -414,7 +400,6 @@ class RobotBridge:
                 "timeout_ms": self.cfg.timeout_ms, "safe": self.cfg.safe, "safety": asdict(self.cfg),
                 "applied_velocity_max": round(self.guard.max_velocity_seen, 4),
                 "applied_ticks_over_limit": self.guard.ticks_over_limit,
-                "lead_limited_ticks": self.guard.lead_limited_ticks,
                 "driver": self.driver.info(), "fault": self.fault, "torque": self.torque}
 
     def _status(self) -> bytes:

@@ -260,7 +260,7 @@ def test_a_driver_that_stops_answering_faults_and_switches_torque_off(hand):
 
 def test_bad_safety_settings_are_refused():
     for kw in ({"safe": "maybe"}, {"jump": "clip"}, {"max_velocity": 0}, {"resume_speed": -1},
-               {"max_sequence_gap": 0}, {"max_lead": 0}):
+               {"max_sequence_gap": 0}):
         with pytest.raises(ValueError):
             SafetyConfig(**kw)
 
@@ -311,59 +311,3 @@ def test_teleop_robot_names_a_bad_safety_setting(caplog):
 
     assert main(["robot", "--max-velocity", "-1", "--seconds", "0.1"]) == 2
     assert "max_velocity must be > 0, got -1.0" in caplog.text
-
-
-class _HeldDriver(SimDriver):
-    """A simulated hand one of whose joints (``j``) is held within ``[lo, hi]`` (an object in the
-    way) while ``held``."""
-
-    def __init__(self, hand, clock, j: int, lo: float, hi: float) -> None:
-        super().__init__(hand, clock=clock)
-        self.j, self.lo, self.hi, self.held = j, lo, hi, True
-
-    def _advance(self) -> None:
-        super()._advance()
-        if self.held:
-            self.q[self.j] = min(max(self.q[self.j], self.lo), self.hi)
-
-
-def _held_run(hand, **safety):
-    clock = Clock()
-    q0 = _near_lower(hand)
-    q1, j = _far(hand, q0)
-    block = q0[j] + 0.3 * np.sign(q1[j] - q0[j])
-    drv = _HeldDriver(hand, clock, j, min(q0[j], block), max(q0[j], block))
-    rig = Rig(hand, driver=drv, clock=clock, **safety)
-    rig.run(1.5, lambda t: rig.cmd(q0))  # settle on q0
-    rig.run(2.0, lambda t: rig.cmd(q1))  # the far goal; the finger stops at the block
-    return rig, drv, q1, j, block
-
-
-def test_a_finger_held_back_does_not_build_up_a_target_to_jump_to(hand):
-    rig, drv, q1, j, block = _held_run(hand)
-    lead = rig.bridge.cfg.max_lead
-    assert abs(drv.q[j] - block) < 0.02
-    ahead = [abs(q[j] - block) for t, q in rig.applied[-150:]]
-    assert max(ahead) <= lead + 1e-9, max(ahead)  # the target waits near the finger
-    assert rig.bridge.guard.lead_limited_ticks > 0 and rig.bridge.info()["lead_limited_ticks"] > 0
-    assert rig.bridge.guard.ticks_over_limit == 0
-    drv.held = False  # let go: the target moves on from near the finger, at the speed limit
-    t_free = rig.clock.t
-    rig.run(1.5, lambda t: rig.cmd(q1))
-    assert rig.applied_speeds(since=t_free).max() <= rig.bridge.cfg.max_velocity + 1e-6
-    assert abs(drv.q[j] - q1[j]) < 0.05  # it gets there
-    # without the limit the target would have run on to the goal, far beyond the finger
-    rig, _, _, j, block = _held_run(hand, max_lead=100.0)
-    assert max(abs(q[j] - block) for t, q in rig.applied[-150:]) > 1.0
-
-
-def test_a_smooth_fast_stream_is_not_held_back_by_the_lead_limit(hand):
-    """The simulated servo's lag at the speed limit (8 rad/s, 30 ms) is about 0.24 rad: a hand that
-    follows is never held back."""
-    rig = Rig(hand)
-    q0 = _near_lower(hand)
-    q1, j = _far(hand, q0, amount=1.5)
-    rig.run(1.5, lambda t: rig.cmd(q0))
-    t0 = rig.clock.t
-    rig.run(1.0, lambda t: rig.cmd(q0 + (q1 - q0) * min((t - t0) / 0.3, 1.0)), rate_hz=100)
-    assert rig.bridge.guard.lead_limited_ticks == 0
