@@ -319,12 +319,26 @@ def test_size_calibration_does_not_creep_over_re_initialisations():
 
 
 @pytest.mark.parametrize("field, value", [("init_race", ()), ("init_race", ((0, 4),)), ("init_rolls", 0),
-                                          ("init_compact", 0.0), ("explained_fraction", 0.0),
+                                          ("init_compact", -1.0), ("explained_fraction", 0.0),
+                                          ("init_race", ((2.5, 4),)), ("iterations", True),
                                           ("lost_outlier_fraction", 1.5), ("palm_offset", -0.1),
                                           ("scale_range", (1.1, 1.25)), ("init_gestures", ("wave",)),
                                           ("max_points", 0), ("side", "both")])
 def test_a_setting_the_tracker_cannot_work_with_is_refused_by_name(field, value):
     from tracker.fit.tracker import TrackerConfig
 
-    with pytest.raises(ValueError, match=f"TrackerConfig.{field} must be"):
+    from tracker.errors import InputError
+
+    with pytest.raises(InputError, match=f"TrackerConfig.{field} must be"):
         HandTracker(config=TrackerConfig(**{field: value}))
+
+
+def test_numpy_integers_and_a_zero_compactness_are_settings_it_takes():
+    from tracker.fit.tracker import TrackerConfig
+
+    HandTracker(config=TrackerConfig(iterations=np.int64(3), init_race=((np.int64(4), 3), (2, 5)), init_compact=0.0))
+
+
+def test_the_command_line_names_a_bad_tracker_setting(tmp_path, caplog):
+    assert main(["track", "synthetic:frames=2", "--out", str(tmp_path / "t.jsonl"), "--iterations", "-1"]) != 0
+    assert "TrackerConfig.iterations must be an integer >= 0" in caplog.text

@@ -12,6 +12,7 @@ size is calibrated online during the first frames (one Gauss-Newton step on the 
 from __future__ import annotations
 
 import logging
+import numbers
 import time
 from dataclasses import dataclass, replace
 
@@ -20,6 +21,7 @@ import numpy as np
 from tracker.fit.correspondences import CapsuleSet
 from tracker.fit.energies import (CollisionTerm, DataTerm, PostureTerm, QuadraticPrior, Silhouette, SilhouetteTerm,
                        posture_weights)
+from tracker.errors import InputError
 from tracker.frame import Frame
 from tracker.model.hand_model import N_POSE, HandModel, HandShape, palm_centre
 from tracker.hand_state import HandState
@@ -126,30 +128,36 @@ class TrackerConfig:
     free_space: FreeSpaceConfig | None = FreeSpaceConfig()
 
 
+def _is_int(x) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
 def _check_config(cfg: TrackerConfig) -> None:
-    """A ValueError naming the field for a setting the tracker cannot work with (it would fail
-    later, on some frame, with an IndexError or a division by zero, or silently do nothing)."""
+    """An InputError (a ValueError) naming the field for a setting the tracker cannot work with (it
+    would fail later, on some frame, with an IndexError or a division by zero, or silently do
+    nothing); the command line prints it as a message."""
     def bad(field: str, want: str) -> None:
-        raise ValueError(f"TrackerConfig.{field} must be {want}, got {getattr(cfg, field)!r}")
+        raise InputError(f"TrackerConfig.{field} must be {want}, got {getattr(cfg, field)!r}")
 
     for f in ("max_points", "init_screen_points", "init_points", "check_points", "min_points", "init_rolls"):
-        if not isinstance(getattr(cfg, f), int) or getattr(cfg, f) < 1:
+        if not _is_int(getattr(cfg, f)) or getattr(cfg, f) < 1:
             bad(f, "an integer >= 1")
     for f in ("iterations", "init_iterations", "icp_iterations", "scale_frames", "verify_every", "pc_iterations",
               "refine_iterations", "pc_only_iterations"):
-        if not isinstance(getattr(cfg, f), int) or getattr(cfg, f) < 0:
+        if not _is_int(getattr(cfg, f)) or getattr(cfg, f) < 0:
             bad(f, "an integer >= 0")
     race = cfg.init_race
-    if not race or any(len(r) != 2 or int(r[0]) < 1 or int(r[1]) < 0 for r in race):
-        bad("init_race", "one or more (candidates kept >= 1, iterations >= 0) pairs")
+    if not race or any(len(r) != 2 or not (_is_int(r[0]) and _is_int(r[1])) or r[0] < 1 or r[1] < 0 for r in race):
+        bad("init_race", "one or more (candidates kept >= 1, iterations >= 0) pairs of integers")
     unknown = [g for g in cfg.init_gestures if g not in GESTURES]
     if unknown:
         bad("init_gestures", f"names of gestures ({', '.join(sorted(GESTURES))})")
     for f in ("lost_outlier_fraction", "explained_fraction"):
         if not 0.0 < getattr(cfg, f) <= 1.0:
             bad(f, "in (0, 1]")
-    for f in ("init_compact", "palm_offset", "lost_residual_mm", "outlier_mm", "roi_margin", "depth_margin",
-              "cull_distance"):
+    if not cfg.init_compact >= 0:  # 0: never compact (no hypotheses towards the camera)
+        bad("init_compact", ">= 0")
+    for f in ("palm_offset", "lost_residual_mm", "outlier_mm", "roi_margin", "depth_margin", "cull_distance"):
         if not getattr(cfg, f) > 0:
             bad(f, "> 0")
     lo, hi = cfg.scale_range
