@@ -50,10 +50,11 @@ def bench_proposals(spec: str) -> None:
     import time
 
     from tracker.fit.proposals import ProposalTable
+    from tracker.fit.segmentation import HandSegmenter
 
     frames = _frames(spec)
     table = ProposalTable.load()
-    seg = HandTracker().segmenter(frames[0])
+    seg = HandSegmenter()(frames[0])
     t = []
     for _ in range(50):
         t0 = time.perf_counter()

@@ -54,7 +54,7 @@ class Kinematics(NamedTuple):
         kind = np.zeros(nj, dtype=np.int64)
         for j in range(1, m.njoints):
             name = m.joints[j].shortname()
-            if m.joints[j].nq != 1 or m.joints[j].idx_q != j - 1 or "RUB" in name:
+            if m.joints[j].nq != 1 or m.joints[j].idx_q != j - 1:  # (an unbounded revolute joint has nq 2)
                 raise InputError(f"{robot.config.urdf}: joint {m.names[j]} takes more than one coordinate "
                                  f"(a continuous, planar or floating joint): only revolute and prismatic "
                                  f"joints with limits are supported")

@@ -62,15 +62,13 @@ def wait_for_robot(sender: CommandSender, bridge: "BridgeProcess | None" = None,
     from tracker.errors import InputError
 
     t0 = time.monotonic()
-    while not sender.robot_ready():
-        if stop is not None and stop.is_set():
-            return False
+    while not (stop is not None and stop.is_set()) and not sender.robot_ready():
         if bridge is not None and not bridge.alive():
             raise InputError(f"the robot bridge did not start: {bridge.proc.stderr.read()[-500:]}")
         if time.monotonic() - t0 > timeout:
             raise InputError(f"no robot bridge answered within {timeout:.0f} s")
         time.sleep(0.05)
-    return True
+    return not (stop is not None and stop.is_set())
 
 
 def commands_received(info: dict) -> int:

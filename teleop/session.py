@@ -121,8 +121,7 @@ def run_session(opts: SessionOptions, on_frame: Callable | None = None) -> dict:
         retargeter = Retargeter(opts.hand)
         sender = CommandSender(bus if bridge is None else bridge.client_bus(bus), retargeter.robot.name,
                                retargeter.robot.actuated, name="pipeline", takeover=opts.takeover)
-        # Ctrl-C while the tracker and retargeter were built (up to a second each) counts too
-        ready = not stop.is_set() and wait_for_robot(sender, bridge, stop=stop)
+        ready = wait_for_robot(sender, bridge, stop=stop)  # False: Ctrl-C while starting
         frames = camera if camera is not None else open_source(opts.source)
         live = bool(getattr(frames, "live", False))
         if live:  # a live camera paces itself: take frames as they come, the newest when behind

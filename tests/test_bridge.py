@@ -11,36 +11,29 @@ import pytest
 
 from retarget.robot_hand import RobotHand, RobotHandConfig
 from teleop.bus import BusConfig
-from teleop.bus import free_port
 from teleop.command_sender import CommandSender
+from teleop.pipeline import commands_received
 from tracker.paths import REPO_ROOT
 
 HAND = REPO_ROOT / "configs" / "hands" / "default.yaml"
 
 
 def _start_bridge(timeout_ms: int):
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "teleop.cli", "robot", "--hand", str(HAND), "--listen", endpoint,
-                             "--timeout-ms", str(timeout_ms), "--session", "test", "--exit-with-parent"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    bus = BusConfig(connect=[endpoint], session="test")
+    from teleop.pipeline import BridgeProcess, wait_for_robot
+
+    bp = BridgeProcess(HAND, BusConfig(session="test"), timeout_ms=timeout_ms)
+    bus = BusConfig(connect=[bp.endpoint], session="test")
     hand = RobotHand(RobotHandConfig.load(HAND))
     # the tests' own sender holds no liveliness token, so that a killed child sender is the only one
     sender = CommandSender(bus, hand.name, hand.actuated, name="tests", liveliness=False)
-    t0 = time.monotonic()
-    while not sender.robot_ready():
-        assert proc.poll() is None, proc.stderr.read()
-        assert time.monotonic() - t0 < 30, "the bridge did not come up"
-        time.sleep(0.2)
-    return proc, bus, hand, sender, endpoint
+    wait_for_robot(sender, bp)
+    return bp, bus, hand, sender, bp.endpoint
 
 
 def _stop_bridge(b) -> None:
-    proc, _, _, sender, _ = b
+    bp, _, _, sender, _ = b
     sender.close()
-    proc.send_signal(signal.SIGTERM)
-    proc.wait(timeout=10)
+    bp.stop()
 
 
 @pytest.fixture(scope="module")
@@ -58,12 +51,6 @@ def _wait_status(sender, pred, timeout=2.0):
             return st, time.monotonic() - t0
         time.sleep(0.005)
     return None, timeout
-
-
-def _received(info: dict) -> int:
-    from teleop.pipeline import commands_received
-
-    return commands_received(info)
 
 
 def test_good_commands_arrive_in_order(bridge):
@@ -91,7 +78,7 @@ def test_good_commands_arrive_in_order(bridge):
         time.sleep(0.02)
     else:
         pytest.fail(f"the servo did not reach the last command: {st}")
-    info = await_delivery(sender, _received(before) + sent, timeout_s=5.0)
+    info = await_delivery(sender, commands_received(before) + sent, timeout_s=5.0)
     assert info["accepted"] - before["accepted"] == sent  # all of them, none out of order
     assert info["rejected"] == before["rejected"] and info["missed"] == before["missed"]
 
@@ -108,7 +95,7 @@ def test_a_burst_of_commands_is_not_dropped(bridge):
 
     from tests.conftest import assert_delivered
 
-    info = await_delivery(sender, _received(before) + 100, timeout_s=5.0)
+    info = await_delivery(sender, commands_received(before) + 100, timeout_s=5.0)
     # whole, but for one lost where this machine starved the link of CPU (see assert_delivered);
     # the defaults' queue lost 55 of 200
     assert_delivered(100, info["accepted"] - before["accepted"])
@@ -140,7 +127,7 @@ def test_bad_commands_are_rejected_and_counted(bridge):
     sender.send(q)
     from teleop.pipeline import await_delivery
 
-    after = await_delivery(sender, _received(before) + 11, timeout_s=5.0)  # 6 good, 5 bad
+    after = await_delivery(sender, commands_received(before) + 11, timeout_s=5.0)  # 6 good, 5 bad
     assert after["accepted"] - before["accepted"] == 6  # the good ones keep flowing
     for reason in ("not_finite", "out_of_limits", "wrong_names", "wrong_length", "garbled"):
         assert after["rejected"].get(reason, 0) - before["rejected"].get(reason, 0) == 1, (reason, after)

@@ -104,7 +104,8 @@ def test_the_bridge_drives_the_hand_and_faults_when_it_goes_silent(hand, make):
             sender.send(target)
             time.sleep(0.02)
         assert bridge.info()["state"] == "fault"
-        assert bridge._ticks - ticks0 <= 3  # the first servo tick that met the silence (its timeouts: 50 ms)
+        assert bridge._ticks - ticks0 <= 3  # the first servo tick that met the silence
+        assert time.monotonic() - t_silent < 2.5  # its timeouts (50 ms), not a driver library's 3 s default
         # the bridge drops its torque flag before it writes the torque-off (no target goes out from
         # then on), and the servos hear that write a moment later over the serial line
         while (bridge.info()["torque"] or not torque_off_heard()) and time.monotonic() - t_silent < 3:

@@ -323,7 +323,9 @@ def test_size_calibration_does_not_creep_over_re_initialisations():
                                           ("init_race", ((2.5, 4),)), ("iterations", True),
                                           ("lost_outlier_fraction", 1.5), ("palm_offset", -0.1),
                                           ("scale_range", (1.1, 1.25)), ("init_gestures", ("wave",)),
-                                          ("max_points", 0), ("side", "both")])
+                                          ("max_points", 0), ("side", "both"), ("init_proposals", 2.5),
+                                          ("init_proposal_slots", -1), ("rerace_every", True),
+                                          ("rerace_margin", 1.0)])
 def test_a_setting_the_tracker_cannot_work_with_is_refused_by_name(field, value):
     from tracker.fit.tracker import TrackerConfig
 

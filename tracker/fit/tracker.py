@@ -60,7 +60,7 @@ class TrackerConfig:
     # held-out dev split, 16 sequences a suite: gestures 38 -> 27 mm, scenes 26 -> 18 mm, motion
     # 25 -> 24 mm; none sure of a place: motion 29 mm; the test split, not tuned on: gestures
     # 36 -> 18 mm, scenes 30 -> 24 mm, motion 20 -> 17 mm; measured before the size calibration's
-    # fix, _calibrate_scale). 0: off.
+    # fix, _calibrate_scale, and not measured since: no benchmark line compares with and without). 0: off.
     init_proposals: int = 6
     init_proposal_slots: int = 2
     init_proposal_table: str | None = None  # None: the shipped table
@@ -143,7 +143,7 @@ def _check_config(cfg: TrackerConfig) -> None:
         if not _is_int(getattr(cfg, f)) or getattr(cfg, f) < 1:
             bad(f, "an integer >= 1")
     for f in ("iterations", "init_iterations", "icp_iterations", "scale_frames", "verify_every", "pc_iterations",
-              "refine_iterations", "pc_only_iterations"):
+              "refine_iterations", "pc_only_iterations", "rerace_every", "init_proposals", "init_proposal_slots"):
         if not _is_int(getattr(cfg, f)) or getattr(cfg, f) < 0:
             bad(f, "an integer >= 0")
     race = cfg.init_race
@@ -155,6 +155,8 @@ def _check_config(cfg: TrackerConfig) -> None:
     for f in ("lost_outlier_fraction", "explained_fraction"):
         if not 0.0 < getattr(cfg, f) <= 1.0:
             bad(f, "in (0, 1]")
+    if not 0.0 <= cfg.rerace_margin < 1.0:
+        bad("rerace_margin", "in [0, 1)")
     if not cfg.init_compact >= 0:  # 0: never compact (no hypotheses towards the camera)
         bad("init_compact", ">= 0")
     for f in ("palm_offset", "lost_residual_mm", "outlier_mm", "roi_margin", "depth_margin", "cull_distance"):
@@ -177,12 +179,6 @@ class HandTracker:
         self.segmenter = HandSegmenter(segmentation)
         self.proposals = None
         _check_config(self.config)
-        if self.config.rerace_every < 0 or not 0.0 <= self.config.rerace_margin < 1.0:
-            raise ValueError(f"rerace_every must be >= 0 and rerace_margin in [0, 1), got "
-                             f"{self.config.rerace_every} and {self.config.rerace_margin}")
-        if self.config.init_proposals < 0 or self.config.init_proposal_slots < 0:
-            raise ValueError(f"init_proposals and init_proposal_slots must be >= 0, got "
-                             f"{self.config.init_proposals} and {self.config.init_proposal_slots}")
         if self.config.init_proposals > 0:
             from tracker.fit.proposals import DEFAULT_TABLE, ProposalTable
 
@@ -219,7 +215,6 @@ class HandTracker:
         """Forget the sequence: the next frame initialises."""
         self.theta: np.ndarray | None = None
         self.tracking = False
-        self.frames_since_init = 0
         # The size is the sequence's (one person): calibrated over its first ``scale_frames``
         # fits, not again after each re-initialisation (each fresh window had started from the
         # last one's drift: four passes of a held-out sequence with the hand leaving between them
@@ -436,7 +431,6 @@ class HandTracker:
         if cfg.calibrate_scale and self._scale_steps < cfg.scale_frames:
             self._calibrate_scale(theta, data)
             self._scale_steps += 1
-        self.frames_since_init += 1
         lost = residual > cfg.lost_residual_mm or outliers > cfg.lost_outlier_fraction
         keypoints = self.model.keypoints(theta)
         ghosts = self._ghost_fingers(theta, frame)
@@ -513,9 +507,11 @@ class HandTracker:
         the normals had run the scale away on held-out hands (to 1.25 on a hand of 1.04); this one
         stays near (1.04 there) but is still biased upwards, only less (0.91 -> 1.00), and moves
         slowly (synthetic hands of 0.90 and 1.12: 0.93 and 1.10 after 60 frames). Held-out dev
-        split, 16 sequences a suite, mean keypoint error: motion 24.5 -> 16.7, gestures 26.6 ->
-        24.1, scenes 18.4 -> 13.9 mm; the synthetic benchmark 3.49 -> 3.54 mm (4.38 with no
-        calibration at all)."""
+        split (tuned on), 16 sequences a suite, mean keypoint error: motion 24.5 -> 16.7, gestures
+        26.6 -> 24.1, scenes 18.4 -> 13.9 mm; the test split (not tuned on), 16 a suite: 22.5 ->
+        14.3, 24.9 -> 23.7, 59.5 -> 61.0 mm (the benchmark's 6 / 8 / 8: 16.6 -> 15.2, 18.4 -> 18.4,
+        24.1 -> 30.8 mm, ``tracking.heldout`` in benchmarks/tracking.py); the synthetic benchmark
+        3.49 -> 3.54 mm (4.38 with no calibration at all)."""
         corr = data.corr
         w = data.robust_weights(corr)
         view = corr.model_points / np.linalg.norm(corr.model_points, axis=1, keepdims=True)
@@ -546,7 +542,6 @@ class HandTracker:
     def _initialise(self, frame: Frame, seg, ms: dict) -> HandState:
         t = time.perf_counter()
         res, data, _ = self._search(frame, seg)
-        self.frames_since_init = 0
         ms["init"] = (time.perf_counter() - t) * 1000
         return self._finish(frame, res.theta, data, res.iterations, ms, "init")
 
