@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from tracker.fit.segmentation import HandSegmenter, SegmentationConfig, skin_mask
-from tracker.fit.tracker import HandTracker
+from tracker.fit.tracker import HandTracker, TrackerConfig
 from tracker.sim import heldout as H
 from tracker.sim.keypoint_render import LABEL_HAND, LABEL_HEAD
 
@@ -140,3 +140,108 @@ def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_
     assert [s for s, _ in same] == [s for s, _ in plain]
     for (_, a), (_, b) in zip(same, plain):
         assert (a is None) == (b is None) and (a is None or np.array_equal(a, b))
+
+
+@pytest.mark.parametrize("seed,frames", [(22, range(0, 3)), (28, range(0, 6))], ids=["head", "upper arm"])
+def test_a_surface_crossing_the_far_limit_is_not_a_hand(seed, frames):
+    """Before the hand comes into view: a head (seed 22) or the other arm (seed 28) standing just
+    beyond the working volume's far limit leaves a hand-sized slice inside it, which the tracker
+    had fitted and tracked. The slice's outline runs on into the surface beyond z_max: no hand.
+    With the test off, the same frames give a hand."""
+    src = H.HeldoutSource(suite="scenes", split="dev", seed=seed, sequences=1)
+    on, off = HandSegmenter(), HandSegmenter(SegmentationConfig(max_beyond=1.0))
+    tracker = HandTracker()
+    for j in frames:
+        fr = src.frame(j)
+        assert not fr.groundtruth.visible
+        s = on(fr)
+        assert s.status == "no_hand" and "beyond the working volume's far limit" in s.reason, (j, s.reason)
+        assert off(fr).status == "hand"
+        assert tracker.step(fr).status == "lost"
+
+
+def test_a_hand_entering_fast_is_tracked_within_three_frames():
+    """A held-out hand slides into view at 5 cm a frame, too far for the crop around a pose left
+    where it was: every frame had initialised afresh (status ``init``) until it slowed down. The
+    tracked step now starts from the last fresh fits' motion carried on; the frames it tracks are
+    right. Without the prediction the same sequence tracks only 7 frames after entering."""
+    src = H.HeldoutSource(suite="motion", split="dev", seed=0, sequences=1)
+    frames = [src.frame(j) for j in range(20)]
+    entered = next(j for j, f in enumerate(frames) if f.groundtruth.visible)
+
+    def first_tracking(config):
+        tr = HandTracker(config=config)
+        for j, fr in enumerate(frames):
+            st = tr.step(fr)
+            if st.status == "tracking":
+                err = np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean()
+                return j - entered, err
+        return None, None
+
+    delay, err = first_tracking(TrackerConfig())
+    assert delay is not None and delay <= 3 and err < 0.015, (delay, err)
+    slow, _ = first_tracking(TrackerConfig(predict_gain=0.0))
+    assert slow is None or slow > 3, slow
+
+
+def test_the_prediction_carries_on_the_motion_between_fresh_fits():
+    """Two fresh fits 1/30 s apart: the next tracked step starts from the second moved on by the
+    same translation and rotation (about the root), within the configured caps; a fit after a
+    gap longer than ``predict_gap_s`` or after a tracked frame predicts nothing."""
+    from tracker.camera import KINECT_V1
+    from tracker.frame import Frame
+    from tracker.model.rotations import exp_so3, log_so3
+
+    tr = HandTracker()
+    depth = np.zeros((KINECT_V1.height, KINECT_V1.width), dtype=np.float32)
+    dt = 33_333_333
+    frames = [Frame(k, depth, KINECT_V1, None, k * dt) for k in range(4)]
+    a = np.zeros(28)
+    a[0:3] = (0.0, 0.0, 0.7)
+    b = a.copy()
+    b[0:3] += (0.03, -0.01, 0.0)
+    b[3:6] = log_so3(exp_so3(np.array([0.0, 0.0, 0.1])) @ exp_so3(a[3:6]))
+    tr._remember_fit(frames[0], a, "init")
+    tr._remember_fit(frames[1], b, "init")
+    tr.theta = b
+    p = tr._predicted(frames[2])
+    np.testing.assert_allclose(p[0:3], b[0:3] + (0.03, -0.01, 0.0), atol=1e-9)
+    np.testing.assert_allclose(exp_so3(p[3:6]), exp_so3(np.array([0.0, 0.0, 0.2])), atol=1e-9)
+    np.testing.assert_array_equal(p[6:], b[6:])
+    # capped: 0.2 m a frame becomes predict_max_m
+    far = b.copy()
+    far[0] += 0.2
+    tr._remember_fit(frames[1], a, "init")
+    tr._remember_fit(frames[2], far, "init")
+    tr.theta = far
+    step = tr._predicted(frames[3])[0:3] - far[0:3]
+    assert abs(np.linalg.norm(step) - tr.config.predict_max_m) < 1e-9
+    # too long ago, or measured on a tracked frame: none
+    late = Frame(9, depth, KINECT_V1, None, 2 * dt + int(0.2e9))
+    np.testing.assert_array_equal(tr._predicted(late), far)
+    tr._remember_fit(frames[3], far, "tracking")
+    np.testing.assert_array_equal(tr._predicted(Frame(4, depth, KINECT_V1, None, 4 * dt)), far)
+
+
+def test_a_fresh_fit_cut_by_the_image_edge_is_not_tracked_on():
+    """A hand entering the view is fitted while only part of it is seen; such a fit (keypoints at
+    the image's edge) is reported ``init`` and the next frame initialises again, where tracking on
+    from it had locked held-out entries into a wrong posture."""
+    src = H.HeldoutSource(suite="motion", split="dev", seed=1, sequences=1)
+    frames = [src.frame(j) for j in range(20)]
+    for px in (5, 0):
+        tr = HandTracker(config=TrackerConfig(init_border_px=px))
+        cut = followed = 0
+        edge = False
+        for fr in frames:
+            st = tr.step(fr)
+            followed += edge and st.status == "tracking"
+            edge = st.status == "init" and tr._cut_by_border(st.keypoints_m, fr)
+            if edge:
+                assert tr.tracking == (px == 0 and st.status == "init")
+                cut += 1
+        assert cut >= 1
+        if px:
+            assert followed == 0
+        else:
+            assert followed >= 1  # without the rule, a partial view's fit is tracked on

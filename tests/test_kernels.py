@@ -137,7 +137,7 @@ def test_a_solve_given_its_start_energy_is_the_same_solve(rng):
     frames = list(SyntheticSource(frames=3, seed=1))
     tr = HandTracker()
     tr.step(frames[0])
-    pts, sil, _ = tr._points_near_estimate(frames[1])
+    pts, sil, _ = tr._points_near_estimate(frames[1], tr.theta)
     from tracker.fit.energies import DataTerm
 
     data = DataTerm(pts, tr.capsules, point_weight=0.0)

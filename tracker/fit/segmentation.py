@@ -63,6 +63,11 @@ class SegmentationConfig:
     end_solidity_margin: float = 0.08
     wide_radius: float = 0.040
     wide_max_solidity: float = 0.88
+    # A surface that crosses the working volume's far limit (a head, an arm or the body standing
+    # just beyond z_max) leaves a hand-sized slice inside it, whose outline runs on smoothly into
+    # depth just beyond z_max; a hand's outline meets the background or its own forearm. Above
+    # this share of its outline, a candidate is such a slice. 1.0: off.
+    max_beyond: float = 0.4
 
 
 class Segmentation(NamedTuple):
@@ -149,6 +154,23 @@ def solidity(mask: np.ndarray) -> float:
     return float(mask.sum()) / max(hull, 1.0)
 
 
+def beyond_far_limit(mask: np.ndarray, d: np.ndarray, z_max: float, edge: float) -> float:
+    """The share of ``mask``'s outline (the pixels just outside it, 4-neighbours) whose depth lies
+    beyond ``z_max`` by at most a depth edge (``edge`` metres at 1 m, scaled by depth): where the
+    masked surface runs on smoothly out of the working volume."""
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        return 0.0
+    y0, y1 = max(ys.min() - 1, 0), min(ys.max() + 2, mask.shape[0])
+    x0, x1 = max(xs.min() - 1, 0), min(xs.max() + 2, mask.shape[1])
+    m = mask[y0:y1, x0:x1]
+    ring = ndimage.binary_dilation(m) & ~m
+    if not ring.any():
+        return 0.0
+    dr = d[y0:y1, x0:x1][ring]
+    return float(np.mean((dr > z_max) & (dr <= z_max * (1.0 + edge))))
+
+
 class _Candidate(NamedTuple):
     """A hand candidate in the working window: its mask, points (N, 3) and palm centre (camera
     frame, metres), its solidity, the direction from its forearm (if seen) towards it."""
@@ -159,6 +181,7 @@ class _Candidate(NamedTuple):
     solidity: float
     arm_direction: np.ndarray | None
     radius: float  # metres: the largest inscribed circle's, at the palm centre
+    beyond: float = 0.0  # share of its outline where its surface runs on beyond the far limit z_max
 
     def not_a_hand(self, cfg: "SegmentationConfig") -> str:
         """Why the candidate's outline is not a hand's, or ""."""
@@ -166,6 +189,9 @@ class _Candidate(NamedTuple):
             return "a convex blob, no fingers or knuckles (a forearm's end, a head, the body)"
         if self.radius > cfg.wide_radius and self.solidity > cfg.wide_max_solidity:
             return f"wider than a palm ({1000 * self.radius:.0f} mm inscribed radius) with no fingers (a head, the body)"
+        if self.beyond > cfg.max_beyond:
+            return (f"a slice of a larger surface: {100 * self.beyond:.0f}% of its outline runs on beyond the "
+                    f"working volume's far limit (a head, an arm or the body at z_max)")
         return ""
 
 
@@ -414,4 +440,5 @@ class HandSegmenter:
                     zc = float(d[cy, cx])
                     center = np.array([rx[cy, cx] * zc, ry[cy, cx] * zc, zc])
         sol = solidity(final) if min(cfg.max_solidity, cfg.wide_max_solidity) < 1.0 else 0.0
-        return _Candidate(final, P[keep], center, sol, arm_dir, palm_radius)
+        beyond = beyond_far_limit(final, d, cfg.z_max, cfg.depth_edge) if cfg.max_beyond < 1.0 else 0.0
+        return _Candidate(final, P[keep], center, sol, arm_dir, palm_radius, beyond)

@@ -104,6 +104,20 @@ class TrackerConfig:
     # fix it no longer lowers the held-out dev errors (docs/architecture.md). 0: off.
     rerace_every: int = 0
     rerace_margin: float = 0.15
+    # The tracked step after fresh fits starts from the last one moved on by its root's velocity
+    # (translation and rotation between the last two fresh fits): a hand entering the view moves
+    # 5-9 cm a frame, beyond the crop's margin around a pose left where it was, so each frame had
+    # initialised afresh. This share of the velocity is applied (0: off), between fits at most
+    # ``predict_gap_s`` apart, capped at ``predict_max_m`` / ``predict_max_rad`` a step.
+    # Measured between fresh fits only: on tracked frames it was worse (docs/architecture.md).
+    predict_gain: float = 1.0
+    predict_gap_s: float = 0.1
+    predict_max_m: float = 0.15
+    predict_max_rad: float = 0.5
+    # A fresh fit whose keypoints reach within this many pixels of the image's edge (a hand
+    # entering the view, only partly seen) is reported but not tracked on: the next frame
+    # initialises again. 0: off.
+    init_border_px: int = 5
     min_points: int = 60
     silhouette_weight: float = 0.5  # the 2-D model-to-data term, relative to the data term
     collision_weight: float = 0.05  # fingers must not interpenetrate (energy per m² of penetration)
@@ -143,7 +157,8 @@ def _check_config(cfg: TrackerConfig) -> None:
         if not _is_int(getattr(cfg, f)) or getattr(cfg, f) < 1:
             bad(f, "an integer >= 1")
     for f in ("iterations", "init_iterations", "icp_iterations", "scale_frames", "verify_every", "pc_iterations",
-              "refine_iterations", "pc_only_iterations", "rerace_every", "init_proposals", "init_proposal_slots"):
+              "refine_iterations", "pc_only_iterations", "rerace_every", "init_proposals", "init_proposal_slots",
+              "init_border_px"):
         if not _is_int(getattr(cfg, f)) or getattr(cfg, f) < 0:
             bad(f, "an integer >= 0")
     race = cfg.init_race
@@ -159,9 +174,13 @@ def _check_config(cfg: TrackerConfig) -> None:
         bad("rerace_margin", "in [0, 1)")
     if not cfg.init_compact >= 0:  # 0: never compact (no hypotheses towards the camera)
         bad("init_compact", ">= 0")
-    for f in ("palm_offset", "lost_residual_mm", "outlier_mm", "roi_margin", "depth_margin", "cull_distance"):
+    for f in ("palm_offset", "lost_residual_mm", "outlier_mm", "roi_margin", "depth_margin", "cull_distance",
+              "predict_gap_s"):
         if not getattr(cfg, f) > 0:
             bad(f, "> 0")
+    for f in ("predict_gain", "predict_max_m", "predict_max_rad"):
+        if not getattr(cfg, f) >= 0:
+            bad(f, ">= 0")
     lo, hi = cfg.scale_range
     if not 0.0 < lo <= 1.0 <= hi:
         bad("scale_range", "(low, high) with 0 < low <= 1 <= high")
@@ -227,6 +246,8 @@ class HandTracker:
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
         self.reraces = self.rerace_switches = 0
+        self._last_fit: tuple[int, np.ndarray] | None = None  # (t_ns, θ) of the last accepted estimate
+        self._velocity: tuple[np.ndarray, np.ndarray] | None = None  # root's (m/s, rad/s), camera frame
 
     # ------------------------------------------------------------------ per frame
     def step(self, frame: Frame) -> HandState:
@@ -261,11 +282,12 @@ class HandTracker:
         ms: dict[str, float] = {}
         t0 = time.perf_counter()
         if self.tracking and self.theta is not None:
-            pts, sil, check = self._points_near_estimate(frame)
+            start = self._predicted(frame)
+            pts, sil, check = self._points_near_estimate(frame, start)
             self.last_points = pts
             ms["segment"] = (time.perf_counter() - t0) * 1000
             if len(pts) >= self.config.min_points:
-                state = self._track(frame, pts, sil, check, ms)
+                state = self._track(frame, start, pts, sil, check, ms)
                 self._frame_count += 1
                 verify = self.config.verify_every > 0 and self._frame_count % self.config.verify_every == 0
                 if state.status == "tracking" and not verify:
@@ -342,6 +364,7 @@ class HandTracker:
 
     def _lost(self, frame: Frame, reason: str, ms: dict) -> HandState:
         self.tracking = False
+        self._remember_fit(frame, None, "lost")
         kp = self.model.keypoints(self.theta) if self.theta is not None else None
         ms["total"] = sum(ms.values())
         return HandState(frame.index, frame.t_ns, "lost", kp, self.theta, None, None, 0, ms, reason, 0, self.scale)
@@ -364,12 +387,12 @@ class HandTracker:
             terms.append(PostureTerm(theta_prev, posture_weights(cfg.temporal_weight)))
         return terms
 
-    def _track(self, frame: Frame, pts: np.ndarray, sil: Silhouette | None, check: np.ndarray | None,
-               ms: dict) -> HandState:
+    def _track(self, frame: Frame, start: np.ndarray, pts: np.ndarray, sil: Silhouette | None,
+               check: np.ndarray | None, ms: dict) -> HandState:
         t = time.perf_counter()
         data = DataTerm(pts, self.capsules, point_weight=self.config.point_to_point)
         terms = self._terms(data, sil, frame.intrinsics, self.theta)
-        res = self._solve(self.theta, terms, self.config.iterations)
+        res = self._solve(start, terms, self.config.iterations)
         ms["solve"] = (time.perf_counter() - t) * 1000
         return self._finish(frame, res.theta, data, res.iterations, ms, "tracking", check)
 
@@ -440,6 +463,8 @@ class HandTracker:
             reason = f"model {', '.join(ghosts)} where the depth shows none"
         else:
             reason = f"residual {residual:.1f} mm, {100 * outliers:.0f}% unexplained points"
+        if not (lost and status == "tracking"):  # a lost tracked step is followed by an initialisation
+            self._remember_fit(frame, None if lost else theta, status)
         if lost and status == "tracking":
             self.tracking = False
             ms["total"] = sum(ms.values())
@@ -454,11 +479,52 @@ class HandTracker:
                          len(data.points), self.scale)
 
     # ------------------------------------------------------------------ target points while tracking
-    def _points_near_estimate(self, frame: Frame) -> tuple[np.ndarray, Silhouette | None, np.ndarray | None]:
-        """Depth points in a box around the last estimate (its projection ± a margin), then culled
-        by their distance to the model there; the forearm beyond the model's stub is dropped."""
+    def _predicted(self, frame: Frame) -> np.ndarray:
+        """The tracked step's start: the last estimate, its root moved on by the last velocity
+        (``predict_gain`` of it) over the time since that estimate's frame."""
         cfg = self.config
-        pose = self.model.forward(self.theta)
+        if cfg.predict_gain <= 0 or self._velocity is None or self._last_fit is None:
+            return self.theta
+        dt = (frame.t_ns - self._last_fit[0]) * 1e-9
+        if not 0 < dt <= cfg.predict_gap_s:
+            return self.theta
+        v, w = self._velocity
+        step = cfg.predict_gain * dt * v
+        n = float(np.linalg.norm(step))
+        if n > cfg.predict_max_m:
+            step *= cfg.predict_max_m / n
+        turn = cfg.predict_gain * dt * w
+        n = float(np.linalg.norm(turn))
+        if n > cfg.predict_max_rad:
+            turn *= cfg.predict_max_rad / n
+        theta = self.theta.copy()
+        theta[0:3] += step
+        theta[3:6] = log_so3(exp_so3(turn) @ exp_so3(self.theta[3:6]))
+        return theta
+
+    def _remember_fit(self, frame: Frame, theta: np.ndarray | None, status: str) -> None:
+        """Keep the accepted estimate (None: none on this frame) and the root's velocity since the
+        one before, when that was close enough in time (``predict_gap_s``)."""
+        last, self._last_fit = self._last_fit, None if theta is None else (frame.t_ns, theta[0:6].copy())
+        self._velocity = None
+        # Measured between fresh fits only (a hand entering the view, re-initialised each frame):
+        # once tracking, velocities from frame-to-frame fits added their noise to the start and
+        # were worse on the held-out dev split (mean keypoint error, 40 sequences a suite: motion
+        # 16.4 -> 18.2, scenes 39.7 -> 45.5 mm).
+        if theta is None or last is None or status != "init":
+            return
+        dt = (frame.t_ns - last[0]) * 1e-9
+        if 0 < dt <= self.config.predict_gap_s:
+            dR = exp_so3(theta[3:6]) @ exp_so3(last[1][3:6]).T
+            self._velocity = ((theta[0:3] - last[1][0:3]) / dt, log_so3(dR) / dt)
+
+    def _points_near_estimate(self, frame: Frame, theta: np.ndarray) -> tuple[np.ndarray, Silhouette | None,
+                                                                               np.ndarray | None]:
+        """Depth points in a box around the (predicted) estimate θ (its projection ± a margin),
+        then culled by their distance to the model there; the forearm beyond the model's stub is
+        dropped."""
+        cfg = self.config
+        pose = self.model.forward(theta)
         A, B = self.capsules.posed(pose)
         ref = np.concatenate([A, B])
         intr = frame.intrinsics
@@ -543,7 +609,20 @@ class HandTracker:
         t = time.perf_counter()
         res, data, _ = self._search(frame, seg)
         ms["init"] = (time.perf_counter() - t) * 1000
-        return self._finish(frame, res.theta, data, res.iterations, ms, "init")
+        state = self._finish(frame, res.theta, data, res.iterations, ms, "init")
+        if self.config.init_border_px > 0 and self.tracking and self._cut_by_border(state.keypoints_m, frame):
+            # A hand cut by the image's edge (entering the view) is only part of the evidence: the
+            # next frame initialises again rather than tracking on from a partial view's fit.
+            self.tracking = False
+        return state
+
+    def _cut_by_border(self, keypoints: np.ndarray, frame: Frame) -> bool:
+        """Whether a fit's keypoints reach beyond, or to within ``init_border_px`` of, the image's edge."""
+        intr, m = frame.intrinsics, self.config.init_border_px
+        if np.any(keypoints[:, 2] <= 0.05):
+            return True
+        uv = intr.project(keypoints)
+        return bool(np.any(uv < m) or np.any(uv[:, 0] > intr.width - 1 - m) or np.any(uv[:, 1] > intr.height - 1 - m))
 
     def _search(self, frame: Frame, seg):
         """The initialisation's search on a segmented hand: (the winner's solver result, the data
