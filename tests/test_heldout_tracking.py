@@ -163,31 +163,35 @@ def test_a_surface_crossing_the_far_limit_is_not_a_hand(seed, frames):
 def test_a_hand_entering_fast_is_tracked_within_three_frames():
     """A held-out hand slides into view at 5 cm a frame, too far for the crop around a pose left
     where it was: every frame had initialised afresh (status ``init``) until it slowed down. The
-    tracked step now starts from the last fresh fits' motion carried on; the frames it tracks are
-    right. Without the prediction the same sequence tracks only 7 frames after entering."""
+    tracked step now starts from the last fresh fits' motion carried on: the first tracked frame
+    within 15 mm, none of the 20 more than 25 mm off. Without the prediction the same sequence
+    tracks only 7 frames after entering."""
     src = H.HeldoutSource(suite="motion", split="dev", seed=0, sequences=1)
     frames = [src.frame(j) for j in range(20)]
     entered = next(j for j, f in enumerate(frames) if f.groundtruth.visible)
 
     def first_tracking(config):
         tr = HandTracker(config=config)
+        first, errs = None, []
         for j, fr in enumerate(frames):
             st = tr.step(fr)
             if st.status == "tracking":
-                err = np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean()
-                return j - entered, err
-        return None, None
+                first = j - entered if first is None else first
+                errs.append(np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean())
+        return first, errs
 
-    delay, err = first_tracking(TrackerConfig())
-    assert delay is not None and delay <= 3 and err < 0.015, (delay, err)
+    delay, errs = first_tracking(TrackerConfig())
+    assert delay is not None and delay <= 3 and errs[0] < 0.015, (delay, errs)
+    assert max(errs) < 0.025, errs  # no frame of the 20 tracked more than 25 mm off
     slow, _ = first_tracking(TrackerConfig(predict_gain=0.0))
     assert slow is None or slow > 3, slow
 
 
 def test_the_prediction_carries_on_the_motion_between_fresh_fits():
     """Two fresh fits 1/30 s apart: the next tracked step starts from the second moved on by the
-    same translation and rotation (about the root), within the configured caps; a fit after a
-    gap longer than ``predict_gap_s`` or after a tracked frame predicts nothing."""
+    same translation and rotation (composed on the camera side, about the root); a step beyond
+    the caps is a search that settled elsewhere, and predicts nothing; so do fits too far apart,
+    a tracked fit as either of the two, and an estimate that the deferred check found wrong."""
     from tracker.camera import KINECT_V1
     from tracker.frame import Frame
     from tracker.model.rotations import exp_so3, log_so3
@@ -195,32 +199,42 @@ def test_the_prediction_carries_on_the_motion_between_fresh_fits():
     tr = HandTracker()
     depth = np.zeros((KINECT_V1.height, KINECT_V1.width), dtype=np.float32)
     dt = 33_333_333
-    frames = [Frame(k, depth, KINECT_V1, None, k * dt) for k in range(4)]
+    fr = [Frame(k, depth, KINECT_V1, None, k * dt) for k in range(6)]
     a = np.zeros(28)
     a[0:3] = (0.0, 0.0, 0.7)
+    a[3:6] = (0.6, -0.3, 0.2)  # a start turned about another axis than the motion's
+    turn = np.array([0.0, 0.1, 0.05])
     b = a.copy()
     b[0:3] += (0.03, -0.01, 0.0)
-    b[3:6] = log_so3(exp_so3(np.array([0.0, 0.0, 0.1])) @ exp_so3(a[3:6]))
-    tr._remember_fit(frames[0], a, "init")
-    tr._remember_fit(frames[1], b, "init")
-    tr.theta = b
-    p = tr._predicted(frames[2])
+    b[3:6] = log_so3(exp_so3(turn) @ exp_so3(a[3:6]))
+
+    def after(first, second, status=("init", "init"), t=(0, 1)):
+        tr._remember_fit(fr[t[0]], first, status[0])
+        tr._remember_fit(fr[t[1]], second, status[1])
+        tr.theta = second
+        return tr._predicted(fr[t[1] + 1])
+
+    p = after(a, b)
     np.testing.assert_allclose(p[0:3], b[0:3] + (0.03, -0.01, 0.0), atol=1e-9)
-    np.testing.assert_allclose(exp_so3(p[3:6]), exp_so3(np.array([0.0, 0.0, 0.2])), atol=1e-9)
+    np.testing.assert_allclose(exp_so3(p[3:6]), exp_so3(turn) @ exp_so3(turn) @ exp_so3(a[3:6]), atol=1e-9)
     np.testing.assert_array_equal(p[6:], b[6:])
-    # capped: 0.2 m a frame becomes predict_max_m
+    # beyond the caps: a jump of 0.2 m, or a turn of 0.4 rad, in one frame
     far = b.copy()
     far[0] += 0.2
-    tr._remember_fit(frames[1], a, "init")
-    tr._remember_fit(frames[2], far, "init")
-    tr.theta = far
-    step = tr._predicted(frames[3])[0:3] - far[0:3]
-    assert abs(np.linalg.norm(step) - tr.config.predict_max_m) < 1e-9
-    # too long ago, or measured on a tracked frame: none
-    late = Frame(9, depth, KINECT_V1, None, 2 * dt + int(0.2e9))
-    np.testing.assert_array_equal(tr._predicted(late), far)
-    tr._remember_fit(frames[3], far, "tracking")
-    np.testing.assert_array_equal(tr._predicted(Frame(4, depth, KINECT_V1, None, 4 * dt)), far)
+    np.testing.assert_array_equal(after(a, far), far)
+    rolled = a.copy()
+    rolled[3:6] = log_so3(exp_so3(np.array([0.4, 0.0, 0.0])) @ exp_so3(a[3:6]))
+    np.testing.assert_array_equal(after(a, rolled), rolled)
+    # fits further apart than predict_gap_s (4 frames, 0.13 s), a tracked fit first or second
+    np.testing.assert_array_equal(after(a, b, t=(0, 4)), b)
+    np.testing.assert_array_equal(after(a, b, status=("tracking", "init")), b)
+    np.testing.assert_array_equal(after(a, b, status=("init", "tracking")), b)
+    # the deferred whole-frame check drops the estimate: no velocity from it
+    after(a, b)
+    tr.tracking, tr._pending_verify = True, fr[1]
+    tr._not_a_hand = lambda seg: True
+    tr.idle()
+    assert not tr.tracking and tr._velocity is None and tr._last_fit is None
 
 
 def test_a_fresh_fit_cut_by_the_image_edge_is_not_tracked_on():
@@ -236,12 +250,36 @@ def test_a_fresh_fit_cut_by_the_image_edge_is_not_tracked_on():
         for fr in frames:
             st = tr.step(fr)
             followed += edge and st.status == "tracking"
-            edge = st.status == "init" and tr._cut_by_border(st.keypoints_m, fr)
+            edge = st.status == "init" and tr._cut_by_border(st.keypoints_m, fr, px=5)
             if edge:
-                assert tr.tracking == (px == 0 and st.status == "init")
+                assert tr.tracking == (px == 0)
+                assert (px == 0) or "image's edge" in st.reason
                 cut += 1
         assert cut >= 1
         if px:
             assert followed == 0
         else:
             assert followed >= 1  # without the rule, a partial view's fit is tracked on
+
+
+def test_a_hand_in_front_of_a_body_just_beyond_the_far_limit_is_still_a_hand():
+    """The far-limit rule looks for a surface that runs on out of the working volume: a hand at
+    0.7 m with everything behind it at 1.17 m (a body just beyond z_max) meets it across a jump,
+    and is found (a rule that only looked at the depth beyond z_max had rejected it)."""
+    from tracker.frame import Frame
+    from tracker.sim.source import SyntheticSource
+
+    fr = SyntheticSource(frames=1, seed=0, motion="gestures").frame(0)
+    d = fr.depth.copy()
+    d[(d > 1.15) | (d == 0)] = 1.17
+    s = HandSegmenter()(Frame(0, d, fr.intrinsics, None, 0))
+    assert s.status == "hand", s.reason
+    assert np.median(d[s.mask]) < 0.8
+
+
+def test_the_far_limit_share_is_a_checked_setting():
+    from tracker.errors import InputError
+
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(InputError, match="max_beyond"):
+            SegmentationConfig(max_beyond=bad)

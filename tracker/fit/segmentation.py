@@ -16,6 +16,7 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
+from tracker.errors import InputError
 from tracker.frame import Frame
 
 
@@ -68,6 +69,10 @@ class SegmentationConfig:
     # depth just beyond z_max; a hand's outline meets the background or its own forearm. Above
     # this share of its outline, a candidate is such a slice. 1.0: off.
     max_beyond: float = 0.4
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.max_beyond <= 1.0:
+            raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
 
 
 class Segmentation(NamedTuple):
@@ -155,20 +160,25 @@ def solidity(mask: np.ndarray) -> float:
 
 
 def beyond_far_limit(mask: np.ndarray, d: np.ndarray, z_max: float, edge: float) -> float:
-    """The share of ``mask``'s outline (the pixels just outside it, 4-neighbours) whose depth lies
-    beyond ``z_max`` by at most a depth edge (``edge`` metres at 1 m, scaled by depth): where the
-    masked surface runs on smoothly out of the working volume."""
+    """The share of ``mask``'s outline (the pixels just outside it, 4-neighbours; pixels without
+    depth count, as not running on) whose depth lies beyond ``z_max`` and within a depth edge
+    (``edge`` metres at 1 m, scaled by depth) of the deepest masked pixel beside it: where the
+    masked surface runs on smoothly out of the working volume. A hand in front of a body that
+    stands beyond ``z_max`` meets it across a jump and does not count."""
     ys, xs = np.nonzero(mask)
     if len(ys) == 0:
         return 0.0
     y0, y1 = max(ys.min() - 1, 0), min(ys.max() + 2, mask.shape[0])
     x0, x1 = max(xs.min() - 1, 0), min(xs.max() + 2, mask.shape[1])
     m = mask[y0:y1, x0:x1]
-    ring = ndimage.binary_dilation(m) & ~m
+    dc = d[y0:y1, x0:x1]
+    cross = ndimage.generate_binary_structure(2, 1)
+    ring = ndimage.binary_dilation(m, structure=cross) & ~m
     if not ring.any():
         return 0.0
-    dr = d[y0:y1, x0:x1][ring]
-    return float(np.mean((dr > z_max) & (dr <= z_max * (1.0 + edge))))
+    beside = ndimage.grey_dilation(np.where(m, dc, 0.0), footprint=cross)[ring]
+    dr = dc[ring]
+    return float(np.mean((dr > z_max) & (dr - beside <= edge * dr)))
 
 
 class _Candidate(NamedTuple):
@@ -440,5 +450,7 @@ class HandSegmenter:
                     zc = float(d[cy, cx])
                     center = np.array([rx[cy, cx] * zc, ry[cy, cx] * zc, zc])
         sol = solidity(final) if min(cfg.max_solidity, cfg.wide_max_solidity) < 1.0 else 0.0
-        beyond = beyond_far_limit(final, d, cfg.z_max, cfg.depth_edge) if cfg.max_beyond < 1.0 else 0.0
-        return _Candidate(final, P[keep], center, sol, arm_dir, palm_radius, beyond)
+        cand = _Candidate(final, P[keep], center, sol, arm_dir, palm_radius)
+        if cfg.max_beyond < 1.0 and not cand.not_a_hand(cfg):  # (no cost where the outline already rejects it)
+            cand = cand._replace(beyond=beyond_far_limit(final, d, cfg.z_max, cfg.depth_edge))
+        return cand

@@ -108,12 +108,13 @@ class TrackerConfig:
     # (translation and rotation between the last two fresh fits): a hand entering the view moves
     # 5-9 cm a frame, beyond the crop's margin around a pose left where it was, so each frame had
     # initialised afresh. This share of the velocity is applied (0: off), between fits at most
-    # ``predict_gap_s`` apart, capped at ``predict_max_m`` / ``predict_max_rad`` a step.
+    # ``predict_gap_s`` apart; a step beyond ``predict_max_m`` / ``predict_max_rad`` is a search
+    # that settled elsewhere, not motion: none then.
     # Measured between fresh fits only: on tracked frames it was worse (docs/architecture.md).
     predict_gain: float = 1.0
     predict_gap_s: float = 0.1
     predict_max_m: float = 0.15
-    predict_max_rad: float = 0.5
+    predict_max_rad: float = 0.25
     # A fresh fit whose keypoints reach within this many pixels of the image's edge (a hand
     # entering the view, only partly seen) is reported but not tracked on: the next frame
     # initialises again. 0: off.
@@ -246,7 +247,7 @@ class HandTracker:
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
         self.reraces = self.rerace_switches = 0
-        self._last_fit: tuple[int, np.ndarray] | None = None  # (t_ns, θ) of the last accepted estimate
+        self._last_fit: tuple[int, np.ndarray, str] | None = None  # (t_ns, θ[0:6], status) of the last accepted estimate
         self._velocity: tuple[np.ndarray, np.ndarray] | None = None  # root's (m/s, rad/s), camera frame
 
     # ------------------------------------------------------------------ per frame
@@ -276,6 +277,7 @@ class HandTracker:
             log.debug("frame %d: the search again found a better fit (energy %.3g vs %.3g)", frame.index,
                       res.energy, cur.energy)
             self.theta = res.theta.copy()
+            self._last_fit = self._velocity = None  # the switch is no motion
             self.rerace_switches += 1
 
     def _step(self, frame: Frame) -> HandState:
@@ -331,9 +333,11 @@ class HandTracker:
         if self._not_a_hand(seg):
             log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
             self.tracking = False
+            self._last_fit = self._velocity = None
         elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center):
             log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
             self.tracking = False
+            self._last_fit = self._velocity = None
 
     def _not_a_hand(self, seg) -> bool:
         """Whether the whole-frame segmentation rejected, as not a hand, the region the estimate is on
@@ -463,7 +467,9 @@ class HandTracker:
             reason = f"model {', '.join(ghosts)} where the depth shows none"
         else:
             reason = f"residual {residual:.1f} mm, {100 * outliers:.0f}% unexplained points"
-        if not (lost and status == "tracking"):  # a lost tracked step is followed by an initialisation
+        if not (lost and status == "tracking"):
+            # a lost tracked step is followed at once by an initialisation, which counts from the
+            # fit before (a fresh one or not: only two fresh fits give a velocity)
             self._remember_fit(frame, None if lost else theta, status)
         if lost and status == "tracking":
             self.tracking = False
@@ -480,8 +486,10 @@ class HandTracker:
 
     # ------------------------------------------------------------------ target points while tracking
     def _predicted(self, frame: Frame) -> np.ndarray:
-        """The tracked step's start: the last estimate, its root moved on by the last velocity
-        (``predict_gain`` of it) over the time since that estimate's frame."""
+        """The tracked step's start: the last estimate, its root moved on by the velocity between
+        the last two fresh fits (``predict_gain`` of it) over the time since the last one. A step
+        beyond ``predict_max_m`` or ``predict_max_rad`` is no motion but a search that settled
+        elsewhere (another roll, another place): no prediction then."""
         cfg = self.config
         if cfg.predict_gain <= 0 or self._velocity is None or self._last_fit is None:
             return self.theta
@@ -489,29 +497,26 @@ class HandTracker:
         if not 0 < dt <= cfg.predict_gap_s:
             return self.theta
         v, w = self._velocity
-        step = cfg.predict_gain * dt * v
-        n = float(np.linalg.norm(step))
-        if n > cfg.predict_max_m:
-            step *= cfg.predict_max_m / n
-        turn = cfg.predict_gain * dt * w
-        n = float(np.linalg.norm(turn))
-        if n > cfg.predict_max_rad:
-            turn *= cfg.predict_max_rad / n
+        step, turn = cfg.predict_gain * dt * v, cfg.predict_gain * dt * w
+        if np.linalg.norm(step) > cfg.predict_max_m or np.linalg.norm(turn) > cfg.predict_max_rad:
+            return self.theta
         theta = self.theta.copy()
         theta[0:3] += step
         theta[3:6] = log_so3(exp_so3(turn) @ exp_so3(self.theta[3:6]))
         return theta
 
     def _remember_fit(self, frame: Frame, theta: np.ndarray | None, status: str) -> None:
-        """Keep the accepted estimate (None: none on this frame) and the root's velocity since the
-        one before, when that was close enough in time (``predict_gap_s``)."""
-        last, self._last_fit = self._last_fit, None if theta is None else (frame.t_ns, theta[0:6].copy())
+        """Keep the frame's accepted estimate (None: none, or one found wrong) and, when it and
+        the one before are both fresh fits (``init``) at most ``predict_gap_s`` apart, the root's
+        velocity between them (camera frame: m/s, and rad/s as a rotation vector of R_t R_{t-1}ᵀ)."""
+        last = self._last_fit
+        self._last_fit = None if theta is None else (frame.t_ns, theta[0:6].copy(), status)
         self._velocity = None
         # Measured between fresh fits only (a hand entering the view, re-initialised each frame):
         # once tracking, velocities from frame-to-frame fits added their noise to the start and
         # were worse on the held-out dev split (mean keypoint error, 40 sequences a suite: motion
         # 16.4 -> 18.2, scenes 39.7 -> 45.5 mm).
-        if theta is None or last is None or status != "init":
+        if theta is None or last is None or status != "init" or last[2] != "init":
             return
         dt = (frame.t_ns - last[0]) * 1e-9
         if 0 < dt <= self.config.predict_gap_s:
@@ -614,12 +619,16 @@ class HandTracker:
             # A hand cut by the image's edge (entering the view) is only part of the evidence: the
             # next frame initialises again rather than tracking on from a partial view's fit.
             self.tracking = False
+            state.reason = "the fit reaches the image's edge: not tracked on, the next frame initialises again"
         return state
 
-    def _cut_by_border(self, keypoints: np.ndarray, frame: Frame) -> bool:
-        """Whether a fit's keypoints reach beyond, or to within ``init_border_px`` of, the image's edge."""
-        intr, m = frame.intrinsics, self.config.init_border_px
-        if np.any(keypoints[:, 2] <= 0.05):
+    def _cut_by_border(self, keypoints: np.ndarray, frame: Frame, px: int | None = None) -> bool:
+        """Whether a fit's hand keypoints (not the wrist: a hand reaching in from the image's edge
+        is whole with its forearm cut) reach beyond, or to within ``px`` (default
+        ``init_border_px``) pixels of, the image's edge."""
+        intr, m = frame.intrinsics, self.config.init_border_px if px is None else px
+        keypoints = keypoints[1:]
+        if not np.isfinite(keypoints).all() or np.any(keypoints[:, 2] <= 0.05):
             return True
         uv = intr.project(keypoints)
         return bool(np.any(uv < m) or np.any(uv[:, 0] > intr.width - 1 - m) or np.any(uv[:, 1] > intr.height - 1 - m))
