@@ -19,6 +19,7 @@ from tracker.fit.evaluation import BENCHMARK_SPEC, evaluate, recovery_frames, st
 from tracker.sources import open_source
 from tracker.paths import REPO_ROOT, shared_path
 from tracker.stats import summary as stats_summary  # `summary` names the evaluation results here
+from tracker.fit.segmentation import SegmentationConfig
 from tracker.fit.tracker import HandTracker, TrackerConfig
 
 
@@ -153,14 +154,19 @@ def bench_modes(spec: str, label: str, modes=("full", "pc", "hierarchical")) -> 
                           "plausibility": plausibility(thetas, basis, tracker.model)}))
 
 
-def bench_heldout(splits=("dev", "test")) -> None:
+def bench_heldout(splits=("dev", "test"), label: str = "default", config: TrackerConfig | None = None,
+                  segmentation: SegmentationConfig | None = None) -> None:
     """The held-out suites (tracker.sim.heldout: another renderer, real motion as made, posed
     gestures, scenes with a person), a cold start per sequence; one line per suite and split."""
     from tracker.sim.heldout import evaluate_suites
 
+    def make() -> HandTracker:
+        return HandTracker(config=config, segmentation=segmentation)
+
     for split in splits:
-        for suite, figures in evaluate_suites(HandTracker, split).items():
-            print(json.dumps({"bench": "tracking.heldout", "suite": suite, "split": split, **figures}))
+        for suite, figures in evaluate_suites(make, split).items():
+            print(json.dumps({"bench": "tracking.heldout", "label": label, "suite": suite, "split": split,
+                              **figures}))
 
 
 def main() -> None:
@@ -177,6 +183,9 @@ def main() -> None:
         bench_proposals(BENCHMARK_SPEC)
         for inc in ("occlude_ring_pinky", "merge_ring_pinky"):
             bench_modes(f"synthetic:frames=240,seed=3,motion=mixed,incomplete={inc}", inc)
+        # what the rules for entering hands and for slices at the far limit bring (the test split)
+        bench_heldout(("test",), "entry and far-limit rules off", TrackerConfig(predict_gain=0.0, init_border_px=0),
+                      SegmentationConfig(max_beyond=1.0))
         bench_sr305(Path(args.out) / "sr305")
         bench_correspondences()
 

@@ -247,8 +247,7 @@ class HandTracker:
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
         self.reraces = self.rerace_switches = 0
-        self._last_fit: tuple[int, np.ndarray, str] | None = None  # (t_ns, θ[0:6], status) of the last accepted estimate
-        self._velocity: tuple[np.ndarray, np.ndarray] | None = None  # root's (m/s, rad/s), camera frame
+        self._forget_motion()
 
     # ------------------------------------------------------------------ per frame
     def step(self, frame: Frame) -> HandState:
@@ -277,7 +276,7 @@ class HandTracker:
             log.debug("frame %d: the search again found a better fit (energy %.3g vs %.3g)", frame.index,
                       res.energy, cur.energy)
             self.theta = res.theta.copy()
-            self._last_fit = self._velocity = None  # the switch is no motion
+            self._forget_motion()  # the switch is no motion
             self.rerace_switches += 1
 
     def _step(self, frame: Frame) -> HandState:
@@ -333,11 +332,11 @@ class HandTracker:
         if self._not_a_hand(seg):
             log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
             self.tracking = False
-            self._last_fit = self._velocity = None
+            self._forget_motion()
         elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center):
             log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
             self.tracking = False
-            self._last_fit = self._velocity = None
+            self._forget_motion()
 
     def _not_a_hand(self, seg) -> bool:
         """Whether the whole-frame segmentation rejected, as not a hand, the region the estimate is on
@@ -505,6 +504,11 @@ class HandTracker:
         theta[3:6] = log_so3(exp_so3(turn) @ exp_so3(self.theta[3:6]))
         return theta
 
+    def _forget_motion(self) -> None:
+        """No estimate to predict from (a new sequence, or the last estimate found wrong)."""
+        self._last_fit: tuple[int, np.ndarray, str] | None = None  # (t_ns, θ[0:6], status) of the last accepted estimate
+        self._velocity: tuple[np.ndarray, np.ndarray] | None = None  # root's (m/s, rad/s), camera frame
+
     def _remember_fit(self, frame: Frame, theta: np.ndarray | None, status: str) -> None:
         """Keep the frame's accepted estimate (None: none, or one found wrong) and, when it and
         the one before are both fresh fits (``init``) at most ``predict_gap_s`` apart, the root's
@@ -515,7 +519,7 @@ class HandTracker:
         # Measured between fresh fits only (a hand entering the view, re-initialised each frame):
         # once tracking, velocities from frame-to-frame fits added their noise to the start and
         # were worse on the held-out dev split (mean keypoint error, 40 sequences a suite: motion
-        # 16.4 -> 18.2, scenes 39.7 -> 45.5 mm).
+        # 16.4 -> 18.2, scenes 39.7 -> 45.5 mm; measured on dev only, not on the test split).
         if theta is None or last is None or status != "init" or last[2] != "init":
             return
         dt = (frame.t_ns - last[0]) * 1e-9
