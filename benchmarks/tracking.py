@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -155,18 +156,21 @@ def bench_modes(spec: str, label: str, modes=("full", "pc", "hierarchical")) -> 
 
 
 def bench_heldout(splits=("dev", "test"), label: str = "default", config: TrackerConfig | None = None,
-                  segmentation: SegmentationConfig | None = None) -> None:
+                  segmentation: SegmentationConfig | None = None, side: str = "right") -> None:
     """The held-out suites (tracker.sim.heldout: another renderer, real motion as made, posed
-    gestures, scenes with a person), a cold start per sequence; one line per suite and split."""
+    gestures, scenes with a person), a cold start per sequence; one line per suite and split.
+    ``side`` left: the same sequences mirrored (a left hand), tracked with ``side`` left."""
+    if side != "right":
+        config = replace(config or TrackerConfig(), side=side)
     from tracker.sim.heldout import evaluate_suites
 
     def make() -> HandTracker:
         return HandTracker(config=config, segmentation=segmentation)
 
     for split in splits:
-        for suite, figures in evaluate_suites(make, split).items():
+        for suite, figures in evaluate_suites(make, split, side=side).items():
             print(json.dumps({"bench": "tracking.heldout", "label": label, "suite": suite, "split": split,
-                              **figures}))
+                              "side": side, **figures}))
 
 
 def main() -> None:
@@ -186,6 +190,8 @@ def main() -> None:
         # what the rules for entering hands and for slices at the far limit bring (the test split)
         bench_heldout(("test",), "entry and far-limit rules off", TrackerConfig(predict_gain=0.0, init_border_px=0),
                       SegmentationConfig(max_beyond=1.0))
+        # a left hand: the test split mirrored (the same sequences: a gap is the tracker's asymmetry)
+        bench_heldout(("test",), "left hand", side="left")
         bench_sr305(Path(args.out) / "sr305")
         bench_correspondences()
 

@@ -35,7 +35,7 @@ def _print_result(obj: dict, as_json: bool) -> None:
 def _source_help() -> str:
     return ("frame source: a frames directory, 'synthetic[:frames=N,seed=S,motion=gestures|real|mixed,"
             "side=right|left,noise=1|0,exit_every=N,exit_frames=N,shape=render|default]', "
-            "'heldout:suite=motion|gestures|scenes,split=dev|test[,sequences=N,frames=N,color=...]' or "
+            "'heldout:suite=motion|gestures|scenes,split=dev|test[,sequences=N,frames=N,color=...,side=right|left]' or "
             "'kinect[:frames=N,fakenect=DUMP_DIR,timeout=S]'")
 
 
@@ -141,21 +141,30 @@ def _eval_heldout(args) -> int:
     """``teleop eval heldout[:split=dev|test,sequences=N,frames=N]``: every held-out suite, one key
     each; ``heldout:suite=NAME,...``: that suite alone (a cold start per sequence either way)."""
     from tracker.fit.evaluation import evaluate_sequences
-    from tracker.sim.heldout import evaluate_suites
+    from tracker.sim.heldout import SPEC_OPTIONS, evaluate_suites
     from tracker.sources.registry import parse_spec_options
+
+    one_suite = "suite=" in args.source or args.source.startswith("heldout_")
+    opts = parse_spec_options(args.source, SPEC_OPTIONS if one_suite else
+                              {"split": str, "sequences": int, "frames": int, "side": str})
+    # the suites' hand decides the tracked side; --side may only agree with it
+    side = opts.get("side", "right")
+    if getattr(args, "side", None) and args.side != side:
+        raise InputError(f"source '{args.source}' shows a {side} hand but --side says {args.side}: "
+                         f"give side={args.side} in the source or leave --side out")
+    args.side = side
 
     def make():
         return _tracker_from_args(args)
 
     with _progress() as prog:
         task = prog.add_task("evaluating", total=None)
-        if "suite=" in args.source:
+        if one_suite:
             out, _ = evaluate_sequences(_open(args, args.source), make, progress=lambda: prog.advance(task))
             out = {"source": args.source, **out}
         else:
-            opts = parse_spec_options(args.source, {"split": str, "sequences": int, "frames": int})
             out = evaluate_suites(make, opts.get("split", "dev"), opts.get("sequences"), opts.get("frames"),
-                                  progress=lambda: prog.advance(task))
+                                  progress=lambda: prog.advance(task), side=side)
     _print_result(out, args.json)
     return 0
 
@@ -514,8 +523,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and joint-angle errors, tracking fraction and speed. 'synthetic' alone is the "
                                    f"seeded synthetic Kinect benchmark ({BENCHMARK_SPEC}).")
     e.add_argument("source", help=_source_help() + "; 'synthetic' alone: the benchmark; 'heldout[:split=dev|test,"
-                   "sequences=N,frames=N]': the held-out suites (another renderer, real motion as made, scenes), "
-                   "one key each")
+                   "sequences=N,frames=N,side=right|left]': the held-out suites (another renderer, real motion as "
+                   "made, scenes), one key each; side=left mirrors them and tracks a left hand")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.add_argument("--plot", help="PNG: error over time and a keypoint overlay on one frame")
     _add_tracker_args(e)

@@ -282,3 +282,31 @@ def test_tracker_runs_on_a_heldout_frame():
     fr = H.HeldoutSource("gestures", "dev", sequences=1, frames=20).frame(19)
     st = HandTracker().step(fr)
     assert st.status in ("tracking", "lost", "init")
+
+
+def test_a_left_hand_suite_is_the_right_one_mirrored():
+    from dataclasses import replace
+
+    right = H.HeldoutSource("scenes", "test", sequences=1, frames=12)
+    left = H.HeldoutSource("scenes", "test", sequences=1, frames=12, side="left")
+    for i in (0, 6, 11):
+        fr, fl = right.frame(i), left.frame(i)
+        assert np.array_equal(fl.depth, fr.depth[:, ::-1]) and np.array_equal(fl.color, fr.color[:, ::-1])
+        assert np.array_equal(fl.meta["label"], fr.meta["label"][:, ::-1])
+        kr, kl = fr.groundtruth.keypoints_m, fl.groundtruth.keypoints_m
+        np.testing.assert_array_equal(kl, kr * [-1, 1, 1])
+        assert fl.groundtruth.visible == fr.groundtruth.visible and fl.meta["side"] == "left"
+        if fr.groundtruth.visible:
+            # each keypoint lands on the mirrored pixel
+            np.testing.assert_allclose(fl.intrinsics.project(kl)[:, 0], 639 - fr.intrinsics.project(kr)[:, 0],
+                                       atol=1e-9)
+            # the rotation takes the mirrored data frame to the mirrored camera frame
+            R = fl.meta["rotation"]
+            assert np.isclose(np.linalg.det(R), 1.0) and np.allclose(R.T @ R, np.eye(3))
+    # a principal point off the centre is mirrored with the image
+    intr = replace(H.KINECT_V1, cx=330.0)
+    off = H.HeldoutSource("gestures", "dev", sequences=1, frames=3, side="left", intrinsics=intr)
+    assert off.frame(0).intrinsics.cx == 639 - 330.0
+    with pytest.raises(InputError):
+        H.HeldoutSource("gestures", "dev", side="middle")
+    assert H.open_heldout("heldout:suite=gestures,sequences=1,frames=2,side=left").side == "left"

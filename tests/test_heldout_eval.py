@@ -73,3 +73,14 @@ def test_teleop_eval_reports_each_held_out_suite_apart(capsys):
     for suite, figures in out.items():
         assert figures["source"].startswith(f"heldout:suite={suite},split=test")
         assert figures["frames"] == 12 and "tracking_over_25mm" in figures
+
+
+def test_teleop_eval_tracks_the_hand_the_held_out_suites_show(capsys, caplog):
+    from teleop.cli import main
+
+    assert main(["eval", "heldout:suite=gestures,split=test,sequences=1,frames=8,side=left", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["source"].endswith("side=left") and out["frames"] == 8
+    # a left-hand suite and a right-hand tracker: refused by name, not silently run
+    assert main(["eval", "heldout:split=test,sequences=1,frames=8,side=left", "--side", "right"]) == 2
+    assert "shows a left hand but --side says right" in caplog.text

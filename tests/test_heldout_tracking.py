@@ -160,6 +160,29 @@ def test_a_surface_crossing_the_far_limit_is_not_a_hand(seed, frames):
         assert tracker.step(fr).status == "lost"
 
 
+def test_a_left_hand_cold_start_reaches_the_posture():
+    """The cold-start set above mirrored (``side=left``: a left hand) and tracked with ``side``
+    left: as near as the right hand gets (7-15 mm; single frames move by a few mm either way with
+    which pixels are subsampled), where a right-hand model on the same frames is 12-57 mm off."""
+    src = H.HeldoutSource(suite="gestures", split="dev", sequences=16, frames=40, side="left")
+    frames = [src.frame(k * 40 + 30) for k in sorted(_COLD)]
+
+    def errors(side):
+        out = []
+        for fr in frames:
+            tr = HandTracker(config=TrackerConfig(side=side))
+            tr.step(fr)
+            st = tr.step(fr)
+            out.append((st.status, np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean()))
+        return out
+
+    left = errors("left")
+    assert all(status == "tracking" for status, _ in left), left
+    assert np.mean([e for _, e in left]) < 0.012 and max(e for _, e in left) < 0.018, left
+    right = errors("right")
+    assert np.mean([e for _, e in right]) > 0.03, right
+
+
 def test_a_hand_entering_fast_is_tracked_within_three_frames():
     """A held-out hand slides into view at 5 cm a frame, too far for the crop around a pose left
     where it was: every frame had initialised afresh (status ``init``) until it slowed down. The

@@ -167,3 +167,61 @@ def test_data_term_huber_loss_and_weights_match_numpy(rng):
     w = np.where(c.valid, np.where(a <= 0.01, 1.0, 0.01 / np.maximum(a, 1e-12)), 0.0)
     np.testing.assert_allclose(data.robust_weights(data.corr), w, rtol=1e-12)
     np.testing.assert_allclose(data.robust_weights(c), w, rtol=1e-12)  # a match it did not make itself
+
+
+def _rigid_icp_reference(model, capsules, theta, points, iterations, huber):
+    """One hypothesis at a time, through the per-frame matching and Horn's fit in numpy."""
+    from tracker.fit.energies import DataTerm
+    from tracker.fit.horn import horn_rigid_fit
+    from tracker.model.rotations import exp_so3, log_so3
+
+    data = DataTerm(points, capsules, huber=huber)
+    theta = theta.copy()
+    for _ in range(iterations):
+        corr = data.update(model.forward(theta))
+        w = data.robust_weights(corr)
+        if np.count_nonzero(w) < 6:
+            break
+        fit = horn_rigid_fit(corr.model_points, data.points, w)
+        theta[3:6] = log_so3(fit.R @ exp_so3(theta[3:6]))
+        theta[0:3] = fit.R @ theta[0:3] + fit.t
+    return theta
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_batched_rigid_icp_matches_one_hypothesis_at_a_time(side, rng):
+    from tracker.fit.rigid_icp import rigid_icp_batch
+    from tracker.model.rotations import exp_so3, log_so3
+
+    m = HandModel(side=side)
+    cs = CapsuleSet(m)
+    truth = random_theta(m, rng)
+    truth[0:3] = [0.02, -0.01, 0.7]
+    pose = m.forward(truth)
+    # points on the model's camera-facing surface: the matches of points scattered around it
+    near = pose.t + rng.normal(0, 0.05, (600, 3))
+    c = cs.closest(pose, near)
+    P = c.model_points[c.valid][:150] + rng.normal(0, 0.001, (min(150, int(c.valid.sum())), 3))
+    hyps = []
+    for k in range(6):
+        th = truth.copy()
+        th[3:6] = log_so3(exp_so3(rng.normal(0, 0.15, 3)) @ exp_so3(truth[3:6]))
+        th[0:3] += rng.normal(0, 0.015, 3)
+        hyps.append(th)
+    hyps.append(truth.copy())
+    far = truth.copy()
+    far[0:3] = [0.0, 0.0, 3.0]  # nowhere near the points: few or no matches within reach, still finite
+    hyps.append(far)
+    for iters in (1, 3):
+        got = rigid_icp_batch(cs, hyps, P, iters, huber=0.01)
+        for th, g in zip(hyps, got):
+            ref = _rigid_icp_reference(m, cs, th, P, iters, 0.01)
+            np.testing.assert_allclose(g, ref, atol=1e-9)
+            np.testing.assert_array_equal(g[6:], th[6:])  # rigid: the posture is kept
+    # and it aligns: 10 iterations bring every offset start nearer the points (ICP's local minima
+    # keep some a few mm off)
+    got = rigid_icp_batch(cs, hyps[:6], P, 10)
+    before = [np.abs(cs.closest(m.forward(th), P).distance).mean() for th in hyps[:6]]
+    after = [np.abs(cs.closest(m.forward(th), P).distance).mean() for th in got]
+    assert np.mean(after) < 0.4 * np.mean(before) and all(a < b for a, b in zip(after, before))
+    assert rigid_icp_batch(cs, [], P, 3) == []

@@ -18,11 +18,11 @@ from numba import njit
 from tracker.model.hand_model import HandModel, HandPose
 
 
-@njit(cache=True, fastmath=True)
-def _closest_round_cones(P, A, B, r0, r1, o, front_only, surf, nrm, dist, idx,
-                         capbone, root, M, t0, local):
-    n, C = P.shape[0], A.shape[0]
-    # Per round cone, once: unit axis, length, slope terms.
+@njit(cache=True)
+def cone_terms(A, B, r0, r1):
+    """Per round cone, once per pose: unit axis U (C, 3), length L (C,), the slope term that moves
+    the touching envelope sphere back along the axis, and the radius' rate along the axis."""
+    C = A.shape[0]
     U = np.empty((C, 3))
     Ls = np.empty(C)
     slope = np.empty(C)
@@ -35,62 +35,82 @@ def _closest_round_cones(P, A, B, r0, r1, o, front_only, surf, nrm, dist, idx,
         k = (r0[j] - r1[j]) / L
         slope[j] = k / np.sqrt(max(1.0 - k * k, 1e-12))
         dr[j] = (r1[j] - r0[j]) / L
-    for i in range(n):
-        best = np.inf
-        bj = -1
-        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
-        for j in range(C):
-            ux, uy, uz = U[j, 0], U[j, 1], U[j, 2]
-            L = Ls[j]
-            qx, qy, qz = px - A[j, 0], py - A[j, 1], pz - A[j, 2]
-            x = qx * ux + qy * uy + qz * uz
-            rx, ry, rz = qx - x * ux, qy - x * uy, qz - x * uz
-            y = np.sqrt(rx * rx + ry * ry + rz * rz)
-            # the envelope sphere touching the closest point: its centre moves back along the axis
-            t = min(max(x - y * slope[j], 0.0), L)
-            r = r0[j] + dr[j] * t
-            dx, dy, dz = qx - t * ux, qy - t * uy, qz - t * uz
+    return U, Ls, slope, dr
+
+
+@njit(cache=True, fastmath=True)
+def closest_on_cones(px, py, pz, A, U, Ls, slope, dr, r0, o, front_only):
+    """The closest point of one target point (px, py, pz) on the union of round cones (end points
+    A, terms from ``cone_terms``): (signed distance, cone index or -1 when no front-facing match,
+    the surface point's x, y, z, its unit normal's x, y, z)."""
+    best = np.inf
+    bj = -1
+    bsx = bsy = bsz = 0.0
+    bnx = bny = bnz = 0.0
+    for j in range(A.shape[0]):
+        ux, uy, uz = U[j, 0], U[j, 1], U[j, 2]
+        L = Ls[j]
+        qx, qy, qz = px - A[j, 0], py - A[j, 1], pz - A[j, 2]
+        x = qx * ux + qy * uy + qz * uz
+        rx, ry, rz = qx - x * ux, qy - x * uy, qz - x * uz
+        y = np.sqrt(rx * rx + ry * ry + rz * rz)
+        # the envelope sphere touching the closest point: its centre moves back along the axis
+        t = min(max(x - y * slope[j], 0.0), L)
+        r = r0[j] + dr[j] * t
+        dx, dy, dz = qx - t * ux, qy - t * uy, qz - t * uz
+        dn = np.sqrt(dx * dx + dy * dy + dz * dz)
+        d = dn - r
+        if d >= best:
+            continue
+        if dn < 1e-12:  # on the axis: any direction perpendicular to it
+            dx, dy, dz = uy, -ux, 0.0
+            if abs(dx) + abs(dy) < 1e-9:
+                dx, dy, dz = 0.0, uz, -uy
             dn = np.sqrt(dx * dx + dy * dy + dz * dz)
-            d = dn - r
-            if d >= best:
+        nx, ny, nz = dx / dn, dy / dn, dz / dn
+        sx = A[j, 0] + t * ux + r * nx
+        sy = A[j, 1] + t * uy + r * ny
+        sz = A[j, 2] + t * uz + r * nz
+        if front_only and nx * (sx - o[0]) + ny * (sy - o[1]) + nz * (sz - o[2]) >= 0.0:
+            # The closest point faces away from the camera, which cannot have seen it: take the
+            # nearest point of the front-facing part instead, on the rim (normal ⟂ view ray),
+            # and let the residual point straight at the target (point-to-point).
+            cx, cy, cz = A[j, 0] + t * ux, A[j, 1] + t * uy, A[j, 2] + t * uz
+            vx, vy, vz = cx - o[0], cy - o[1], cz - o[2]
+            vn = np.sqrt(vx * vx + vy * vy + vz * vz)
+            vx, vy, vz = vx / vn, vy / vn, vz / vn
+            dot = nx * vx + ny * vy + nz * vz
+            mx, my, mz = nx - dot * vx, ny - dot * vy, nz - dot * vz
+            mn = np.sqrt(mx * mx + my * my + mz * mz)
+            if mn < 1e-9:
                 continue
-            if dn < 1e-12:  # on the axis: any direction perpendicular to it
-                dx, dy, dz = uy, -ux, 0.0
-                if abs(dx) + abs(dy) < 1e-9:
-                    dx, dy, dz = 0.0, uz, -uy
-                dn = np.sqrt(dx * dx + dy * dy + dz * dz)
-            nx, ny, nz = dx / dn, dy / dn, dz / dn
-            sx = A[j, 0] + t * ux + r * nx
-            sy = A[j, 1] + t * uy + r * ny
-            sz = A[j, 2] + t * uz + r * nz
-            if front_only and nx * (sx - o[0]) + ny * (sy - o[1]) + nz * (sz - o[2]) >= 0.0:
-                # The closest point faces away from the camera, which cannot have seen it: take the
-                # nearest point of the front-facing part instead, on the rim (normal ⟂ view ray),
-                # and let the residual point straight at the target (point-to-point).
-                cx, cy, cz = A[j, 0] + t * ux, A[j, 1] + t * uy, A[j, 2] + t * uz
-                vx, vy, vz = cx - o[0], cy - o[1], cz - o[2]
-                vn = np.sqrt(vx * vx + vy * vy + vz * vz)
-                vx, vy, vz = vx / vn, vy / vn, vz / vn
-                dot = nx * vx + ny * vy + nz * vz
-                mx, my, mz = nx - dot * vx, ny - dot * vy, nz - dot * vz
-                mn = np.sqrt(mx * mx + my * my + mz * mz)
-                if mn < 1e-9:
-                    continue
-                sx, sy, sz = cx + r * mx / mn, cy + r * my / mn, cz + r * mz / mn
-                ex, ey, ez = px - sx, py - sy, pz - sz
-                d = np.sqrt(ex * ex + ey * ey + ez * ez)
-                if d >= best or d < 1e-12:
-                    continue
-                nx, ny, nz = ex / d, ey / d, ez / d
-            best = d
-            bj = j
-            surf[i, 0], surf[i, 1], surf[i, 2] = sx, sy, sz
-            nrm[i, 0], nrm[i, 1], nrm[i, 2] = nx, ny, nz
+            sx, sy, sz = cx + r * mx / mn, cy + r * my / mn, cz + r * mz / mn
+            ex, ey, ez = px - sx, py - sy, pz - sz
+            d = np.sqrt(ex * ex + ey * ey + ez * ez)
+            if d >= best or d < 1e-12:
+                continue
+            nx, ny, nz = ex / d, ey / d, ez / d
+        best = d
+        bj = j
+        bsx, bsy, bsz, bnx, bny, bnz = sx, sy, sz, nx, ny, nz
+    return best, bj, bsx, bsy, bsz, bnx, bny, bnz
+
+
+@njit(cache=True, fastmath=True)
+def _closest_round_cones(P, A, B, r0, r1, o, front_only, surf, nrm, dist, idx,
+                         capbone, root, M, t0, local):
+    U, Ls, slope, dr = cone_terms(A, B, r0, r1)
+    for i in range(P.shape[0]):
+        best, bj, sx, sy, sz, nx, ny, nz = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr,
+                                                            r0, o, front_only)
         dist[i] = best
         idx[i] = bj
         if bj < 0:
             surf[i, 0], surf[i, 1], surf[i, 2] = P[i, 0], P[i, 1], P[i, 2]
             nrm[i, 0], nrm[i, 1], nrm[i, 2] = 0.0, 0.0, -1.0
+        else:
+            surf[i, 0], surf[i, 1], surf[i, 2] = sx, sy, sz
+            nrm[i, 0], nrm[i, 1], nrm[i, 2] = nx, ny, nz
         # the match in its bone's frame: F_b⁻¹ Mᵀ (s - t) (the inverse of HandModel.points)
         b = capbone[max(bj, 0)]
         e0, e1, e2 = surf[i, 0] - t0[0], surf[i, 1] - t0[1], surf[i, 2] - t0[2]

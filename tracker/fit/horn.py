@@ -5,8 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-
-from tracker.model.rotations import quat_to_matrix
+from numba import njit
 
 
 class RigidFit(NamedTuple):
@@ -24,13 +23,31 @@ def horn_rigid_fit(source: np.ndarray, target: np.ndarray, weights: np.ndarray |
     if len(P) < 3:
         raise ValueError("horn_rigid_fit: need at least 3 point pairs")
     w = np.ones(len(P)) if weights is None else np.asarray(weights, dtype=float)
-    w = w / w.sum()
-    pc = w @ P
-    qc = w @ Q
-    S = (P - pc).T @ ((Q - qc) * w[:, None])  # S[a, b] = Σ w p'_a q'_b
-    Sxx, Sxy, Sxz = S[0]
-    Syx, Syy, Syz = S[1]
-    Szx, Szy, Szz = S[2]
+    R, t = horn_core(np.ascontiguousarray(P), np.ascontiguousarray(Q), np.ascontiguousarray(w))
+    res = P @ R.T + t - Q
+    wn = w / w.sum()
+    return RigidFit(R, t, float(np.sqrt(np.sum(wn * np.sum(res ** 2, axis=1)))))
+
+
+@njit(cache=True)
+def horn_core(P, Q, w):
+    """Horn's closed form on (N, 3) point pairs with weights w (N,) (not all zero): (R, t)."""
+    wn = w / w.sum()
+    pc = np.zeros(3)
+    qc = np.zeros(3)
+    for i in range(P.shape[0]):
+        for a in range(3):
+            pc[a] += wn[i] * P[i, a]
+            qc[a] += wn[i] * Q[i, a]
+    S = np.zeros((3, 3))  # S[a, b] = Σ w p'_a q'_b
+    for i in range(P.shape[0]):
+        for a in range(3):
+            pa = P[i, a] - pc[a]
+            for b in range(3):
+                S[a, b] += wn[i] * pa * (Q[i, b] - qc[b])
+    Sxx, Sxy, Sxz = S[0, 0], S[0, 1], S[0, 2]
+    Syx, Syy, Syz = S[1, 0], S[1, 1], S[1, 2]
+    Szx, Szy, Szz = S[2, 0], S[2, 1], S[2, 2]
     N = np.array([
         [Sxx + Syy + Szz, Syz - Szy, Szx - Sxz, Sxy - Syx],
         [Syz - Szy, Sxx - Syy - Szz, Sxy + Syx, Szx + Sxz],
@@ -39,7 +56,11 @@ def horn_rigid_fit(source: np.ndarray, target: np.ndarray, weights: np.ndarray |
     ])
     vals, vecs = np.linalg.eigh(N)
     q = vecs[:, np.argmax(vals)]  # the eigenvector of the largest eigenvalue is the rotation
-    R = quat_to_matrix(q)
+    qw, qx, qy, qz = q / np.sqrt(np.sum(q * q))
+    R = np.array([
+        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+        [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+        [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
+    ])
     t = qc - R @ pc
-    res = P @ R.T + t - Q
-    return RigidFit(R, t, float(np.sqrt(np.sum(w * np.sum(res ** 2, axis=1)))))
+    return R, t

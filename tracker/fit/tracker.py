@@ -25,8 +25,8 @@ from tracker.errors import InputError
 from tracker.frame import Frame
 from tracker.model.hand_model import N_POSE, HandModel, HandShape, palm_centre
 from tracker.hand_state import HandState
-from tracker.fit.horn import horn_rigid_fit
 from tracker.fit.monitor import FreeSpaceConfig, fingers_in_free_space
+from tracker.fit.rigid_icp import rigid_icp_batch
 from tracker.model.postures import GESTURES
 from tracker.model.rotations import exp_so3, log_so3, perpendicular
 from tracker.stats import evenly
@@ -656,16 +656,13 @@ class HandTracker:
         sparse = DataTerm(self._subsample(pts, cfg.init_screen_points), self.capsules,
                           point_weight=cfg.init_point_to_point)
         sparse_terms = self._terms(sparse, sil, frame.intrinsics, None)
-        ranked = []
-        for theta0 in self._hypotheses(pts, seg.palm_center, seg.arm_direction):
-            theta_r = self._rigid_icp(theta0, sparse)
-            ranked.append((self.solver.energy(theta_r, sparse_terms), theta_r))
+        ranked = [(self.solver.energy(th, sparse_terms), th)
+                  for th in self._rigid_icp(self._hypotheses(pts, seg.palm_center, seg.arm_direction), sparse)]
         ranked.sort(key=lambda x: x[0])
         if self.proposals is not None:
-            looked_up = []
-            for theta0 in self.proposals.propose(seg.points, seg.palm_center, cfg.init_proposals, cfg.side):
-                theta_r = self._rigid_icp(self.model.clamp(theta0), sparse)
-                looked_up.append((self.solver.energy(theta_r, sparse_terms), theta_r))
+            proposed = self.proposals.propose(seg.points, seg.palm_center, cfg.init_proposals, cfg.side)
+            looked_up = [(self.solver.energy(th, sparse_terms), th)
+                         for th in self._rigid_icp([self.model.clamp(th) for th in proposed], sparse)]
             looked_up.sort(key=lambda x: x[0])
             keep0 = cfg.init_race[0][0]
             sure = looked_up[:cfg.init_proposal_slots]
@@ -746,17 +743,7 @@ class HandTracker:
                     out.append(th)
         return out
 
-    def _rigid_icp(self, theta: np.ndarray, data: DataTerm) -> np.ndarray:
-        """Align the model rigidly to the points: closest (effector) points, Horn's fit, repeat."""
-        theta = theta.copy()
-        for _ in range(self.config.icp_iterations):
-            pose = self.model.forward(theta)
-            corr = data.update(pose)
-            w = data.robust_weights(corr)
-            if np.count_nonzero(w) < 6:
-                break
-            fit = horn_rigid_fit(corr.model_points, data.points, w)
-            R = fit.R @ exp_so3(theta[3:6])
-            theta[3:6] = log_so3(R)
-            theta[0:3] = fit.R @ theta[0:3] + fit.t
-        return theta
+    def _rigid_icp(self, thetas: list[np.ndarray], data: DataTerm) -> list[np.ndarray]:
+        """Each hypothesis aligned to the data term's points rigidly (closest points, Huber
+        weights, Horn's fit, ``icp_iterations`` times), all in one compiled pass."""
+        return rigid_icp_batch(self.capsules, thetas, data.points, self.config.icp_iterations, data.huber)

@@ -45,9 +45,13 @@ seed       offset of the first sequence in its split's seed range (default 0): s
 noise      1 (the Kinect v1 sensor model) | 0 (exact depth, quantised only)
 color      auto (skin for motion and gestures, all four for scenes) | skin | pale | dark | glove
 entry      1 (each sequence starts without the hand, then it enters) | 0 (the hand is in view from the first frame)
+side       right (default) | left: the same sequences mirrored, a left hand (and a person reaching with
+           their left arm): every image flipped left to right about the principal point, ground truth
+           x -> -x. Both sides share their sequences, so a gap between their figures is the tracker's
+           own asymmetry, not other data.
 =========  ========================================================================================
 
-A sequence depends on its suite, its seed and the options frames, color, entry and noise only (not
+A sequence depends on its suite, its seed and the options frames, color, entry, noise and side only (not
 on ``sequences`` or on which other sequences are opened), so the same spec gives bit-identical
 frames, and dev and test never share a sequence. Ground truth: ``GroundTruth(theta=None,
 keypoints_m=(21, 3) camera frame, visible)``: no θ, joint-angle errors are not defined. Frame meta:
@@ -59,7 +63,7 @@ raw (11-bit disparity), disparity_ab.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterator
 
@@ -102,6 +106,8 @@ UPPER_ARM = 0.28  # metres, shoulder to elbow (scenes)
 # The hand's data frame (the MediaPipe file's wrist frame): x palmar (the palm's normal), y radial
 # (towards the thumb), z distal (wrist -> middle MCP); a right hand.
 _X, _Y, _Z = np.eye(3)
+_FLIP_X = np.diag([-1.0, 1.0, 1.0])  # the camera frame mirrored (a left hand's scene)
+_FLIP_Y = np.diag([1.0, -1.0, 1.0])  # the hand data frame mirrored (``mirror``)
 _PALM_CENTRE_KP = [0, 5, 9, 13, 17]  # the wrist and the four finger MCPs
 
 _SKIN_BASE = HAND_COLORS["skin"][0]
@@ -450,14 +456,17 @@ class HeldoutSource:
 
     def __init__(self, suite: str = "motion", split: str = "dev", sequences: int = 0, frames: int = 0,
                  seed: int = 0, noise: bool = True, color: str = "auto", entry: bool = True,
-                 intrinsics: Intrinsics = KINECT_V1, motion_path: str | Path | None = None) -> None:
+                 side: str = "right", intrinsics: Intrinsics = KINECT_V1,
+                 motion_path: str | Path | None = None) -> None:
         if suite not in SUITES:
             raise InputError(f"held-out source: suite must be one of {', '.join(SUITES)}, got {suite!r}")
         if split not in SPLIT_BASE:
             raise InputError(f"held-out source: split must be dev or test, got {split!r}")
         if color not in ("auto",) + COLORS:
             raise InputError(f"held-out source: color must be auto, {', '.join(COLORS)}; got {color!r}")
-        self.suite, self.split, self.color, self.entry = suite, split, color, bool(entry)
+        if side not in ("right", "left"):
+            raise InputError(f"held-out source: side must be right or left, got {side!r}")
+        self.suite, self.split, self.color, self.entry, self.side = suite, split, color, bool(entry), side
         self.sequences = int(sequences) if sequences else DEFAULT_SEQUENCES[suite]
         self.frames = int(frames) if frames else DEFAULT_FRAMES[suite]
         self.seed = int(seed)
@@ -467,10 +476,13 @@ class HeldoutSource:
             raise InputError(f"held-out source: seed + sequences must lie within 0..{SPLIT_SIZE} "
                              f"(the {split} split's seeds are {SPLIT_BASE[split]}-"
                              f"{SPLIT_BASE[split] + SPLIT_SIZE - 1})")
-        self.intrinsics = intrinsics
+        # A left hand is the right hand's scene mirrored in the image: u -> W - 1 - u is x -> -x
+        # with the principal point mirrored too (the same intrinsics when it lies at the centre).
+        self._render_intrinsics = intrinsics
+        self.intrinsics = intrinsics if side == "right" else replace(intrinsics, cx=intrinsics.width - 1 - intrinsics.cx)
         self.noise = bool(noise)
-        self.renderer = KeypointRenderer(intrinsics, KinectNoiseModel(enabled=self.noise))
-        self._placer = _Placer(intrinsics)
+        self.renderer = KeypointRenderer(self._render_intrinsics, KinectNoiseModel(enabled=self.noise))
+        self._placer = _Placer(self._render_intrinsics)
         self._motion = None
         self._lengths = None
         if suite == "motion":
@@ -750,16 +762,24 @@ class HeldoutSource:
         seq = self.plans[k]
         rng = np.random.default_rng([_SUITE_CODE[self.suite], seq.seed, j, 1])
         r = self.renderer.render(self.hand_primitives(i), seq.palette, rng, self._layer(k))
-        hand_pixels = int(np.count_nonzero(r.label == LABEL_HAND))
-        gt = GroundTruth(None, seq.keypoints[j].copy(), bool(seq.visible[j]) and hand_pixels >= MIN_HAND_PIXELS)
+        depth, color, label, raw = r.depth, r.color, r.label, r.raw
+        keypoints, rotation = seq.keypoints[j].copy(), seq.rotation[j].copy()
+        if self.side == "left":
+            depth, color, label, raw = (np.ascontiguousarray(a[:, ::-1]) if a is not None else None
+                                        for a in (depth, color, label, raw))
+            keypoints[:, 0] *= -1.0
+            # hand data frame -> camera for the mirrored hand, whose data frame is mirrored (y -> -y)
+            rotation = _FLIP_X @ rotation @ _FLIP_Y
+        hand_pixels = int(np.count_nonzero(label == LABEL_HAND))
+        gt = GroundTruth(None, keypoints, bool(seq.visible[j]) and hand_pixels >= MIN_HAND_PIXELS)
         meta = {"suite": self.suite, "split": self.split, "sequence": k, "sequence_seed": seq.seed,
-                "sequence_frame": j, "entering": bool(seq.entering[j]),
-                "in_view": int(seq.in_view[j]), "hand_pixels": hand_pixels, "rotation": seq.rotation[j].copy(),
+                "sequence_frame": j, "entering": bool(seq.entering[j]), "side": self.side,
+                "in_view": int(seq.in_view[j]), "hand_pixels": hand_pixels, "rotation": rotation,
                 "gesture": seq.gesture[j] if seq.gesture else None,
                 "source_frame": int(seq.source_frame[j]) if seq.source_frame is not None else None,
-                "label": r.label, "raw": r.raw, "disparity_ab": (self.renderer.noise.a, self.renderer.noise.b),
+                "label": label, "raw": raw, "disparity_ab": (self.renderer.noise.a, self.renderer.noise.b),
                 **seq.meta}
-        return Frame(i, r.depth, self.intrinsics, r.color, i * FRAME_PERIOD_NS, gt, meta)
+        return Frame(i, depth, self.intrinsics, color, i * FRAME_PERIOD_NS, gt, meta)
 
     def __iter__(self) -> Iterator[Frame]:
         for i in range(len(self)):
@@ -768,7 +788,7 @@ class HeldoutSource:
 
 #: ``heldout[:...]`` options and their types
 SPEC_OPTIONS = {"suite": str, "split": str, "sequences": int, "frames": int, "seed": int, "noise": bool,
-                "color": str, "entry": bool}
+                "color": str, "entry": bool, "side": str}
 
 
 def open_heldout(spec: str, **overrides) -> HeldoutSource:
@@ -790,9 +810,10 @@ def open_heldout(spec: str, **overrides) -> HeldoutSource:
 
 
 def evaluate_suites(make_tracker, split: str = "dev", sequences: int | None = None, frames: int | None = None,
-                    suites: tuple = ("motion", "gestures", "scenes"), progress=None) -> dict:
-    """Every held-out suite of ``split`` through ``make_tracker()`` (a fresh tracker per sequence):
-    {suite: figures} as ``tracker.fit.evaluation.evaluate_sequences`` gives them."""
+                    suites: tuple = ("motion", "gestures", "scenes"), progress=None, side: str = "right") -> dict:
+    """Every held-out suite of ``split`` through ``make_tracker()`` (a fresh tracker per sequence;
+    it must track ``side``, the hand the suites show): {suite: figures} as
+    ``tracker.fit.evaluation.evaluate_sequences`` gives them."""
     from tracker.fit.evaluation import evaluate_sequences
 
     out = {}
@@ -802,6 +823,8 @@ def evaluate_suites(make_tracker, split: str = "dev", sequences: int | None = No
             opts["sequences"] = sequences
         if frames:
             opts["frames"] = frames
+        if side != "right":
+            opts["side"] = side
         figures, _ = evaluate_sequences(HeldoutSource(**opts), make_tracker, progress)
         out[suite] = {"source": "heldout:" + ",".join(f"{k}={v}" for k, v in opts.items()), **figures}
     return out

@@ -1,0 +1,93 @@
+"""Rigid ICP of many initial hypotheses at once: the initialisation's screening (paper §IV: Horn's
+closed-form fit on closest points, repeated).
+
+Each hypothesis keeps its posture, so its round cones move as one rigid body: they are posed once
+per hypothesis, and every ICP iteration only moves their end points, matches the target points
+(the data term's closest points, back faces on the rim) and solves Horn's fit on the Huber-weighted
+pairs. One compiled pass over all hypotheses replaces a forward-kinematics, matching and fitting
+round trip through Python per hypothesis and iteration.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from tracker.fit.correspondences import CapsuleSet, closest_on_cones, cone_terms
+from tracker.fit.horn import horn_core
+from tracker.model.rotations import exp_so3, log_so3
+
+MIN_MATCHES = 6  # fewer Huber-weighted matches than this: the hypothesis stays where it is
+
+
+class RigidMotions(NamedTuple):
+    """Per hypothesis, the rigid motion x -> R x + t (camera frame, metres) that ICP found."""
+
+    R: np.ndarray  # (H, 3, 3)
+    t: np.ndarray  # (H, 3)
+
+
+@njit(cache=True, fastmath=True)
+def _rigid_icp_batch(P, A0, B0, r0, r1, iterations, huber, Rout, tout):
+    H, C = A0.shape[0], A0.shape[1]
+    n = P.shape[0]
+    o = np.zeros(3)
+    A = np.empty((C, 3))
+    B = np.empty((C, 3))
+    S = np.empty((n, 3))
+    w = np.empty(n)
+    for h in range(H):
+        R = np.eye(3)
+        t = np.zeros(3)
+        for _ in range(iterations):
+            for j in range(C):
+                for a in range(3):
+                    A[j, a] = R[a, 0] * A0[h, j, 0] + R[a, 1] * A0[h, j, 1] + R[a, 2] * A0[h, j, 2] + t[a]
+                    B[j, a] = R[a, 0] * B0[h, j, 0] + R[a, 1] * B0[h, j, 1] + R[a, 2] * B0[h, j, 2] + t[a]
+            U, Ls, slope, dr = cone_terms(A, B, r0, r1)
+            matched = 0
+            for i in range(n):
+                d, bj, sx, sy, sz, _, _, _ = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr,
+                                                              r0, o, True)
+                if bj < 0:
+                    w[i] = 0.0
+                    S[i, 0], S[i, 1], S[i, 2] = P[i, 0], P[i, 1], P[i, 2]
+                    continue
+                a = abs(d)
+                w[i] = 1.0 if a <= huber else huber / max(a, 1e-12)
+                S[i, 0], S[i, 1], S[i, 2] = sx, sy, sz
+                matched += 1
+            if matched < MIN_MATCHES:
+                break
+            Rf, tf = horn_core(S, P, w)
+            t = Rf @ t + tf
+            R = Rf @ R
+        Rout[h] = R
+        tout[h] = t
+
+
+def rigid_icp_batch(capsules: CapsuleSet, thetas: list[np.ndarray], points: np.ndarray, iterations: int,
+                    huber: float = 0.01) -> list[np.ndarray]:
+    """Each θ (28,) aligned rigidly to the camera-frame ``points`` (N, 3) by ``iterations`` rounds of
+    closest points on the model's round cones (front faces; back faces on the rim, as the data
+    term matches them), Huber weights (``huber`` metres) and Horn's fit. Returns the aligned θs:
+    the same posture, the root's rotation and translation moved by the rigid motion found."""
+    if not thetas:
+        return []
+    model = capsules.model
+    ends = [capsules.posed(model.forward(th)) for th in thetas]
+    A0 = np.ascontiguousarray(np.stack([a for a, _ in ends]))
+    B0 = np.ascontiguousarray(np.stack([b for _, b in ends]))
+    H = len(thetas)
+    motions = RigidMotions(np.empty((H, 3, 3)), np.empty((H, 3)))
+    _rigid_icp_batch(np.ascontiguousarray(points, dtype=np.float64), A0, B0, capsules.r0, capsules.r1,
+                     int(iterations), float(huber), motions.R, motions.t)
+    out = []
+    for th, R, t in zip(thetas, motions.R, motions.t):
+        th = np.array(th, dtype=float, copy=True)
+        # the model's points are R_root S p + t_root: moved by (R, t) they are (R R_root) S p + (R t_root + t)
+        th[3:6] = log_so3(R @ exp_so3(th[3:6]))
+        th[0:3] = R @ th[0:3] + t
+        out.append(th)
+    return out
