@@ -225,3 +225,42 @@ def test_batched_rigid_icp_matches_one_hypothesis_at_a_time(side, rng):
     after = [np.abs(cs.closest(m.forward(th), P).distance).mean() for th in got]
     assert np.mean(after) < 0.4 * np.mean(before) and all(a < b for a, b in zip(after, before))
     assert rigid_icp_batch(cs, [], P, 3) == []
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_data_normal_equations_match_stacked_jacobian_rows(side, rng):
+    """The data term's JᵀWJ, JᵀWe and energy, added point by point on the columns each point
+    depends on, against the (4N x 28) Jacobian stacked from ``jacobian_along`` rows in numpy."""
+    m = HandModel(side=side)
+    for _ in range(3):
+        pose = m.forward(random_theta(m, rng))
+        n = 250
+        bones = rng.integers(0, m.ancestor_mask.shape[0], n)
+        local = rng.normal(0, 0.02, (n, 3))
+        normals = rng.normal(size=(n, 3))
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        res = rng.normal(0, 0.005, (n, 3))
+        w_plane = rng.uniform(0, 1, n)
+        w_plane[:20] = 0.0  # points without a match
+        for point_weight in (0.0, 0.1):
+            w_point = point_weight * w_plane
+            A, b, energy = m.normal_equations(pose, bones, local, normals, res, w_plane, w_point)
+            dirs = np.concatenate([normals, np.repeat(np.eye(3), n, axis=0)])
+            J = m.jacobian_along(pose, np.tile(bones, 4), np.tile(local, (4, 1)), dirs)
+            e = np.concatenate([np.einsum("ij,ij->i", normals, res), res.T.ravel()])
+            w = np.concatenate([w_plane, np.tile(w_point, 3)])
+            np.testing.assert_allclose(A, (J * w[:, None]).T @ J, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(b, (J * w[:, None]).T @ e, rtol=1e-12, atol=1e-16)
+            assert energy == pytest.approx(float(np.sum(w * e * e)), rel=1e-12)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_bone_frame_points_match_the_frames_in_numpy(side, rng):
+    m = HandModel(side=side)
+    pose = m.forward(random_theta(m, rng))
+    bones = rng.integers(0, m.ancestor_mask.shape[0], 300)
+    local = rng.normal(0, 0.03, (300, 3))
+    F = pose.root_frames[bones]
+    ref = (np.einsum("nij,nj->ni", F[:, :3, :3], local) + F[:, :3, 3]) @ pose.M.T + pose.t
+    np.testing.assert_allclose(m.points(pose, bones, local), ref, atol=1e-14)
+    np.testing.assert_allclose(m.points(pose, bones[::7], local[::7].T.copy().T), ref[::7], atol=1e-14)  # any layout

@@ -114,27 +114,10 @@ class DataTerm:
     def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
         corr = self.corr if self.corr is not None else self.update(pose)
         w = self._w * self.weight
-        keep = w > 0
-        if keep.all():  # the usual case: no copies
-            P, n, c, b, loc, wk = self.points, corr.normals, corr.model_points, corr.bones, corr.local, w
-        elif not keep.any():
-            return
-        else:
-            P = self.points[keep]
-            n = corr.normals[keep]
-            c = corr.model_points[keep]
-            b, loc, wk = corr.bones[keep], corr.local[keep], w[keep]
-        e_plane = np.einsum("ij,ij->i", n, P - c)
-        if self.point_weight > 0:
-            # point-to-plane rows along n, point-to-point rows along x, y, z: one Jacobian call
-            k = len(P)
-            dirs = np.concatenate([n, np.repeat(np.eye(3), k, axis=0)])
-            J = model.jacobian_along(pose, np.tile(b, 4), np.tile(loc, (4, 1)), dirs)
-            e = np.concatenate([e_plane, (P - c).T.ravel()])
-            ww = np.concatenate([wk, np.tile(wk * self.point_weight, 3)])
-            ne.add(J, e, ww)
-        else:
-            ne.add(model.jacobian_along(pose, b, loc, n), e_plane, wk)
+        # point-to-plane rows along n, point-to-point rows along x, y, z, straight into JᵀWJ
+        A, b, energy = model.normal_equations(pose, corr.bones, corr.local, corr.normals,
+                                              self.points - corr.model_points, w, w * self.point_weight)
+        ne.add_quadratic(A, b, energy)
 
 
 class PostureTerm:

@@ -42,7 +42,7 @@ FOREARM_BONE = 0  # the model's bone 0 is the forearm stub (tracker.model.hand_m
 class TrackerConfig:
     max_points: int = 220  # target points per frame (subsampled evenly)
     iterations: int = 4  # DLS iterations per tracked frame
-    init_iterations: int = 10  # the race's winner's last iterations
+    init_iterations: int = 5  # the race's winner's last iterations
     icp_iterations: int = 3  # rigid Horn-ICP iterations per initial hypothesis
     init_screen_points: int = 120  # target points of the rigid screening of the hypotheses
     init_points: int = 440  # ... and of the race's last round and the winner's last iterations

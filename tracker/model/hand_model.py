@@ -252,6 +252,18 @@ def _fk_chain(theta, parent, local_fixed, dof_param, dof_axis, root, axes, origi
         root[b] = T
 
 
+@njit(cache=True)
+def _points_kernel(root, bones, local, M, t, out):
+    # camera frame: M (F_b [local; 1]) + t, F_b the bone's frame in the root frame
+    for i in range(bones.shape[0]):
+        b = bones[i]
+        q0 = root[b, 0, 0] * local[i, 0] + root[b, 0, 1] * local[i, 1] + root[b, 0, 2] * local[i, 2] + root[b, 0, 3]
+        q1 = root[b, 1, 0] * local[i, 0] + root[b, 1, 1] * local[i, 1] + root[b, 1, 2] * local[i, 2] + root[b, 1, 3]
+        q2 = root[b, 2, 0] * local[i, 0] + root[b, 2, 1] * local[i, 1] + root[b, 2, 2] * local[i, 2] + root[b, 2, 3]
+        for a in range(3):
+            out[i, a] = M[a, 0] * q0 + M[a, 1] * q1 + M[a, 2] * q2 + t[a]
+
+
 @njit(cache=True, fastmath=True)
 def _jacobian_along_kernel(root, bones, local, d, M, R, S, Jl, axes, oxw, mask, J):
     # Row i: d_i · ∂p_i/∂θ. Translation: d. Rotation vector: -(d × R S q) J_l.
@@ -280,6 +292,96 @@ def _jacobian_along_kernel(root, bones, local, d, M, R, S, Jl, axes, oxw, mask, 
                     n0 * oxw[k, 0] + n1 * oxw[k, 1] + n2 * oxw[k, 2]
             else:
                 J[i, 6 + k] = 0.0
+
+
+@njit(cache=True, fastmath=True)
+def _normal_equations_kernel(root, bones, local, normals, res, w_plane, w_point, M, R, S, Jl, axes, oxw, mask,
+                             A, b):
+    # Per point: its camera-frame Jacobian Jp (3 x 28) on the columns it depends on only (the
+    # global 6 and its bone's ancestors' joints: a fingertip moves with 12 of the 28), the
+    # point-to-plane row n·Jp and the point-to-point rows Jp, added straight into JᵀWJ (upper
+    # triangle) and JᵀWe: no (rows x 28) Jacobian is formed. Returns Σ w e².
+    RS = R @ S
+    nk = axes.shape[0]
+    cols = np.empty(6 + nk, dtype=np.int64)
+    Jp = np.empty((3, 6 + nk))
+    jn = np.empty(6 + nk)
+    energy = 0.0
+    for i in range(bones.shape[0]):
+        wn, wp = w_plane[i], w_point[i]
+        if wn <= 0.0 and wp <= 0.0:
+            continue
+        bo = bones[i]
+        q0 = root[bo, 0, 0] * local[i, 0] + root[bo, 0, 1] * local[i, 1] + root[bo, 0, 2] * local[i, 2] + root[bo, 0, 3]
+        q1 = root[bo, 1, 0] * local[i, 0] + root[bo, 1, 1] * local[i, 1] + root[bo, 1, 2] * local[i, 2] + root[bo, 1, 3]
+        q2 = root[bo, 2, 0] * local[i, 0] + root[bo, 2, 1] * local[i, 1] + root[bo, 2, 2] * local[i, 2] + root[bo, 2, 3]
+        r0 = RS[0, 0] * q0 + RS[0, 1] * q1 + RS[0, 2] * q2
+        r1 = RS[1, 0] * q0 + RS[1, 1] * q1 + RS[1, 2] * q2
+        r2 = RS[2, 0] * q0 + RS[2, 1] * q1 + RS[2, 2] * q2
+        n0, n1, n2 = normals[i, 0], normals[i, 1], normals[i, 2]
+        e0, e1, e2 = res[i, 0], res[i, 1], res[i, 2]
+        en = n0 * e0 + n1 * e1 + n2 * e2
+        m = 0
+        if wp > 0.0:  # the whole point Jacobian, and the normal's row from it
+            for a in range(3):  # translation: the identity
+                cols[m] = a
+                for row in range(3):
+                    Jp[row, m] = 1.0 if row == a else 0.0
+                m += 1
+            for j in range(3):  # rotation vector: -[R S q]x J_l
+                cols[m] = 3 + j
+                l0, l1, l2 = Jl[0, j], Jl[1, j], Jl[2, j]
+                Jp[0, m] = -(r1 * l2 - r2 * l1)
+                Jp[1, m] = -(r2 * l0 - r0 * l2)
+                Jp[2, m] = -(r0 * l1 - r1 * l0)
+                m += 1
+            for k in range(nk):  # joints: M (ω_k × q + o_k × ω_k), ancestors only
+                if not mask[bo, k]:
+                    continue
+                cols[m] = 6 + k
+                v0 = axes[k, 1] * q2 - axes[k, 2] * q1 + oxw[k, 0]
+                v1 = axes[k, 2] * q0 - axes[k, 0] * q2 + oxw[k, 1]
+                v2 = axes[k, 0] * q1 - axes[k, 1] * q0 + oxw[k, 2]
+                for row in range(3):
+                    Jp[row, m] = M[row, 0] * v0 + M[row, 1] * v1 + M[row, 2] * v2
+                m += 1
+            for c in range(m):
+                jn[c] = n0 * Jp[0, c] + n1 * Jp[1, c] + n2 * Jp[2, c]
+            for c in range(m):
+                ca = cols[c]
+                b[ca] += wn * jn[c] * en + wp * (Jp[0, c] * e0 + Jp[1, c] * e1 + Jp[2, c] * e2)
+                for d in range(c, m):
+                    A[ca, cols[d]] += wn * jn[c] * jn[d] + wp * (Jp[0, c] * Jp[0, d] + Jp[1, c] * Jp[1, d] +
+                                                                 Jp[2, c] * Jp[2, d])
+        else:  # the normal's row alone (as ``_jacobian_along_kernel`` forms it)
+            jn[0], jn[1], jn[2] = n0, n1, n2
+            cols[0], cols[1], cols[2] = 0, 1, 2
+            c0, c1, c2 = n1 * r2 - n2 * r1, n2 * r0 - n0 * r2, n0 * r1 - n1 * r0
+            for j in range(3):
+                cols[3 + j] = 3 + j
+                jn[3 + j] = -(c0 * Jl[0, j] + c1 * Jl[1, j] + c2 * Jl[2, j])
+            m = 6
+            p0 = M[0, 0] * n0 + M[1, 0] * n1 + M[2, 0] * n2
+            p1 = M[0, 1] * n0 + M[1, 1] * n1 + M[2, 1] * n2
+            p2 = M[0, 2] * n0 + M[1, 2] * n1 + M[2, 2] * n2
+            x0, x1, x2 = q1 * p2 - q2 * p1, q2 * p0 - q0 * p2, q0 * p1 - q1 * p0
+            for k in range(nk):
+                if mask[bo, k]:
+                    cols[m] = 6 + k
+                    jn[m] = x0 * axes[k, 0] + x1 * axes[k, 1] + x2 * axes[k, 2] + \
+                        p0 * oxw[k, 0] + p1 * oxw[k, 1] + p2 * oxw[k, 2]
+                    m += 1
+            for c in range(m):
+                ca = cols[c]
+                wj = wn * jn[c]
+                b[ca] += wj * en
+                for d in range(c, m):
+                    A[ca, cols[d]] += wj * jn[d]
+        energy += wn * en * en + wp * (e0 * e0 + e1 * e1 + e2 * e2)
+    for c in range(A.shape[0]):  # the lower triangle from the upper
+        for d in range(c + 1, A.shape[0]):
+            A[d, c] = A[c, d]
+    return energy
 
 
 class HandModel:
@@ -356,8 +458,10 @@ class HandModel:
 
     def points(self, pose: HandPose, bones: np.ndarray, local: np.ndarray) -> np.ndarray:
         """Camera-frame positions (N, 3) of points given in their bones' frames (N, 3)."""
-        root = self._root_points(pose, bones, local)
-        return root @ pose.M.T + pose.t
+        local = np.ascontiguousarray(local, dtype=np.float64)
+        out = np.empty((len(local), 3))
+        _points_kernel(pose.root_frames, np.ascontiguousarray(bones, dtype=np.int64), local, pose.M, pose.t, out)
+        return out
 
     def _root_points(self, pose: HandPose, bones: np.ndarray, local: np.ndarray) -> np.ndarray:
         # Bone-frame coordinates are right-handed-model coordinates; mirroring happens afterwards.
@@ -400,6 +504,26 @@ class HandModel:
                                pose.M, pose.R, self.mirror, pose.rotvec_jacobian, pose.axes,
                                pose.origin_x_axis, self.ancestor_mask, J)
         return J
+
+    def normal_equations(self, pose: HandPose, bones: np.ndarray, local: np.ndarray, normals: np.ndarray,
+                         residuals: np.ndarray, w_plane: np.ndarray, w_point: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, float]:
+        """JᵀWJ (28, 28), JᵀWe (28,) and Σ w e² of point-to-plane and point-to-point residuals of
+        model points (bones (N,), bone-frame ``local`` (N, 3)): per point, one row along its unit
+        camera-frame normal (residual n·r, weight ``w_plane``) and three along x, y, z (residual r,
+        weight ``w_point``), r = ``residuals`` (N, 3) the target minus the model point (metres).
+        The same as stacking ``jacobian_along`` rows, without forming them."""
+        A = np.zeros((N_PARAMS, N_PARAMS))
+        b = np.zeros(N_PARAMS)
+        energy = _normal_equations_kernel(pose.root_frames, np.ascontiguousarray(bones, dtype=np.int64),
+                                          np.ascontiguousarray(local, dtype=np.float64),
+                                          np.ascontiguousarray(normals, dtype=np.float64),
+                                          np.ascontiguousarray(residuals, dtype=np.float64),
+                                          np.ascontiguousarray(w_plane, dtype=np.float64),
+                                          np.ascontiguousarray(w_point, dtype=np.float64),
+                                          pose.M, pose.R, self.mirror, pose.rotvec_jacobian, pose.axes,
+                                          pose.origin_x_axis, self.ancestor_mask, A, b)
+        return A, b, float(energy)
 
     def to_local(self, pose: HandPose, bones: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Camera-frame points (N, 3) in the frames of the given bones (the inverse of ``points``)."""
