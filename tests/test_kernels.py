@@ -212,19 +212,24 @@ def test_batched_rigid_icp_matches_one_hypothesis_at_a_time(side, rng):
     far = truth.copy()
     far[0:3] = [0.0, 0.0, 3.0]  # nowhere near the points: few or no matches within reach, still finite
     hyps.append(far)
+    from tracker.fit.energies import DataTerm
+
     for iters in (1, 3):
         got = rigid_icp_batch(cs, hyps, P, iters, huber=0.01)
-        for th, g in zip(hyps, got):
+        for th, g, loss in zip(hyps, got.thetas, got.loss):
             ref = _rigid_icp_reference(m, cs, th, P, iters, 0.01)
             np.testing.assert_allclose(g, ref, atol=1e-9)
             np.testing.assert_array_equal(g[6:], th[6:])  # rigid: the posture is kept
+            # the loss it is ranked by: the data term's at the aligned θ
+            data = DataTerm(P, cs, huber=0.01)
+            assert loss == pytest.approx(data.energy(m, m.forward(g), g) / data.weight, rel=1e-9, abs=1e-15)
     # and it aligns: 10 iterations bring every offset start nearer the points (ICP's local minima
     # keep some a few mm off)
-    got = rigid_icp_batch(cs, hyps[:6], P, 10)
+    got = rigid_icp_batch(cs, hyps[:6], P, 10).thetas
     before = [np.abs(cs.closest(m.forward(th), P).distance).mean() for th in hyps[:6]]
     after = [np.abs(cs.closest(m.forward(th), P).distance).mean() for th in got]
     assert np.mean(after) < 0.4 * np.mean(before) and all(a < b for a, b in zip(after, before))
-    assert rigid_icp_batch(cs, [], P, 3) == []
+    assert rigid_icp_batch(cs, [], P, 3).thetas == []
 
 
 @pytest.mark.parametrize("side", ["right", "left"])
@@ -264,3 +269,30 @@ def test_bone_frame_points_match_the_frames_in_numpy(side, rng):
     ref = (np.einsum("nij,nj->ni", F[:, :3, :3], local) + F[:, :3, 3]) @ pose.M.T + pose.t
     np.testing.assert_allclose(m.points(pose, bones, local), ref, atol=1e-14)
     np.testing.assert_allclose(m.points(pose, bones[::7], local[::7].T.copy().T), ref[::7], atol=1e-14)  # any layout
+
+
+def test_terms_marked_posture_only_do_not_change_under_rigid_motion(rng):
+    """The initialisation ranks each posture's rigidly aligned hypotheses with these terms
+    computed once per posture: that holds only if moving the hand rigidly leaves them unchanged."""
+    from tracker.fit.energies import PostureTerm, posture_weights
+    from tracker.model.rotations import exp_so3, log_so3
+
+    m = HandModel()
+    cs = CapsuleSet(m)
+    collision = CollisionTerm(cs, weight=1.0)
+    prior = PostureTerm(np.zeros(28), posture_weights(1e-3))
+    temporal = PostureTerm(np.zeros(28), posture_weights(1e-3, pose_weight=1.0))
+    assert collision.posture_only and prior.posture_only and not temporal.posture_only
+    pressed = 0.0
+    for _ in range(5):
+        th = random_theta(m, rng)
+        th[6:] *= 1.5  # fingers pressed together: some collision energy
+        moved = th.copy()
+        moved[3:6] = log_so3(exp_so3(rng.normal(0, 1.0, 3)) @ exp_so3(th[3:6]))
+        moved[0:3] += rng.normal(0, 0.2, 3)
+        for term in (collision, prior):
+            e0, e1 = term.energy(m, m.forward(th), th), term.energy(m, m.forward(moved), moved)
+            assert e1 == pytest.approx(e0, rel=1e-9, abs=1e-15)
+        pressed = max(pressed, collision.energy(m, m.forward(th), th))
+        assert temporal.energy(m, m.forward(moved), moved) != pytest.approx(temporal.energy(m, m.forward(th), th))
+    assert pressed > 0  # the collision term was not zero throughout

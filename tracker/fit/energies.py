@@ -127,6 +127,8 @@ class PostureTerm:
     def __init__(self, reference: np.ndarray, weights: np.ndarray) -> None:
         self.reference = np.asarray(reference, dtype=float)
         self.weights = np.asarray(weights, dtype=float)
+        # no weight on the global pose: the same energy wherever the hand is moved rigidly
+        self.posture_only = not np.any(self.weights[:N_POSE])
 
     def energy(self, model: HandModel, pose: HandPose, theta: np.ndarray) -> float:
         e = self.reference - theta
@@ -285,6 +287,7 @@ class CollisionTerm:
         self.capsules = capsules
         self.weight = weight
         self.tolerance = tolerance
+        self.posture_only = True  # the same energy wherever the hand is moved rigidly
         fingers = (capsules.bone - 2) // 3  # -1 for palm/forearm bones
         phal = np.nonzero(capsules.bone >= 2)[0]
         pairs = [(i, j) for ii, i in enumerate(phal) for j in phal[ii + 1:] if fingers[i] != fingers[j]]

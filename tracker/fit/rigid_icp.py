@@ -22,17 +22,56 @@ MIN_MATCHES = 6  # fewer Huber-weighted matches than this: the hypothesis stays 
 
 
 class RigidMotions(NamedTuple):
-    """Per hypothesis, the rigid motion x -> R x + t (camera frame, metres) that ICP found."""
+    """Per hypothesis, the rigid motion x -> R x + t (camera frame, metres) that ICP found, and
+    the Huber loss of the points' matches where it ends (``DataTerm``'s, before its weight)."""
 
     R: np.ndarray  # (H, 3, 3)
     t: np.ndarray  # (H, 3)
+    loss: np.ndarray  # (H,)
+
+
+class RigidAlignment(NamedTuple):
+    """The aligned hypotheses θ (28,) each, and each one's data loss there (``RigidMotions.loss``)."""
+
+    thetas: list
+    loss: np.ndarray  # (H,)
 
 
 @njit(cache=True, fastmath=True)
-def _rigid_icp_batch(P, A0, B0, r0, r1, iterations, huber, Rout, tout):
+def _match(P, A0h, B0h, R, t, r0, r1, huber, A, B, S, w):
+    """The points' matches on the cones A0h, B0h moved by (R, t): surface points into S, Huber
+    weights into w; returns (the matches' count, their Huber loss)."""
+    C = A0h.shape[0]
+    o = np.zeros(3)
+    for j in range(C):
+        for a in range(3):
+            A[j, a] = R[a, 0] * A0h[j, 0] + R[a, 1] * A0h[j, 1] + R[a, 2] * A0h[j, 2] + t[a]
+            B[j, a] = R[a, 0] * B0h[j, 0] + R[a, 1] * B0h[j, 1] + R[a, 2] * B0h[j, 2] + t[a]
+    U, Ls, slope, dr = cone_terms(A, B, r0, r1)
+    matched = 0
+    loss = 0.0
+    for i in range(P.shape[0]):
+        d, bj, sx, sy, sz, _, _, _ = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr, r0, o, True)
+        if bj < 0:
+            w[i] = 0.0
+            S[i, 0], S[i, 1], S[i, 2] = P[i, 0], P[i, 1], P[i, 2]
+            continue
+        a = abs(d)
+        if a <= huber:  # as energies._huber: quadratic within huber, linear beyond
+            w[i] = 1.0
+            loss += a * a
+        else:
+            w[i] = huber / max(a, 1e-12)
+            loss += 2.0 * huber * a - huber * huber
+        S[i, 0], S[i, 1], S[i, 2] = sx, sy, sz
+        matched += 1
+    return matched, loss
+
+
+@njit(cache=True, fastmath=True)
+def _rigid_icp_batch(P, A0, B0, r0, r1, iterations, huber, Rout, tout, lout):
     H, C = A0.shape[0], A0.shape[1]
     n = P.shape[0]
-    o = np.zeros(3)
     A = np.empty((C, 3))
     B = np.empty((C, 3))
     S = np.empty((n, 3))
@@ -41,48 +80,37 @@ def _rigid_icp_batch(P, A0, B0, r0, r1, iterations, huber, Rout, tout):
         R = np.eye(3)
         t = np.zeros(3)
         for _ in range(iterations):
-            for j in range(C):
-                for a in range(3):
-                    A[j, a] = R[a, 0] * A0[h, j, 0] + R[a, 1] * A0[h, j, 1] + R[a, 2] * A0[h, j, 2] + t[a]
-                    B[j, a] = R[a, 0] * B0[h, j, 0] + R[a, 1] * B0[h, j, 1] + R[a, 2] * B0[h, j, 2] + t[a]
-            U, Ls, slope, dr = cone_terms(A, B, r0, r1)
-            matched = 0
-            for i in range(n):
-                d, bj, sx, sy, sz, _, _, _ = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr,
-                                                              r0, o, True)
-                if bj < 0:
-                    w[i] = 0.0
-                    S[i, 0], S[i, 1], S[i, 2] = P[i, 0], P[i, 1], P[i, 2]
-                    continue
-                a = abs(d)
-                w[i] = 1.0 if a <= huber else huber / max(a, 1e-12)
-                S[i, 0], S[i, 1], S[i, 2] = sx, sy, sz
-                matched += 1
+            matched, _ = _match(P, A0[h], B0[h], R, t, r0, r1, huber, A, B, S, w)
             if matched < MIN_MATCHES:
                 break
             Rf, tf = horn_core(S, P, w)
             t = Rf @ t + tf
             R = Rf @ R
+        # the data loss where the hypothesis ends: what ranks it
+        _, loss = _match(P, A0[h], B0[h], R, t, r0, r1, huber, A, B, S, w)
         Rout[h] = R
         tout[h] = t
+        lout[h] = loss
 
 
 def rigid_icp_batch(capsules: CapsuleSet, thetas: list[np.ndarray], points: np.ndarray, iterations: int,
-                    huber: float = 0.01) -> list[np.ndarray]:
+                    huber: float = 0.01) -> RigidAlignment:
     """Each θ (28,) aligned rigidly to the camera-frame ``points`` (N, 3) by ``iterations`` rounds of
     closest points on the model's round cones (front faces; back faces on the rim, as the data
-    term matches them), Huber weights (``huber`` metres) and Horn's fit. Returns the aligned θs:
-    the same posture, the root's rotation and translation moved by the rigid motion found."""
+    term matches them), Huber weights (``huber`` metres) and Horn's fit. Returns the aligned θs
+    (the same posture, the root's rotation and translation moved by the rigid motion found) and
+    each one's Huber loss of the matches there (what ``DataTerm`` with that ``huber`` computes,
+    before its per-point weight)."""
     if not thetas:
-        return []
+        return RigidAlignment([], np.zeros(0))
     model = capsules.model
     ends = [capsules.posed(model.forward(th)) for th in thetas]
     A0 = np.ascontiguousarray(np.stack([a for a, _ in ends]))
     B0 = np.ascontiguousarray(np.stack([b for _, b in ends]))
     H = len(thetas)
-    motions = RigidMotions(np.empty((H, 3, 3)), np.empty((H, 3)))
+    motions = RigidMotions(np.empty((H, 3, 3)), np.empty((H, 3)), np.empty(H))
     _rigid_icp_batch(np.ascontiguousarray(points, dtype=np.float64), A0, B0, capsules.r0, capsules.r1,
-                     int(iterations), float(huber), motions.R, motions.t)
+                     int(iterations), float(huber), motions.R, motions.t, motions.loss)
     out = []
     for th, R, t in zip(thetas, motions.R, motions.t):
         th = np.array(th, dtype=float, copy=True)
@@ -90,4 +118,4 @@ def rigid_icp_batch(capsules: CapsuleSet, thetas: list[np.ndarray], points: np.n
         th[3:6] = log_so3(R @ exp_so3(th[3:6]))
         th[0:3] = R @ th[0:3] + t
         out.append(th)
-    return out
+    return RigidAlignment(out, motions.loss)

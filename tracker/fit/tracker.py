@@ -656,14 +656,10 @@ class HandTracker:
         sparse = DataTerm(self._subsample(pts, cfg.init_screen_points), self.capsules,
                           point_weight=cfg.init_point_to_point)
         sparse_terms = self._terms(sparse, sil, frame.intrinsics, None)
-        ranked = [(self.solver.energy(th, sparse_terms), th)
-                  for th in self._rigid_icp(self._hypotheses(pts, seg.palm_center, seg.arm_direction), sparse)]
-        ranked.sort(key=lambda x: x[0])
+        ranked = self._rigid_ranked(self._hypotheses(pts, seg.palm_center, seg.arm_direction), sparse, sparse_terms)
         if self.proposals is not None:
             proposed = self.proposals.propose(seg.points, seg.palm_center, cfg.init_proposals, cfg.side)
-            looked_up = [(self.solver.energy(th, sparse_terms), th)
-                         for th in self._rigid_icp([self.model.clamp(th) for th in proposed], sparse)]
-            looked_up.sort(key=lambda x: x[0])
+            looked_up = self._rigid_ranked([self.model.clamp(th) for th in proposed], sparse, sparse_terms)
             keep0 = cfg.init_race[0][0]
             sure = looked_up[:cfg.init_proposal_slots]
             rest = sorted(ranked + looked_up[cfg.init_proposal_slots:], key=lambda x: x[0])
@@ -743,7 +739,28 @@ class HandTracker:
                     out.append(th)
         return out
 
-    def _rigid_icp(self, thetas: list[np.ndarray], data: DataTerm) -> list[np.ndarray]:
+    def _rigid_ranked(self, thetas: list[np.ndarray], data: DataTerm, terms: list) -> list[tuple[float, np.ndarray]]:
         """Each hypothesis aligned to the data term's points rigidly (closest points, Huber
-        weights, Horn's fit, ``icp_iterations`` times), all in one compiled pass."""
-        return rigid_icp_batch(self.capsules, thetas, data.points, self.config.icp_iterations, data.huber)
+        weights, Horn's fit, ``icp_iterations`` times, all in one compiled pass), with its energy on
+        ``terms`` (the data term's from the alignment's last match), lowest first."""
+        aligned = rigid_icp_batch(self.capsules, thetas, data.points, self.config.icp_iterations, data.huber)
+        assert terms[0] is data
+        others = terms[1:]
+        # a term that depends on the posture alone (``posture_only``) is the same for every
+        # rigidly aligned hypothesis of a posture: computed once per posture
+        once: dict = {}
+        ranked = []
+        for th, loss in zip(aligned.thetas, aligned.loss):
+            pose = self.model.forward(th)
+            key = th[N_POSE:].tobytes()
+            energy = 0.0 + data.weight * float(loss)  # summed in the solver's order: the data term first
+            for k, t in enumerate(others):
+                if getattr(t, "posture_only", False):
+                    if (key, k) not in once:
+                        once[(key, k)] = t.energy(self.model, pose, th)
+                    energy += once[(key, k)]
+                else:
+                    energy += t.energy(self.model, pose, th)
+            ranked.append((energy, th))
+        ranked.sort(key=lambda x: x[0])
+        return ranked
