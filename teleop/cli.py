@@ -117,11 +117,25 @@ def _tracker_from_args(args):
     return HandTracker(config=TrackerConfig(**kw))
 
 
+def _agree_side(args, spec: str, side: str) -> None:
+    """A source that shows a known hand (held-out, synthetic) decides the tracked side; ``--side``
+    may only agree with it."""
+    if side not in ("right", "left"):
+        return  # the source refuses it itself
+    if getattr(args, "side", None) and args.side != side:
+        raise InputError(f"source '{spec}' shows a {side} hand but --side says {args.side}: "
+                         f"give side={args.side} in the source or leave --side out")
+    args.side = side
+
+
 def _open(args, spec: str):
     from tracker.sources import open_source
 
     kw = {"camera": args.camera} if getattr(args, "camera", None) else {}
-    return open_source(spec, **kw)
+    src = open_source(spec, **kw)
+    if isinstance(getattr(src, "side", None), str):
+        _agree_side(args, spec, src.side)
+    return src
 
 
 def cmd_track(args) -> int:
@@ -147,12 +161,10 @@ def _eval_heldout(args) -> int:
     one_suite = "suite=" in args.source or args.source.startswith("heldout_")
     opts = parse_spec_options(args.source, SPEC_OPTIONS if one_suite else
                               {"split": str, "sequences": int, "frames": int, "side": str})
-    # the suites' hand decides the tracked side; --side may only agree with it
     side = opts.get("side", "right")
-    if getattr(args, "side", None) and args.side != side:
-        raise InputError(f"source '{args.source}' shows a {side} hand but --side says {args.side}: "
-                         f"give side={args.side} in the source or leave --side out")
-    args.side = side
+    if side not in ("right", "left"):
+        raise InputError(f"source '{args.source}': side must be right or left, got {side!r}")
+    _agree_side(args, args.source, side)  # the suites' hand decides the tracked side
 
     def make():
         return _tracker_from_args(args)

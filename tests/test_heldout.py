@@ -300,13 +300,24 @@ def test_a_left_hand_suite_is_the_right_one_mirrored():
             # each keypoint lands on the mirrored pixel
             np.testing.assert_allclose(fl.intrinsics.project(kl)[:, 0], 639 - fr.intrinsics.project(kr)[:, 0],
                                        atol=1e-9)
-            # the rotation takes the mirrored data frame to the mirrored camera frame
-            R = fl.meta["rotation"]
+            # the rotation takes the mirrored data frame to the mirrored camera frame: a proper
+            # rotation whose z is still the hand's distal axis (wrist -> middle knuckle) and whose x
+            # is still its palmar axis, with y (radial for the right hand) mirrored
+            R, Rr = fl.meta["rotation"], fr.meta["rotation"]
             assert np.isclose(np.linalg.det(R), 1.0) and np.allclose(R.T @ R, np.eye(3))
+            for Rs, kp in ((Rr, kr), (R, kl)):
+                distal = (kp[9] - kp[0]) / np.linalg.norm(kp[9] - kp[0])
+                assert Rs[:, 2] @ distal > 0.9
+            np.testing.assert_allclose(R[:, 0], Rr[:, 0] * [-1, 1, 1], atol=1e-12)
+            np.testing.assert_allclose(R[:, 1], -Rr[:, 1] * [-1, 1, 1], atol=1e-12)
     # a principal point off the centre is mirrored with the image
     intr = replace(H.KINECT_V1, cx=330.0)
-    off = H.HeldoutSource("gestures", "dev", sequences=1, frames=3, side="left", intrinsics=intr)
-    assert off.frame(0).intrinsics.cx == 639 - 330.0
+    off = H.HeldoutSource("gestures", "dev", sequences=1, frames=30, side="left", intrinsics=intr)
+    on = H.HeldoutSource("gestures", "dev", sequences=1, frames=30, intrinsics=intr)
+    fl, fr = off.frame(25), on.frame(25)
+    assert fl.intrinsics.cx == 639 - 330.0 and np.array_equal(fl.depth, fr.depth[:, ::-1])
+    np.testing.assert_allclose(fl.intrinsics.project(fl.groundtruth.keypoints_m)[:, 0],
+                               639 - fr.intrinsics.project(fr.groundtruth.keypoints_m)[:, 0], atol=1e-9)
     with pytest.raises(InputError):
         H.HeldoutSource("gestures", "dev", side="middle")
     assert H.open_heldout("heldout:suite=gestures,sequences=1,frames=2,side=left").side == "left"

@@ -84,3 +84,8 @@ def test_teleop_eval_tracks_the_hand_the_held_out_suites_show(capsys, caplog):
     # a left-hand suite and a right-hand tracker: refused by name, not silently run
     assert main(["eval", "heldout:split=test,sequences=1,frames=8,side=left", "--side", "right"]) == 2
     assert "shows a left hand but --side says right" in caplog.text
+    # the same for tracking a held-out source, and for a synthetic one
+    assert main(["track", "heldout:suite=gestures,split=test,sequences=1,frames=2,side=left", "--side", "right",
+                 "--out", "/dev/null"]) == 2
+    assert main(["track", "synthetic:frames=2,side=left", "--side", "right", "--out", "/dev/null"]) == 2
+    assert caplog.text.count("shows a left hand but --side says right") == 3

@@ -33,3 +33,7 @@ def test_bad_input():
         horn_rigid_fit(np.zeros((2, 3)), np.zeros((2, 3)))
     with pytest.raises(ValueError):
         horn_rigid_fit(np.zeros((5, 3)), np.zeros((4, 3)))
+    P = np.random.default_rng(0).normal(size=(6, 3))
+    for w in (np.ones(5), np.zeros(6), np.full(6, np.nan)):  # the wrong count, all zero, not finite
+        with pytest.raises(ValueError):
+            horn_rigid_fit(P, P, w)

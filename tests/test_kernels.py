@@ -296,3 +296,26 @@ def test_terms_marked_posture_only_do_not_change_under_rigid_motion(rng):
         pressed = max(pressed, collision.energy(m, m.forward(th), th))
         assert temporal.energy(m, m.forward(moved), moved) != pytest.approx(temporal.energy(m, m.forward(th), th))
     assert pressed > 0  # the collision term was not zero throughout
+
+
+def test_rigid_hypotheses_are_ranked_by_the_solvers_energy():
+    """The initialisation ranks its rigidly aligned hypotheses from the alignment's own last match
+    and each posture's posture-only terms computed once: the same energies as the solver's."""
+    from tracker.fit.energies import DataTerm
+    from tracker.fit.tracker import HandTracker
+
+    fr = next(iter(SyntheticSource(frames=1, seed=4)))
+    tr = HandTracker()
+    seg = tr.segmenter(fr)
+    assert seg.status == "hand"
+    cfg = tr.config
+    pts = tr._subsample(seg.points, cfg.init_points)
+    sparse = DataTerm(tr._subsample(pts, cfg.init_screen_points), tr.capsules, point_weight=cfg.init_point_to_point)
+    ys, xs = np.nonzero(seg.mask)
+    sil = Silhouette(seg.mask[ys.min():ys.max() + 1, xs.min():xs.max() + 1], xs.min(), ys.min())
+    terms = tr._terms(sparse, sil, fr.intrinsics, None)
+    assert any(getattr(t, "posture_only", False) for t in terms[1:])
+    ranked = tr._rigid_ranked(tr._hypotheses(pts, seg.palm_center, seg.arm_direction), sparse, terms)
+    assert len(ranked) > 10 and all(a[0] <= b[0] for a, b in zip(ranked, ranked[1:]))
+    for energy, th in ranked:
+        assert energy == pytest.approx(tr.solver.energy(th, terms), rel=1e-9)

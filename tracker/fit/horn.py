@@ -23,6 +23,8 @@ def horn_rigid_fit(source: np.ndarray, target: np.ndarray, weights: np.ndarray |
     if len(P) < 3:
         raise ValueError("horn_rigid_fit: need at least 3 point pairs")
     w = np.ones(len(P)) if weights is None else np.asarray(weights, dtype=float)
+    if w.shape != (len(P),) or not np.all(np.isfinite(w)) or w.sum() <= 0:
+        raise ValueError(f"horn_rigid_fit: need {len(P)} finite weights with a positive sum, got shape {w.shape}")
     R, t = horn_core(np.ascontiguousarray(P), np.ascontiguousarray(Q), np.ascontiguousarray(w))
     res = P @ R.T + t - Q
     wn = w / w.sum()

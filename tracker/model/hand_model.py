@@ -458,9 +458,12 @@ class HandModel:
 
     def points(self, pose: HandPose, bones: np.ndarray, local: np.ndarray) -> np.ndarray:
         """Camera-frame positions (N, 3) of points given in their bones' frames (N, 3)."""
-        local = np.ascontiguousarray(local, dtype=np.float64)
+        local = np.ascontiguousarray(local, dtype=np.float64).reshape(-1, 3)
+        bones = np.ascontiguousarray(bones, dtype=np.int64).reshape(-1)
+        if len(bones) != len(local):
+            raise ValueError(f"points: {len(bones)} bones for {len(local)} points")
         out = np.empty((len(local), 3))
-        _points_kernel(pose.root_frames, np.ascontiguousarray(bones, dtype=np.int64), local, pose.M, pose.t, out)
+        _points_kernel(pose.root_frames, bones, local, pose.M, pose.t, out)
         return out
 
     def _root_points(self, pose: HandPose, bones: np.ndarray, local: np.ndarray) -> np.ndarray:

@@ -46,9 +46,11 @@ noise      1 (the Kinect v1 sensor model) | 0 (exact depth, quantised only)
 color      auto (skin for motion and gestures, all four for scenes) | skin | pale | dark | glove
 entry      1 (each sequence starts without the hand, then it enters) | 0 (the hand is in view from the first frame)
 side       right (default) | left: the same sequences mirrored, a left hand (and a person reaching with
-           their left arm): every image flipped left to right about the principal point, ground truth
-           x -> -x. Both sides share their sequences, so a gap between their figures is the tracker's
-           own asymmetry, not other data.
+           their left arm): every image flipped left to right about its centre, the principal point
+           mirrored with it, ground truth x -> -x, and the meta rotation then takes the mirrored
+           (left) hand's data frame, whose y points away from the thumb, to the camera. Both sides
+           share their sequences, so a gap between their figures is the tracker's own asymmetry,
+           not other data.
 =========  ========================================================================================
 
 A sequence depends on its suite, its seed and the options frames, color, entry, noise and side only (not
@@ -552,9 +554,9 @@ class HeldoutSource:
         pc = _palm_centre(data[n_empty if n_empty < n else 0])
         local = np.einsum("nij,nkj->nki", rot, data - pc) + trans[:, None]
         z = rng.uniform(0.5, 1.15)
-        uv = np.array([self.intrinsics.cx, self.intrinsics.cy]) + rng.uniform(-1, 1, 2) * [110, 70]
-        p0 = np.array([(uv[0] - self.intrinsics.cx) / self.intrinsics.fx * z,
-                       (uv[1] - self.intrinsics.cy) / self.intrinsics.fy * z, z])
+        intr = self._render_intrinsics  # the right hand's scene is planned, a left one mirrored from it
+        uv = np.array([intr.cx, intr.cy]) + rng.uniform(-1, 1, 2) * [110, 70]
+        p0 = np.array([(uv[0] - intr.cx) / intr.fx * z, (uv[1] - intr.cy) / intr.fy * z, z])
         hand = slice(n_empty, n)
         p = self._placer.fit(local[hand] if n_empty < n else local, p0)
         kp = local + p
@@ -590,7 +592,7 @@ class HeldoutSource:
     def _plan_scene(self, seed: int, rng) -> Sequence:
         n = self.frames
         layout = LAYOUTS[seed % len(LAYOUTS)]
-        intr = self.intrinsics
+        intr = self._render_intrinsics  # planned as the right hand's scene (side=left mirrors it)
         # The person: torso, neck, head; a wall behind, maybe a table in front.
         tz = float(rng.uniform(1.05, 1.55))
         half_h = intr.cy / intr.fy * tz
