@@ -155,26 +155,22 @@ def _eval_heldout(args) -> int:
     """``teleop eval heldout[:split=dev|test,sequences=N,frames=N]``: every held-out suite, one key
     each; ``heldout:suite=NAME,...``: that suite alone (a cold start per sequence either way)."""
     from tracker.fit.evaluation import evaluate_sequences
-    from tracker.sim.heldout import SPEC_OPTIONS, evaluate_suites
+    from tracker.sim.heldout import evaluate_suites
     from tracker.sources.registry import parse_spec_options
-
-    one_suite = "suite=" in args.source or args.source.startswith("heldout_")
-    opts = parse_spec_options(args.source, SPEC_OPTIONS if one_suite else
-                              {"split": str, "sequences": int, "frames": int, "side": str})
-    side = opts.get("side", "right")
-    if side not in ("right", "left"):
-        raise InputError(f"source '{args.source}': side must be right or left, got {side!r}")
-    _agree_side(args, args.source, side)  # the suites' hand decides the tracked side
 
     def make():
         return _tracker_from_args(args)
 
     with _progress() as prog:
         task = prog.add_task("evaluating", total=None)
-        if one_suite:
-            out, _ = evaluate_sequences(_open(args, args.source), make, progress=lambda: prog.advance(task))
+        if "suite=" in args.source or args.source.startswith("heldout_"):
+            src = _open(args, args.source)  # (the source's hand decides the tracked side)
+            out, _ = evaluate_sequences(src, make, progress=lambda: prog.advance(task))
             out = {"source": args.source, **out}
         else:
+            opts = parse_spec_options(args.source, {"split": str, "sequences": int, "frames": int, "side": str})
+            side = opts.get("side", "right")
+            _agree_side(args, args.source, side)  # an unknown side: the suites' source refuses it
             out = evaluate_suites(make, opts.get("split", "dev"), opts.get("sequences"), opts.get("frames"),
                                   progress=lambda: prog.advance(task), side=side)
     _print_result(out, args.json)

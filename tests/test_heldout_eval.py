@@ -89,3 +89,6 @@ def test_teleop_eval_tracks_the_hand_the_held_out_suites_show(capsys, caplog):
                  "--out", "/dev/null"]) == 2
     assert main(["track", "synthetic:frames=2,side=left", "--side", "right", "--out", "/dev/null"]) == 2
     assert caplog.text.count("shows a left hand but --side says right") == 3
+    # a side the suites do not know: named, not run
+    assert main(["eval", "heldout:split=test,sequences=1,frames=2,side=middle"]) == 2
+    assert "side must be right or left, got 'middle'" in caplog.text

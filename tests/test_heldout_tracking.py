@@ -266,6 +266,7 @@ def test_a_fresh_fit_cut_by_the_image_edge_is_not_tracked_on():
     from it had locked held-out entries into a wrong posture."""
     src = H.HeldoutSource(suite="motion", split="dev", seed=1, sequences=1)
     frames = [src.frame(j) for j in range(20)]
+    judge = HandTracker()  # the same 5 px test in both runs
     for px in (5, 0):
         tr = HandTracker(config=TrackerConfig(init_border_px=px))
         cut = followed = 0
@@ -273,7 +274,7 @@ def test_a_fresh_fit_cut_by_the_image_edge_is_not_tracked_on():
         for fr in frames:
             st = tr.step(fr)
             followed += edge and st.status == "tracking"
-            edge = st.status == "init" and tr._cut_by_border(st.keypoints_m, fr, px=5)
+            edge = st.status == "init" and judge._cut_by_border(st.keypoints_m, fr)
             if edge:
                 assert tr.tracking == (px == 0)
                 assert (px == 0) or "image's edge" in st.reason

@@ -319,3 +319,20 @@ def test_rigid_hypotheses_are_ranked_by_the_solvers_energy():
     assert len(ranked) > 10 and all(a[0] <= b[0] for a, b in zip(ranked, ranked[1:]))
     for energy, th in ranked:
         assert energy == pytest.approx(tr.solver.energy(th, terms), rel=1e-9)
+
+
+def test_kernel_wrappers_refuse_arrays_that_do_not_match(rng):
+    """The compiled kernels index their arrays unchecked: the wrappers check the shapes first."""
+    m = HandModel()
+    pose = m.forward(random_theta(m, rng))
+    bones = rng.integers(0, m.ancestor_mask.shape[0], 10)
+    local = rng.normal(0, 0.02, (10, 3))
+    with pytest.raises(ValueError, match="9 points"):
+        m.points(pose, bones, local[:9])
+    ok = dict(local=local, normals=np.tile([0.0, 0.0, -1.0], (10, 1)), residuals=np.zeros((10, 3)),
+              w_plane=np.ones(10), w_point=np.zeros(10))
+    m.normal_equations(pose, bones, **ok)
+    for name in ok:
+        bad = dict(ok, **{name: ok[name][:9]})
+        with pytest.raises(ValueError, match=name):
+            m.normal_equations(pose, bones, **bad)

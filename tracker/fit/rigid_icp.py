@@ -27,17 +27,9 @@ MIN_MATCHES = 6  # fewer Huber-weighted matches than this: the hypothesis stays 
 # (tests/test_kernels.py compares the two).
 
 
-class RigidMotions(NamedTuple):
-    """Per hypothesis, the rigid motion x -> R x + t (camera frame, metres) that ICP found, and
-    the Huber loss of the points' matches where it ends (``DataTerm``'s, before its weight)."""
-
-    R: np.ndarray  # (H, 3, 3)
-    t: np.ndarray  # (H, 3)
-    loss: np.ndarray  # (H,)
-
-
 class RigidAlignment(NamedTuple):
-    """The aligned hypotheses θ (28,) each, and each one's data loss there (``RigidMotions.loss``)."""
+    """The aligned hypotheses θ (28,) each, and each one's Huber loss of the points' matches there
+    (``DataTerm``'s, before its per-point weight)."""
 
     thetas: list
     loss: np.ndarray  # (H,)
@@ -114,14 +106,15 @@ def rigid_icp_batch(capsules: CapsuleSet, thetas: list[np.ndarray], points: np.n
     A0 = np.ascontiguousarray(np.stack([a for a, _ in ends]))
     B0 = np.ascontiguousarray(np.stack([b for _, b in ends]))
     H = len(thetas)
-    motions = RigidMotions(np.empty((H, 3, 3)), np.empty((H, 3)), np.empty(H))
+    # per hypothesis, the rigid motion x -> R x + t (camera frame, metres) found, and the loss
+    Rs, ts, loss = np.empty((H, 3, 3)), np.empty((H, 3)), np.empty(H)
     _rigid_icp_batch(np.ascontiguousarray(points, dtype=np.float64), A0, B0, capsules.r0, capsules.r1,
-                     int(iterations), float(huber), motions.R, motions.t, motions.loss)
+                     int(iterations), float(huber), Rs, ts, loss)
     out = []
-    for th, R, t in zip(thetas, motions.R, motions.t):
+    for th, R, t in zip(thetas, Rs, ts):
         th = np.array(th, dtype=float, copy=True)
         # the model's points are R_root S p + t_root: moved by (R, t) they are (R R_root) S p + (R t_root + t)
         th[3:6] = log_so3(R @ exp_so3(th[3:6]))
         th[0:3] = R @ th[0:3] + t
         out.append(th)
-    return RigidAlignment(out, motions.loss)
+    return RigidAlignment(out, loss)

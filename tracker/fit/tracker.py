@@ -626,11 +626,11 @@ class HandTracker:
             state.reason = "the fit reaches the image's edge: not tracked on, the next frame initialises again"
         return state
 
-    def _cut_by_border(self, keypoints: np.ndarray, frame: Frame, px: int | None = None) -> bool:
+    def _cut_by_border(self, keypoints: np.ndarray, frame: Frame) -> bool:
         """Whether a fit's hand keypoints (not the wrist: a hand reaching in from the image's edge
-        is whole with its forearm cut) reach beyond, or to within ``px`` (default
-        ``init_border_px``) pixels of, the image's edge."""
-        intr, m = frame.intrinsics, self.config.init_border_px if px is None else px
+        is whole with its forearm cut) reach beyond, or to within ``init_border_px`` pixels of,
+        the image's edge."""
+        intr, m = frame.intrinsics, self.config.init_border_px
         keypoints = keypoints[1:]
         if not np.isfinite(keypoints).all() or np.any(keypoints[:, 2] <= 0.05):
             return True

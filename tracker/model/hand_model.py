@@ -264,6 +264,15 @@ def _points_kernel(root, bones, local, M, t, out):
             out[i, a] = M[a, 0] * q0 + M[a, 1] * q1 + M[a, 2] * q2 + t[a]
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _root_point(root, b, local, i):
+    """Point i's root-frame position F_b [local_i; 1] (right-handed model coordinates)."""
+    q0 = root[b, 0, 0] * local[i, 0] + root[b, 0, 1] * local[i, 1] + root[b, 0, 2] * local[i, 2] + root[b, 0, 3]
+    q1 = root[b, 1, 0] * local[i, 0] + root[b, 1, 1] * local[i, 1] + root[b, 1, 2] * local[i, 2] + root[b, 1, 3]
+    q2 = root[b, 2, 0] * local[i, 0] + root[b, 2, 1] * local[i, 1] + root[b, 2, 2] * local[i, 2] + root[b, 2, 3]
+    return q0, q1, q2
+
+
 @njit(cache=True, fastmath=True)
 def _jacobian_along_kernel(root, bones, local, d, M, R, S, Jl, axes, oxw, mask, J):
     # Row i: d_i · ∂p_i/∂θ. Translation: d. Rotation vector: -(d × R S q) J_l.
@@ -271,9 +280,7 @@ def _jacobian_along_kernel(root, bones, local, d, M, R, S, Jl, axes, oxw, mask, 
     RS = R @ S
     for i in range(bones.shape[0]):
         b = bones[i]
-        q0 = root[b, 0, 0] * local[i, 0] + root[b, 0, 1] * local[i, 1] + root[b, 0, 2] * local[i, 2] + root[b, 0, 3]
-        q1 = root[b, 1, 0] * local[i, 0] + root[b, 1, 1] * local[i, 1] + root[b, 1, 2] * local[i, 2] + root[b, 1, 3]
-        q2 = root[b, 2, 0] * local[i, 0] + root[b, 2, 1] * local[i, 1] + root[b, 2, 2] * local[i, 2] + root[b, 2, 3]
+        q0, q1, q2 = _root_point(root, b, local, i)
         d0, d1, d2 = d[i, 0], d[i, 1], d[i, 2]
         J[i, 0], J[i, 1], J[i, 2] = d0, d1, d2
         r0 = RS[0, 0] * q0 + RS[0, 1] * q1 + RS[0, 2] * q2
@@ -312,9 +319,7 @@ def _normal_equations_kernel(root, bones, local, normals, res, w_plane, w_point,
         if wn <= 0.0 and wp <= 0.0:
             continue
         bo = bones[i]
-        q0 = root[bo, 0, 0] * local[i, 0] + root[bo, 0, 1] * local[i, 1] + root[bo, 0, 2] * local[i, 2] + root[bo, 0, 3]
-        q1 = root[bo, 1, 0] * local[i, 0] + root[bo, 1, 1] * local[i, 1] + root[bo, 1, 2] * local[i, 2] + root[bo, 1, 3]
-        q2 = root[bo, 2, 0] * local[i, 0] + root[bo, 2, 1] * local[i, 1] + root[bo, 2, 2] * local[i, 2] + root[bo, 2, 3]
+        q0, q1, q2 = _root_point(root, bo, local, i)
         r0 = RS[0, 0] * q0 + RS[0, 1] * q1 + RS[0, 2] * q2
         r1 = RS[1, 0] * q0 + RS[1, 1] * q1 + RS[1, 2] * q2
         r2 = RS[2, 0] * q0 + RS[2, 1] * q1 + RS[2, 2] * q2
@@ -516,6 +521,11 @@ class HandModel:
         camera-frame normal (residual n·r, weight ``w_plane``) and three along x, y, z (residual r,
         weight ``w_point``), r = ``residuals`` (N, 3) the target minus the model point (metres).
         The same as stacking ``jacobian_along`` rows, without forming them."""
+        n = len(bones)
+        for name, a, shape in (("local", local, (n, 3)), ("normals", normals, (n, 3)), ("residuals", residuals, (n, 3)),
+                               ("w_plane", w_plane, (n,)), ("w_point", w_point, (n,))):
+            if np.shape(a) != shape:
+                raise ValueError(f"normal_equations: {name} must have shape {shape} for {n} bones, got {np.shape(a)}")
         A = np.zeros((N_PARAMS, N_PARAMS))
         b = np.zeros(N_PARAMS)
         energy = _normal_equations_kernel(pose.root_frames, np.ascontiguousarray(bones, dtype=np.int64),
