@@ -9,6 +9,31 @@ def rng():
     return np.random.default_rng(12345)
 
 
+class FakeClock:
+    """``time`` for tracker.sources.pacing: sleeping advances it at once; each read ticks 1 µs (so
+    a spin loop ends). Release times are then exact, whatever the machine's load."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def monotonic(self) -> float:
+        self.now += 1e-6
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.now += s
+
+
+@pytest.fixture
+def pacing_clock(monkeypatch):
+    """A ``FakeClock`` in place of tracker.sources.pacing's ``time``."""
+    from tracker.sources import pacing
+
+    clock = FakeClock()
+    monkeypatch.setattr(pacing, "time", clock)
+    return clock
+
+
 def shared_or_skip(*parts):
     p = shared_path(*parts)
     if not p.exists():

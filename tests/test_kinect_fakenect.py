@@ -187,25 +187,21 @@ def test_host_capture_time(wrapped):
     assert np.median(delay_ms) < 1000 and np.max(delay_ms) < 2500, delay_ms
 
 
-def test_paced_replay_across_the_wrap(wrapped):
+def test_paced_replay_across_the_wrap(wrapped, pacing_clock):
+    # The pacing's own clock is a fake one (its sleeps exact): what is tested is the replay's
+    # times across the wrap, not the machine's load (the real clock's pacing: test_sources.py).
     _, _, got, _ = wrapped
     i = next((k for k in range(1, len(got)) if got[k].meta["timestamp"] < got[k - 1].meta["timestamp"]), None)
     assert i is not None, "the replay must cross the wrap"
     window = got[max(0, i - 15):i + 15]
     expect = (np.array([f.t_ns for f in window]) - window[0].t_ns) / 1e9
-    assert np.all(np.diff(expect) > 0.030) and expect[-1] < 2.0  # else pacing would take for ever
-    released = []
-    for _ in paced(window, rate=1.0):
-        released.append(time.monotonic())
+    assert np.all(np.diff(expect) > 0.030) and expect[-1] < 2.0  # 30 Hz frames, in order
+    released = [pacing_clock.now for _ in paced(window, rate=1.0)]
     rel = np.array(released) - released[0]
-    late = rel - expect
-    assert np.all(late >= -0.002), late  # never early
-    assert np.median(late) < 0.05, late  # slack for a loaded 2-core machine (a stall makes a few late)
-    rate = (len(window) - 1) / rel[-1]  # 30 Hz; at most 30.06 (never early), lower if the last is late
-    assert 15 <= rate <= 30.1, rate
+    np.testing.assert_allclose(rel, expect, atol=1e-4)  # each at its own time (the fake clock ticks 1 µs a read)
     # the step across the wrap is one frame: a wrong unwrap would wait about 71 s (or not at all)
     step_at_wrap = rel[i - max(0, i - 15)] - rel[i - max(0, i - 15) - 1]
-    assert 0.030 <= step_at_wrap <= 1.0, step_at_wrap
+    assert 0.030 <= step_at_wrap <= 0.040, step_at_wrap
 
 
 SMALL_WRAP_AT = 14

@@ -23,26 +23,8 @@ def test_source_process_reports_a_bad_source(tmp_path):
         list(SourceProcess(str(tmp_path / "missing")))
 
 
-class _FakeClock:
-    """``time`` for tracker.sources.pacing: sleeping advances it at once; each read ticks 1 µs (so
-    a spin loop ends). Release times are then exact, whatever the machine's load."""
-
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def monotonic(self) -> float:
-        self.now += 1e-6
-        return self.now
-
-    def sleep(self, s: float) -> None:
-        self.now += s
-
-
-def test_pacer_holds_the_rate_and_catches_up_at_most_a_period_after_a_late_release(monkeypatch):
-    from tracker.sources import pacing
-
-    clock = _FakeClock()
-    monkeypatch.setattr(pacing, "time", clock)
+def test_pacer_holds_the_rate_and_catches_up_at_most_a_period_after_a_late_release(pacing_clock):
+    clock = pacing_clock
     p = Pacer(100.0)
     out = []
     for k in range(7):
@@ -58,12 +40,10 @@ def test_pacer_holds_the_rate_and_catches_up_at_most_a_period_after_a_late_relea
     assert got[3:] == pytest.approx([55.0, 55.0, 55.0, 65.0], abs=0.02), got
 
 
-def test_paced_releases_items_at_their_own_times(monkeypatch):
-    from tracker.sources import pacing
+def test_paced_releases_items_at_their_own_times(pacing_clock):
     from tracker.sources.pacing import paced
 
-    clock = _FakeClock()
-    monkeypatch.setattr(pacing, "time", clock)
+    clock = pacing_clock
     times_ns = [0, 20_000_000, 60_000_000]  # items due at 0, 20 and 60 ms
     for rate, want in ((1.0, [0, 20, 60]), (2.0, [0, 10, 30]), (0.0, [0, 0, 0])):
         t0 = clock.now

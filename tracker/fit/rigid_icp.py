@@ -2,7 +2,7 @@
 closed-form fit on closest points, repeated).
 
 Each hypothesis keeps its posture, so its round cones move as one rigid body: they are posed once
-per hypothesis, and every ICP iteration only moves their end points, matches the target points
+per posture, moved to each hypothesis's root, and every ICP iteration only moves their end points, matches the target points
 (the data term's closest points, back faces on the rim) and solves Horn's fit on the Huber-weighted
 pairs. One compiled pass over all hypotheses replaces a forward-kinematics, matching and fitting
 round trip through Python per hypothesis and iteration.
@@ -16,6 +16,7 @@ from numba import njit
 
 from tracker.fit.correspondences import CapsuleSet, closest_on_cones, cone_terms
 from tracker.fit.horn import horn_core
+from tracker.model.hand_model import N_POSE
 from tracker.model.rotations import exp_so3, log_so3
 
 MIN_MATCHES = 6  # fewer Huber-weighted matches than this: the hypothesis stays where it is
@@ -102,9 +103,23 @@ def rigid_icp_batch(capsules: CapsuleSet, thetas: list[np.ndarray], points: np.n
     if not thetas:
         return RigidAlignment([], np.zeros(0))
     model = capsules.model
-    ends = [capsules.posed(model.forward(th)) for th in thetas]
-    A0 = np.ascontiguousarray(np.stack([a for a, _ in ends]))
-    B0 = np.ascontiguousarray(np.stack([b for _, b in ends]))
+    # Posed once per posture (the hypotheses share a few): at the identity root, the camera-frame
+    # end points are S p (p in the root frame, S the side's mirror); a hypothesis's are R S p + t.
+    canonical: dict = {}
+    A0 = np.empty((len(thetas), len(capsules.r0), 3))
+    B0 = np.empty_like(A0)
+    for h, th in enumerate(thetas):
+        th = np.asarray(th, dtype=float)
+        key = th[N_POSE:].tobytes()
+        if key not in canonical:
+            t0 = np.zeros_like(th)
+            t0[N_POSE:] = th[N_POSE:]
+            a, b = capsules.posed(model.forward(t0))
+            canonical[key] = (a.copy(), b.copy())
+        a, b = canonical[key]
+        R = exp_so3(th[3:6])
+        A0[h] = a @ R.T + th[0:3]
+        B0[h] = b @ R.T + th[0:3]
     H = len(thetas)
     # per hypothesis, the rigid motion x -> R x + t (camera frame, metres) found, and the loss
     Rs, ts, loss = np.empty((H, 3, 3)), np.empty((H, 3)), np.empty(H)

@@ -77,8 +77,10 @@ class DampedLeastSquares:
                 term.accumulate(model, pose, theta, ne)
             if basis is not None:
                 A = ne.A
-                A[np.diag_indices_from(A)] += basis_damping if basis_damping is not None else 0.0
-                step = basis @ _solve(A + 1e-12 * np.eye(len(A)), ne.b)
+                diag = A.reshape(-1)[::len(A) + 1]  # a view of A's diagonal
+                diag += basis_damping if basis_damping is not None else 0.0
+                diag += 1e-12
+                step = basis @ _solve(A, ne.b)
             else:
                 A = ne.A + np.diag(damp)
                 b = ne.b.copy()

@@ -716,27 +716,34 @@ class HandTracker:
             tilt = np.cross(view, e1)
             axes += [np.cos(a) * -view + np.sin(a) * tilt for a in (0.4, -0.4)]
         rolls = 2 * np.pi * np.arange(self.config.init_rolls) / self.config.init_rolls
+        cos, sin = np.cos(rolls)[:, None], np.sin(rolls)[:, None]
+        # every axis's rolls as root rotations (columns x, y, z), and their rotation vectors
+        Rs = []
+        for x in axes:
+            x = x / np.linalg.norm(x)
+            # the root frame's z (dorsal) towards the camera at roll 0 (for an axis along the
+            # view ray: any direction across it)
+            z0 = x * (view @ x) - view
+            if np.linalg.norm(z0) < 0.2:
+                z0 = perpendicular(x)  # an axis along the view ray: any direction across it
+            z0 /= np.linalg.norm(z0)
+            y0 = np.cross(z0, x)
+            z = cos * z0 + sin * y0
+            Rs.append(np.stack([np.broadcast_to(x, z.shape), np.cross(z, x), z], axis=2))
+        Rs = np.concatenate(Rs)
+        rotvecs = [log_so3(R) for R in Rs]
         out = []
         for posture in postures:
             th0 = np.concatenate([np.zeros(N_POSE), posture])
             kp = self.model.keypoints(th0)
-            model_palm = palm_centre(kp) @ self.model.mirror  # root frame
-            for x in axes:
-                x = x / np.linalg.norm(x)
-                # the root frame's z (dorsal) towards the camera at roll 0 (for an axis along the
-                # view ray: any direction across it)
-                z0 = x * (view @ x) - view
-                if np.linalg.norm(z0) < 0.2:
-                    z0 = perpendicular(x)  # an axis along the view ray: any direction across it
-                z0 /= np.linalg.norm(z0)
-                y0 = np.cross(z0, x)
-                for a in rolls:
-                    z = np.cos(a) * z0 + np.sin(a) * y0
-                    R = np.stack([x, np.cross(z, x), z], axis=1)
-                    th = th0.copy()
-                    th[3:6] = log_so3(R)
-                    th[0:3] = c - R @ (self.model.mirror @ model_palm)
-                    out.append(th)
+            palm_root = self.model.mirror @ (palm_centre(kp) @ self.model.mirror)  # root frame, mirrored
+            # the palm centre of each rotated hand at c
+            ts = c - Rs @ palm_root
+            for r, t in zip(rotvecs, ts):
+                th = th0.copy()
+                th[3:6] = r
+                th[0:3] = t
+                out.append(th)
         return out
 
     def _rigid_ranked(self, thetas: list[np.ndarray], data: DataTerm, terms: list) -> list[tuple[float, np.ndarray]]:

@@ -23,25 +23,68 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 def exp_so3(r: np.ndarray) -> np.ndarray:
     """Rotation matrix of the rotation vector r (axis * angle, radians), by Rodrigues' formula."""
-    r = np.asarray(r, dtype=float)
-    a = float(np.linalg.norm(r))
-    K = skew(r)
-    if a < 1e-6:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + (np.sin(a) / a) * K + ((1.0 - np.cos(a)) / (a * a)) * K @ K
+    out = np.empty((3, 3))
+    _exp_so3_kernel(np.asarray(r, dtype=np.float64).reshape(3), out)
+    return out
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
     """Rotation vector (radians) of a rotation matrix; the inverse of exp_so3 for angles below pi."""
-    q = quat_from_matrix(R)
-    w, v = q[0], q[1:]
-    s = float(np.linalg.norm(v))
-    if s < 1e-12:
-        return 2.0 * v
-    angle = 2.0 * np.arctan2(s, w)
+    out = np.empty(3)
+    _log_so3_kernel(np.asarray(R, dtype=np.float64).reshape(3, 3), out)
+    return out
+
+
+# Compiled: the initialisation converts some hundred hypotheses a frame (about 11 and 20 us a
+# call in numpy, 1 us compiled); the same formulas as ``skew`` and ``quat_from_matrix``.
+@njit(cache=True, nogil=True)
+def _exp_so3_kernel(r, out):
+    x, y, z = r[0], r[1], r[2]
+    a = np.sqrt(x * x + y * y + z * z)
+    if a < 1e-6:
+        c1, c2 = 1.0, 0.5
+    else:
+        c1, c2 = np.sin(a) / a, (1.0 - np.cos(a)) / (a * a)
+    # I + c1 K + c2 K², K = [r]x; K² = r rᵀ - |r|² I
+    n2 = x * x + y * y + z * z
+    out[0, 0] = 1.0 + c2 * (x * x - n2)
+    out[1, 1] = 1.0 + c2 * (y * y - n2)
+    out[2, 2] = 1.0 + c2 * (z * z - n2)
+    out[0, 1] = -c1 * z + c2 * x * y
+    out[1, 0] = c1 * z + c2 * x * y
+    out[0, 2] = c1 * y + c2 * x * z
+    out[2, 0] = -c1 * y + c2 * x * z
+    out[1, 2] = -c1 * x + c2 * y * z
+    out[2, 1] = c1 * x + c2 * y * z
+
+
+@njit(cache=True, nogil=True)
+def _log_so3_kernel(m, out):
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0:
+        n = -n
+    w, x, y, z = w / n, x / n, y / n, z / n
+    sv = np.sqrt(x * x + y * y + z * z)
+    if sv < 1e-12:
+        out[0], out[1], out[2] = 2.0 * x, 2.0 * y, 2.0 * z
+        return
+    angle = 2.0 * np.arctan2(sv, w)
     if angle > np.pi:  # take the short way round
         angle -= 2.0 * np.pi
-    return v / s * angle
+    out[0], out[1], out[2] = x / sv * angle, y / sv * angle, z / sv * angle
 
 
 def left_jacobian_so3(r: np.ndarray) -> np.ndarray:
