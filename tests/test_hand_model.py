@@ -129,3 +129,22 @@ def test_rotation_helpers(rng):
         dr = rng.normal(0, 1e-6, 3)
         np.testing.assert_allclose(exp_so3(r + dr), exp_so3(left_jacobian_so3(r) @ dr) @ R, atol=1e-10)
     np.testing.assert_allclose(rot_z(np.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-15)
+
+
+def test_compiled_exp_and_log_match_scipy(rng):
+    from scipy.spatial.transform import Rotation
+
+    # random axes at angles from 0 to just below pi: tiny ones (the series branch), ordinary ones,
+    # and near pi (the quaternion's w near 0, where Shepperd's other branches take over)
+    axes = rng.normal(size=(600, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([10.0 ** rng.uniform(-10, -5, 100), rng.uniform(0, np.pi, 400),
+                             np.pi - 10.0 ** rng.uniform(-9, -3, 100)])
+    for r in axes * angles[:, None]:
+        R = Rotation.from_rotvec(r).as_matrix()
+        np.testing.assert_allclose(exp_so3(r), R, atol=1e-14)
+        np.testing.assert_allclose(log_so3(R), r, atol=2e-7 if np.linalg.norm(r) > np.pi - 1e-3 else 1e-12)
+    assert np.array_equal(log_so3(np.eye(3)), np.zeros(3))
+    np.testing.assert_allclose(exp_so3([0.0, 0.0, 0.0]), np.eye(3), atol=0)
+    # a rotation by more than pi comes back the short way round
+    np.testing.assert_allclose(log_so3(exp_so3([0.0, 0.0, 1.5 * np.pi])), [0.0, 0.0, -0.5 * np.pi], atol=1e-12)

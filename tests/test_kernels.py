@@ -209,6 +209,13 @@ def test_batched_rigid_icp_matches_one_hypothesis_at_a_time(side, rng):
         th[0:3] += rng.normal(0, 0.015, 3)
         hyps.append(th)
     hyps.append(truth.copy())
+    # another posture, twice (the batch poses each posture once and moves it to each root)
+    other = random_theta(m, rng)
+    other[0:6] = truth[0:6]
+    hyps.append(other)
+    other = other.copy()
+    other[3:6] = log_so3(exp_so3(rng.normal(0, 0.15, 3)) @ exp_so3(truth[3:6]))
+    hyps.append(other)
     far = truth.copy()
     far[0:3] = [0.0, 0.0, 3.0]  # nowhere near the points: few or no matches within reach, still finite
     hyps.append(far)
