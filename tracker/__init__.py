@@ -19,3 +19,9 @@ import os as _os
 # 7.1 ms median with them). Takes effect when numpy is not imported yet.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 _os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+# Compiled kernels in a cache folder per version of the sources (numba's own cache misses edits of
+# helpers that a kernel of another file compiles in: tracker/numba_cache.py).
+from tracker import numba_cache as _numba_cache  # noqa: E402
+
+_numba_cache.configure()

@@ -21,11 +21,9 @@ from tracker.model.rotations import exp_so3, log_so3
 
 MIN_MATCHES = 6  # fewer Huber-weighted matches than this: the hypothesis stays where it is
 
-# A note on numba's cache: these kernels compile in ``closest_on_cones``, ``cone_terms`` (in
-# correspondences.py) and ``horn_core`` (horn.py), and numba's cache watches only this file. After
-# editing those, delete tracker/fit/__pycache__/rigid_icp.*.nbi/.nbc (or touch this file), or this
-# pass runs the old machine code while the per-frame matching runs the new
-# (tests/test_kernels.py compares the two).
+# These kernels compile in ``closest_on_cones``, ``cone_terms`` (correspondences.py) and
+# ``horn_core`` (horn.py); numba's own cache would miss edits of those (it watches this file only):
+# tracker/numba_cache.py keeps the cache per version of all the sources.
 
 
 class RigidAlignment(NamedTuple):
