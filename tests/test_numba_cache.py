@@ -24,13 +24,14 @@ def test_the_digest_changes_with_any_source_of_the_packages(tmp_path):
     d1 = numba_cache.sources_digest(tmp_path)
     assert d1 != d0
     (tmp_path / "retarget/c.py").write_text("z = 4\n")
-    assert numba_cache.sources_digest(tmp_path) != d1
-    (tmp_path / "tracker/sub/b.py").rename(tmp_path / "tracker/b2.py")  # a file moved: another version
-    assert numba_cache.sources_digest(tmp_path) != d1
-    (tmp_path / "notes.txt").write_text("not a source")
     d2 = numba_cache.sources_digest(tmp_path)
+    assert d2 != d1
+    (tmp_path / "tracker/sub/b.py").rename(tmp_path / "tracker/b2.py")  # a file moved: another version
+    assert numba_cache.sources_digest(tmp_path) != d2
+    (tmp_path / "notes.txt").write_text("not a source")
+    d3 = numba_cache.sources_digest(tmp_path)
     (tmp_path / "notes.txt").write_text("still not a source")
-    assert numba_cache.sources_digest(tmp_path) == d2
+    assert numba_cache.sources_digest(tmp_path) == d3
 
 
 def test_old_folders_are_pruned_to_the_most_recent(tmp_path):
@@ -47,7 +48,10 @@ def test_old_folders_are_pruned_to_the_most_recent(tmp_path):
 
 
 def _cache_dir_in_child(env: dict) -> str:
-    code = "import tracker, numba; print(numba.config.CACHE_DIR)"
+    # numba reloads its configuration from the environment when a NUMBA_ variable has changed
+    # (a thread count set around a child's start, say): the folder must survive that
+    code = ("import os, tracker, numba, numba.core.config as c; os.environ['NUMBA_NUM_THREADS'] = '1'; "
+            "c.reload_config(); print(numba.config.CACHE_DIR)")
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO_ROOT, capture_output=True, text=True,
                          check=True)
     return out.stdout.strip().splitlines()[-1]

@@ -8,7 +8,8 @@ is edited, until its own file changes. Measured: a checkout's benchmark gave 13.
 held-out test motion where a fresh clone gives 17.6 mm. So the cache lives under
 ``tracker.paths.cache_dir()/numba/<digest>``, the digest over the sources of the project's packages
 (tracker, retarget, teleop): any edit compiles afresh, and unchanged sources reuse their kernels.
-A ``NUMBA_CACHE_DIR`` set by the user is left as it is.
+A ``NUMBA_CACHE_DIR`` set by the user is left as it is; otherwise it is set (so that numba's
+reloads of its configuration keep the folder, and child processes use it without hashing again).
 """
 from __future__ import annotations
 
@@ -38,13 +39,16 @@ def sources_digest(root: Path, packages: tuple = PACKAGES) -> str:
 
 
 def configure(cache_root: Path | None = None) -> Path | None:
-    """Point numba's cache at the folder of this version of the sources (before any kernel is
-    defined: numba reads the setting when a ``cache=True`` kernel is decorated). Returns the
-    folder, or None when the user chose one (``NUMBA_CACHE_DIR``) or none can be made."""
+    """Point numba's cache at the folder of this version of the sources: through
+    ``NUMBA_CACHE_DIR`` (numba reads it when it is imported, and again whenever it reloads its
+    configuration; child processes inherit it), and numba's configuration itself when numba is
+    already imported. Before any kernel is defined: numba reads the setting when a ``cache=True``
+    kernel is decorated. Returns the folder, or None when ``NUMBA_CACHE_DIR`` is set already
+    (the user's choice, or a parent process's) or no folder can be made."""
+    import sys
+
     if os.environ.get("NUMBA_CACHE_DIR"):
         return None
-    import numba
-
     from tracker.paths import cache_dir
 
     root = Path(__file__).resolve().parent.parent
@@ -54,10 +58,13 @@ def configure(cache_root: Path | None = None) -> Path | None:
         folder.mkdir(parents=True, exist_ok=True)
         os.utime(folder)  # most recently used
         _prune(base, folder)
-    except OSError as e:  # a read-only home: numba's default (beside the sources) then
-        log.debug("numba cache folder %s not usable (%s): numba's default", folder, e)
+    except OSError as e:
+        log.warning("numba cache folder %s not usable (%s): numba caches beside the sources, where an "
+                    "edit of a helper in another file than its kernel is not noticed", folder, e)
         return None
-    numba.config.CACHE_DIR = str(folder)
+    os.environ["NUMBA_CACHE_DIR"] = str(folder)
+    if "numba" in sys.modules:
+        sys.modules["numba"].config.CACHE_DIR = str(folder)
     return folder
 
 

@@ -39,7 +39,8 @@ class NormalEquations:
     def add_diagonal(self, w: np.ndarray, g: np.ndarray, energy: float) -> None:
         """``add_quadratic`` for a diagonal P = diag(w) (28,), without forming it."""
         if self.basis is None:
-            self.A.reshape(-1)[::len(self.A) + 1] += w  # the diagonal, in place
+            k = np.arange(len(self.A))
+            self.A[k, k] += w  # the diagonal, in place
             self.b += g
         else:
             self.A += (self.basis.T * w) @ self.basis

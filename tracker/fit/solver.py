@@ -77,9 +77,9 @@ class DampedLeastSquares:
                 term.accumulate(model, pose, theta, ne)
             if basis is not None:
                 A = ne.A
-                diag = A.reshape(-1)[::len(A) + 1]  # a view of A's diagonal
-                diag += basis_damping if basis_damping is not None else 0.0
-                diag += 1e-12
+                k = np.arange(len(A))
+                A[k, k] += basis_damping if basis_damping is not None else 0.0
+                A[k, k] += 1e-12
                 step = basis @ _solve(A, ne.b)
             else:
                 A = ne.A + np.diag(damp)
