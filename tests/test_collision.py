@@ -209,3 +209,34 @@ def test_penetration_is_the_same_each_time_it_is_asked():
     again = [cc._distances(q, range(cc.n_pairs)) for q in reversed(qs)][::-1]
     for a, b in zip(first, again):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.xfail(strict=True, reason="known defect: a bistable pinch on the Shadow hand (docs/architecture.md, "
+                                       "retarget decisions); remove this mark when it is mended")
+def test_a_pinch_does_not_depend_on_the_rounding_of_its_input(monkeypatch):
+    """The same human pinch (ring to thumb, 5 mm), its fingertip vectors perturbed by one part in
+    1e12, must give the same robot pinch: today two of Shadow's knuckle pairs sit exactly at their
+    collision floor, rounding decides whether the solve gets its extra iterations, and the ring
+    ends either touching or 8 mm apart."""
+    import retarget.retargeter as R
+    from retarget.pinch import human_pinch
+
+    if not shared_path("data", "urdf").is_dir():
+        pytest.skip("shared URDFs not present")
+    rt = R.Retargeter(HANDS / "shadow_right.yaml", cutoff_hz=0)
+    h = rt.robot
+    cc = CollisionChecker(h)
+    t, j = h.human_fingers.index("thumb"), h.human_fingers.index("ring")
+    th = human_pinch("ring", 0.005)
+    exact = R.human_tip_vectors
+    rng = np.random.default_rng(0)
+    monkeypatch.setattr(R, "human_tip_vectors",
+                        lambda *a: exact(*a) * (1.0 + 1e-12 * rng.standard_normal((len(h.human_fingers), 3))))
+    gaps = []
+    for _ in range(16):
+        rt.q_raw = rt.targets.open_q.copy()
+        for _ in range(3):
+            q, _ = rt.solve(th)
+            rt.q_raw = q
+        gaps.append(cc.tip_gap_mm(q, t, j))
+    assert max(gaps) - min(gaps) < 0.5, np.round(gaps, 2)
