@@ -53,6 +53,7 @@ def test_status_honesty_entry_and_no_hand_frames_are_counted():
     assert out["tracking_fraction"] == round(3 / 8, 4)
     assert out["tracking_over_25mm"] == round(2 / 3, 4)  # 30 mm and 100 mm of the three tracked
     assert out["tracking_elsewhere"] == round(1 / 3, 4)  # 100 mm: not the hand at all
+    assert sum(out["tracking_over_25mm_kinds"].values()) == 2  # each frame over 25 mm has its kind
     assert out["keypoint_error_mm"]["mean"] == round((5 + 30 + 100) / 3, 3)
     assert out["sequences_with_hand"] == 2 and out["sequences_never_tracking"] == 1
     assert out["frames_to_tracking_after_entry"] == {"n": 1, "median": 1.0, "max": 1.0}
@@ -92,3 +93,30 @@ def test_teleop_eval_tracks_the_hand_the_held_out_suites_show(capsys, caplog):
     # a side the suites do not know: named, not run
     assert main(["eval", "heldout:split=test,sequences=1,frames=2,side=middle"]) == 2
     assert "side must be right or left, got 'middle'" in caplog.text
+
+
+def test_wrong_fits_are_told_apart_by_kind():
+    from tracker.fit.evaluation import wrong_fit_kind
+    from tracker.model.hand_model import HandModel
+    from tracker.model.rotations import exp_so3
+
+    truth = HandModel().keypoints(np.r_[0.0, 0.0, 0.7, 0.2, -0.3, 0.1, np.zeros(22)])
+    c = truth[[0, 5, 9, 13, 17]].mean(axis=0)
+    axis = (truth[9] - truth[0]) / np.linalg.norm(truth[9] - truth[0])
+    normal = np.cross(truth[5] - truth[0], truth[17] - truth[0])
+    normal /= np.linalg.norm(normal)
+    turn = lambda R: (truth - c) @ R.T + c  # noqa: E731
+    assert wrong_fit_kind(truth, truth) == "posture"  # (none of the others: the caller asks only of fits > 25 mm off)
+    assert wrong_fit_kind(turn(exp_so3(np.pi * axis)), truth) == "palm_flipped"
+    assert wrong_fit_kind(truth + [0.0, 0.05, 0.0], truth) == "palm_misplaced"
+    assert wrong_fit_kind(turn(exp_so3(np.radians(45) * normal)), truth) == "rotated"
+    # the fingers one slot towards the thumb: the model's index on the data's middle finger, ...
+    chains = [list(range(5 + 4 * i, 9 + 4 * i)) for i in range(4)]
+    slot = truth.copy()
+    for i in range(3):
+        slot[chains[i]] = truth[chains[i + 1]]
+    slot[chains[3]] = 2 * truth[chains[3]] - truth[chains[2]]
+    assert wrong_fit_kind(slot, truth) == "finger_slot"
+    bent = truth.copy()
+    bent[[7, 8]] = truth[6] + (truth[[7, 8]] - truth[6]) @ exp_so3(np.radians(80) * np.cross(axis, normal)).T
+    assert wrong_fit_kind(bent, truth) == "posture"

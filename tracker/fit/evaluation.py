@@ -149,6 +149,47 @@ def evaluate_source(frames: Iterable[Frame], tracker: HandTracker, keep_frames: 
     return result, records, keep
 
 
+#: how a tracked fit more than 25 mm off is wrong (``wrong_fit_kind``), in the order they are tested
+WRONG_FIT_KINDS = ("palm_flipped", "palm_misplaced", "rotated", "finger_slot", "posture")
+
+
+def _palm_frame(kp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Palm centre (wrist and four knuckles), unit palm normal (index knuckle x pinky knuckle
+    from the wrist) and unit axis (wrist to middle knuckle) of 21 keypoints (MediaPipe order)."""
+    centre = kp[[0, 5, 9, 13, 17]].mean(axis=0)
+    n = np.cross(kp[5] - kp[0], kp[17] - kp[0])
+    a = kp[9] - kp[0]
+    return centre, n / max(np.linalg.norm(n), 1e-12), a / max(np.linalg.norm(a), 1e-12)
+
+
+def wrong_fit_kind(fit: np.ndarray, truth: np.ndarray) -> str:
+    """How a fit's 21 keypoints (metres, MediaPipe order) are wrong against the truth's, the first
+    that holds of: the palm turned over (its normal more than 90 degrees off: the back where the
+    palm is), the palm misplaced (its centre more than 30 mm off), the hand rotated (its axis more
+    than 30 or its normal more than 40 degrees off), the four fingers one slot off (each matched to
+    its neighbour's chain fits 30% better), else a wrong posture."""
+    c_f, n_f, a_f = _palm_frame(np.asarray(fit, dtype=float))
+    c_t, n_t, a_t = _palm_frame(np.asarray(truth, dtype=float))
+    normal = np.degrees(np.arccos(np.clip(n_f @ n_t, -1.0, 1.0)))
+    axis = np.degrees(np.arccos(np.clip(a_f @ a_t, -1.0, 1.0)))
+    if normal > 90.0:
+        return "palm_flipped"
+    if np.linalg.norm(c_f - c_t) > 0.030:
+        return "palm_misplaced"
+    if axis > 30.0 or normal > 40.0:
+        return "rotated"
+    chains = [list(range(5 + 4 * i, 9 + 4 * i)) for i in range(4)]  # index .. pinky
+
+    def chain_error(shift: int) -> float:
+        e = [np.linalg.norm(fit[chains[i]] - truth[chains[i + shift]], axis=1).mean()
+             for i in range(4) if 0 <= i + shift < 4]
+        return float(np.mean(e))
+
+    if min(chain_error(1), chain_error(-1)) < 0.7 * chain_error(0):
+        return "finger_slot"
+    return "posture"
+
+
 #: the held-out suites (tracker.sim.heldout): made by another renderer from motion and postures the
 #: tracker was not built on; ``dev`` to tune on, ``test`` to report
 HELDOUT_SUITES = ("motion", "gestures", "scenes")
@@ -162,6 +203,7 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
     claims a hand where there is none."""
     records: list[EvalRecord] = []
     entry, init_ms, elsewhere = [], [], 0
+    kinds = dict.fromkeys(WRONG_FIT_KINDS, 0)
     tracker, current, entered, tracked_once = None, object(), None, False
     nohand_tracking = nohand_frames = with_hand = 0
     for fr in frames:
@@ -190,6 +232,8 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
                 tracked_once = True
             if kerr is not None and st.status == "tracking" and kerr.mean() > 80:
                 elsewhere += 1
+            if kerr is not None and st.status == "tracking" and kerr.mean() > 25:
+                kinds[wrong_fit_kind(st.keypoints_m, gt.keypoints_m)] += 1
         records.append(EvalRecord(fr.index, st.status, vis, kerr, None, ms, dict(st.ms), st.residual_mm))
         if progress:
             progress()
@@ -204,6 +248,8 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
         "fingertip_error_mm": summary(tips, ("mean", "p95")),
         "tracking_over_25mm": round(float(np.mean(means > 25)), 4) if len(means) else None,  # status honesty
         "tracking_elsewhere": round(elsewhere / max(len(tracking), 1), 4),  # > 80 mm: another object
+        # how the tracked frames over 25 mm are wrong (``wrong_fit_kind``): counts of frames
+        "tracking_over_25mm_kinds": kinds,
         "no_hand_frames": nohand_frames, "no_hand_frames_reported_tracking": nohand_tracking,
         "sequences_with_hand": with_hand, "sequences_never_tracking": with_hand - len(entry),
         "frames_to_tracking_after_entry": summary(entry, ("n", "median", "max")),
