@@ -70,3 +70,12 @@ def test_importing_the_tracker_points_numba_at_the_folder_of_these_sources(tmp_p
     # the user's own choice is kept
     env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
     assert _cache_dir_in_child(env) == str(tmp_path / "mine")
+
+
+def test_a_folder_that_cannot_be_made_is_a_warning_and_numba_keeps_its_default(tmp_path, monkeypatch, caplog):
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("a file where the cache folder would go")
+    with caplog.at_level("WARNING", logger="tracker.numba_cache"):
+        assert numba_cache.configure(cache_root=blocker) is None
+    assert "not usable" in caplog.text and "NUMBA_CACHE_DIR" not in os.environ

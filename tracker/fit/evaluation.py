@@ -8,7 +8,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from tracker.frame import Frame
-from tracker.model.hand_model import FINGERTIP_KEYPOINTS, N_POSE
+from tracker.model.hand_model import FINGERTIP_KEYPOINTS, N_POSE, palm_centre
 from tracker.hand_state import HandState
 from tracker.fit import BENCHMARK_SPEC  # noqa: F401 - re-exported
 from tracker.stats import summary
@@ -156,7 +156,7 @@ WRONG_FIT_KINDS = ("palm_flipped", "palm_misplaced", "rotated", "finger_slot", "
 def _palm_frame(kp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Palm centre (wrist and four knuckles), unit palm normal (index knuckle x pinky knuckle
     from the wrist) and unit axis (wrist to middle knuckle) of 21 keypoints (MediaPipe order)."""
-    centre = kp[[0, 5, 9, 13, 17]].mean(axis=0)
+    centre = palm_centre(kp)
     n = np.cross(kp[5] - kp[0], kp[17] - kp[0])
     a = kp[9] - kp[0]
     return centre, n / max(np.linalg.norm(n), 1e-12), a / max(np.linalg.norm(a), 1e-12)

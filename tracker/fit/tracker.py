@@ -736,9 +736,8 @@ class HandTracker:
         for posture in postures:
             th0 = np.concatenate([np.zeros(N_POSE), posture])
             kp = self.model.keypoints(th0)
-            palm_root = self.model.mirror @ (palm_centre(kp) @ self.model.mirror)  # root frame, mirrored
-            # the palm centre of each rotated hand at c
-            ts = c - Rs @ palm_root
+            # at the identity root the keypoints are S p: a rotated hand's palm is R (S p_palm) + t, at c
+            ts = c - Rs @ palm_centre(kp)
             for r, t in zip(rotvecs, ts):
                 th = th0.copy()
                 th[3:6] = r

@@ -254,7 +254,10 @@ def _fk_chain(theta, parent, local_fixed, dof_param, dof_axis, root, axes, origi
 
 @njit(cache=True)
 def _points_kernel(root, bones, local, M, t, out):
-    # camera frame: M (F_b [local; 1]) + t, F_b the bone's frame in the root frame
+    # camera frame: M (F_b [local; 1]) + t, F_b the bone's frame in the root frame. The root-frame
+    # point is written out rather than taken from ``_root_point``: that helper is compiled with
+    # fastmath for the Jacobians, and these points must round as numpy does (docs/architecture.md:
+    # with fastmath a retargeting test flipped)
     for i in range(bones.shape[0]):
         b = bones[i]
         q0 = root[b, 0, 0] * local[i, 0] + root[b, 0, 1] * local[i, 1] + root[b, 0, 2] * local[i, 2] + root[b, 0, 3]

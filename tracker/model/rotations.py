@@ -36,7 +36,7 @@ def log_so3(R: np.ndarray) -> np.ndarray:
 
 
 # Compiled: the initialisation converts some hundred hypotheses a frame (about 11 and 20 us a
-# call in numpy, 1 us compiled); the same formulas as ``skew`` and ``quat_from_matrix``.
+# call in numpy, 1 us compiled); exp by the formula of ``skew``, log through ``_quat_of``.
 @njit(cache=True, nogil=True)
 def _exp_so3_kernel(r, out):
     x, y, z = r[0], r[1], r[2]
@@ -59,7 +59,9 @@ def _exp_so3_kernel(r, out):
 
 
 @njit(cache=True, nogil=True)
-def _log_so3_kernel(m, out):
+def _quat_of(m):
+    """(w, x, y, z), unit, w >= 0, of the rotation matrix m (Shepperd's method: the trace's formula
+    when it is positive, else the one of the largest diagonal element)."""
     tr = m[0, 0] + m[1, 1] + m[2, 2]
     if tr > 0:
         s = 2.0 * np.sqrt(tr + 1.0)
@@ -76,14 +78,17 @@ def _log_so3_kernel(m, out):
     n = np.sqrt(w * w + x * x + y * y + z * z)
     if w < 0:
         n = -n
-    w, x, y, z = w / n, x / n, y / n, z / n
+    return w / n, x / n, y / n, z / n
+
+
+@njit(cache=True, nogil=True)
+def _log_so3_kernel(m, out):
+    w, x, y, z = _quat_of(m)
     sv = np.sqrt(x * x + y * y + z * z)
     if sv < 1e-12:
         out[0], out[1], out[2] = 2.0 * x, 2.0 * y, 2.0 * z
         return
-    angle = 2.0 * np.arctan2(sv, w)
-    if angle > np.pi:  # take the short way round
-        angle -= 2.0 * np.pi
+    angle = 2.0 * np.arctan2(sv, w)  # at most pi: w >= 0 (the short way round)
     out[0], out[1], out[2] = x / sv * angle, y / sv * angle, z / sv * angle
 
 
@@ -124,22 +129,8 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (Shepperd's method)."""
-    R = np.asarray(R, dtype=float)
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+    w, x, y, z = _quat_of(np.asarray(R, dtype=np.float64).reshape(3, 3))
+    return np.array([w, x, y, z])
 
 
 def quats_from_matrices(R: np.ndarray) -> np.ndarray:
