@@ -101,6 +101,29 @@ def test_a_cold_start_reaches_the_fist_seen_from_the_back(gesture_frames):
     assert np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean() < 0.018
 
 
+# Held-out dev gestures seen from the thumb's side with 18-20 cm of forearm in the segmented hand
+# (half its points beyond the model's 7 cm stub): frame index in the 40-sequence dev split.
+_ARM_IN_VIEW = {2017: "fist", 2318: "relaxed"}
+
+
+@pytest.mark.parametrize("index", sorted(_ARM_IN_VIEW), ids=[_ARM_IN_VIEW[k] for k in sorted(_ARM_IN_VIEW)])
+def test_a_cold_start_does_not_slide_the_palm_onto_the_forearm(index):
+    """With the stub alone to explain the arm, the initialisation put the palm on the forearm and
+    the fingers over the hand (81 and 85 mm off); matched to a forearm as long as the arm it keeps,
+    it finds the hand (15 and 21 mm)."""
+    fr = H.HeldoutSource(suite="gestures", split="dev", sequences=40).frame(index)
+    gt = fr.groundtruth.keypoints_m
+    seg = HandTracker().segmenter(fr)
+    assert seg.arm_direction is not None  # the forearm is in view
+
+    def cold_start(**kw):
+        st = HandTracker(config=TrackerConfig(**kw)).step(fr)
+        return np.linalg.norm(st.keypoints_m - gt, axis=1).mean()
+
+    assert cold_start() < 0.025
+    assert cold_start(init_forearm_length=0.0) > 0.04  # the stub alone: the palm on the arm
+
+
 def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_the_margin():
     """``rerace_every``: the initialisation's search runs again every 10 tracked frames; its winner
     replaces the estimate only when its energy is lower by ``rerace_margin``. A held-out dev

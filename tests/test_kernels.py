@@ -9,7 +9,7 @@ from tracker.fit.correspondences import CapsuleSet
 from tracker.fit.energies import CollisionTerm, Silhouette, SilhouetteTerm
 from tracker.frame import Frame
 from tracker.sim.source import SyntheticSource
-from tracker.model.hand_model import HandModel
+from tracker.model.hand_model import HandModel, HandShape
 from tracker.fit.segmentation import SegmentationConfig, skin_mask, window_candidates
 from tracker.fit.solver import DampedLeastSquares
 
@@ -39,6 +39,25 @@ def test_posed_end_points_are_shared_per_pose_and_read_only(rng):
     assert cs.posed(pose)[0] is A and not A.flags.writeable
     other = m.forward(random_theta(m, rng))
     assert not np.allclose(cs.posed(other)[0], A)
+
+
+def test_a_longer_forearm_reaches_back_along_the_arm_and_changes_nothing_else():
+    """``CapsuleSet(model, forearm_length)``: the forearm's round cone runs that far back from the
+    wrist (at the model's scale); the other cones are the model's. A point on the arm 15 cm back
+    is on its surface there, and 4 cm or more off the stub's end."""
+    m = HandModel(HandShape(scale=1.1))
+    stub, long = CapsuleSet(m), CapsuleSet(m, forearm_length=0.2)
+    assert stub.bone[0] == 0 and long.bone[0] == 0
+    np.testing.assert_allclose(long.p0[0], [-0.22, 0.0, 0.0])
+    np.testing.assert_allclose(long.p0[1:], stub.p0[1:])
+    np.testing.assert_allclose(long.p1, stub.p1)
+    pose = m.forward(np.zeros(len(m.lower)))
+    r = stub.r0[0]
+    p = (pose.M @ np.array([-0.15, 0.0, -r]) + pose.t)[None]  # on the arm's side facing the camera (-z)
+    d_long = long.distances(pose, p)[0]
+    d_stub = stub.distances(pose, p)[0]
+    assert abs(d_long) < 0.002, d_long
+    assert d_stub > 0.04, d_stub
 
 
 def _random_mask(rng, h=70, w=90):

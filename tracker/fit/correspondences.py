@@ -137,11 +137,16 @@ class Correspondences(NamedTuple):
 class CapsuleSet:
     """The model's round cones in arrays, posed per frame."""
 
-    def __init__(self, model: HandModel) -> None:
+    def __init__(self, model: HandModel, forearm_length: float | None = None) -> None:
         caps = model.capsules()
         self.model = model
         self.bone = np.array([c.bone for c in caps])
         self.p0 = np.array([c.p0 for c in caps])
+        if forearm_length is not None:
+            # the forearm's round cone (the first; bone 0) from the wrist back this far (metres at
+            # the model's scale 1), instead of the model's stub
+            assert caps[0].bone == 0
+            self.p0[0] = np.array([-forearm_length * model.shape.scale, 0.0, 0.0])
         self.p1 = np.array([c.p1 for c in caps])
         self.r0 = np.array([c.r0 for c in caps])
         self.r1 = np.array([c.r1 for c in caps])

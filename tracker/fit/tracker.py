@@ -55,6 +55,14 @@ class TrackerConfig:
     init_compact: float = 1.6
     # rounds of the initialisation's race: (candidates kept, iterations each); see _initialise
     init_race: tuple = ((8, 4), (4, 6), (2, 8))
+    # Metres (at the model's scale 1) of forearm that the initialisation's data term matches points
+    # to, instead of the model's 7 cm stub. The segmented hand keeps up to a hand's reach of the
+    # arm (``SegmentationConfig.hand_reach``): with the stub alone, a fit explained those points by
+    # sliding the palm onto the arm, fingers over a fist (held-out dev gestures: started at the
+    # true pose, 30 iterations went 5-15 -> 38-57 mm off), and a correct fit left 18-33% of its
+    # points unexplained, which the monitor calls lost. The tracked step still cuts the data at the
+    # stub. 0: the stub. 14 cm and 20 cm measured the same on the dev split (docs/architecture.md).
+    init_forearm_length: float = 0.14
     # Initial poses looked up in a table of rendered hands (tracker.fit.proposals): how many join
     # the hypotheses, and how many of them are sure of a place in the race's first round (the
     # held-out dev split, 16 sequences a suite: gestures 38 -> 27 mm, scenes 26 -> 18 mm, motion
@@ -179,7 +187,7 @@ def _check_config(cfg: TrackerConfig) -> None:
               "predict_gap_s"):
         if not getattr(cfg, f) > 0:
             bad(f, "> 0")
-    for f in ("predict_gain", "predict_max_m", "predict_max_rad"):
+    for f in ("predict_gain", "predict_max_m", "predict_max_rad", "init_forearm_length"):
         if not getattr(cfg, f) >= 0:
             bad(f, ">= 0")
     lo, hi = cfg.scale_range
@@ -227,6 +235,8 @@ class HandTracker:
         self.scale = scale
         self.model = HandModel(replace(self.base_shape, scale=self.base_shape.scale * scale), self.config.side)
         self.capsules = CapsuleSet(self.model)
+        L = self.config.init_forearm_length
+        self._init_capsules = CapsuleSet(self.model, forearm_length=L) if L > 0 else self.capsules
         self.solver = DampedLeastSquares(self.model, self.solver_config)
         # terms that do not depend on the frame, built once per model (each evaluation relinearises them)
         self._collision = CollisionTerm(self.capsules, self.config.collision_weight)
@@ -653,7 +663,7 @@ class HandTracker:
         # basins apart roughly (a flipped palm can lead a right one that still has its posture to
         # find), so each round keeps several. In the last round a candidate that puts a finger where
         # the depth shows free space (fingers one slot off) loses to any that does not.
-        sparse = DataTerm(self._subsample(pts, cfg.init_screen_points), self.capsules,
+        sparse = DataTerm(self._subsample(pts, cfg.init_screen_points), self._init_capsules,
                           point_weight=cfg.init_point_to_point)
         sparse_terms = self._terms(sparse, sil, frame.intrinsics, None)
         ranked = self._rigid_ranked(self._hypotheses(pts, seg.palm_center, seg.arm_direction), sparse, sparse_terms)
@@ -664,7 +674,7 @@ class HandTracker:
             sure = looked_up[:cfg.init_proposal_slots]
             rest = sorted(ranked + looked_up[cfg.init_proposal_slots:], key=lambda x: x[0])
             ranked = rest[:max(keep0 - len(sure), 0)] + sure + rest[max(keep0 - len(sure), 0):]
-        data = DataTerm(pts, self.capsules, point_weight=cfg.init_point_to_point)
+        data = DataTerm(pts, self._init_capsules, point_weight=cfg.init_point_to_point)
         terms = self._terms(data, sil, frame.intrinsics, None)
         thetas = [th for _, th in ranked]
         iterations = 0
@@ -749,7 +759,7 @@ class HandTracker:
         """Each hypothesis aligned to the data term's points rigidly (closest points, Huber
         weights, Horn's fit, ``icp_iterations`` times, all in one compiled pass), with its energy on
         ``terms`` (the data term's from the alignment's last match), lowest first."""
-        aligned = rigid_icp_batch(self.capsules, thetas, data.points, self.config.icp_iterations, data.huber)
+        aligned = rigid_icp_batch(data.capsules, thetas, data.points, self.config.icp_iterations, data.huber)
         assert terms[0] is data
         others = terms[1:]
         # a term that depends on the posture alone (``posture_only``) is the same for every
