@@ -110,7 +110,7 @@ _ARM_IN_VIEW = {2017: "fist", 2318: "relaxed"}
 def test_a_cold_start_does_not_slide_the_palm_onto_the_forearm(index):
     """With the stub alone to explain the arm, the initialisation put the palm on the forearm and
     the fingers over the hand (81 and 85 mm off); matched to a forearm as long as the arm it keeps,
-    it finds the hand (15 and 21 mm)."""
+    it finds the hand (11 and 21 mm)."""
     fr = H.HeldoutSource(suite="gestures", split="dev", sequences=40).frame(index)
     gt = fr.groundtruth.keypoints_m
     seg = HandTracker().segmenter(fr)

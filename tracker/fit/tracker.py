@@ -61,8 +61,8 @@ class TrackerConfig:
     # sliding the palm onto the arm, fingers over a fist (held-out dev gestures: started at the
     # true pose, 30 iterations went 5-15 -> 38-57 mm off), and a correct fit left 18-33% of its
     # points unexplained, which the monitor calls lost. The tracked step still cuts the data at the
-    # stub. 0: the stub. 14 cm and 20 cm measured the same on the dev split (docs/architecture.md).
-    init_forearm_length: float = 0.14
+    # stub. 0: the stub. 14 cm measured the same on the dev split (docs/architecture.md).
+    init_forearm_length: float = 0.2
     # Initial poses looked up in a table of rendered hands (tracker.fit.proposals): how many join
     # the hypotheses, and how many of them are sure of a place in the race's first round (the
     # held-out dev split, 16 sequences a suite: gestures 38 -> 27 mm, scenes 26 -> 18 mm, motion
