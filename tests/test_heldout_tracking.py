@@ -118,10 +118,11 @@ def test_a_cold_start_does_not_slide_the_palm_onto_the_forearm(index):
 
     def cold_start(**kw):
         st = HandTracker(config=TrackerConfig(**kw)).step(fr)
-        return np.linalg.norm(st.keypoints_m - gt, axis=1).mean()
+        return st.status, np.linalg.norm(st.keypoints_m - gt, axis=1).mean()
 
-    assert cold_start() < 0.025
-    assert cold_start(init_forearm_length=0.0) > 0.04  # the stub alone: the palm on the arm
+    status, err = cold_start()
+    assert status == "init" and err < 0.025, (status, err)  # the fresh fit is accepted
+    assert cold_start(init_forearm_length=0.0)[1] > 0.04  # the stub alone: the palm on the arm
 
 
 def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_the_margin():
@@ -152,12 +153,16 @@ def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_
             out.append((st.status, None if st.keypoints_m is None else st.keypoints_m.copy()))
         return out
 
-    plain = run(HandTracker())
+    # On the model's forearm stub alone (init_forearm_length 0): with the default longer forearm
+    # this start recovers by itself (17-18 mm off at every search again, which never beats it), so
+    # there would be no switch to check; the stub keeps the wrong estimate, 53-61 mm off.
+    stub = dict(init_forearm_length=0.0)
+    plain = run(HandTracker(config=TrackerConfig(**stub)))
     tracked = sum(s == "tracking" for s, _ in plain)
-    on = HandTracker(config=TrackerConfig(rerace_every=10))
+    on = HandTracker(config=TrackerConfig(rerace_every=10, **stub))
     run(on)
     assert on.reraces >= 3 and on.rerace_switches >= 1
-    never = HandTracker(config=TrackerConfig(rerace_every=10, rerace_margin=0.999))
+    never = HandTracker(config=TrackerConfig(rerace_every=10, rerace_margin=0.999, **stub))
     same = run(never)
     assert never.reraces >= tracked // 10 - 1 and never.rerace_switches == 0
     assert [s for s, _ in same] == [s for s, _ in plain]

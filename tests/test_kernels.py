@@ -51,13 +51,17 @@ def test_a_longer_forearm_reaches_back_along_the_arm_and_changes_nothing_else():
     np.testing.assert_allclose(long.p0[0], [-0.22, 0.0, 0.0])
     np.testing.assert_allclose(long.p0[1:], stub.p0[1:])
     np.testing.assert_allclose(long.p1, stub.p1)
+    np.testing.assert_allclose(long.r0, stub.r0)
+    np.testing.assert_allclose(long.r1, stub.r1)
     pose = m.forward(np.zeros(len(m.lower)))
     r = stub.r0[0]
-    p = (pose.M @ np.array([-0.15, 0.0, -r]) + pose.t)[None]  # on the arm's side facing the camera (-z)
+    p = (pose.M @ np.array([-0.15, 0.0, -r]) + pose.t)[None]  # on the arm's surface
     d_long = long.distances(pose, p)[0]
     d_stub = stub.distances(pose, p)[0]
     assert abs(d_long) < 0.002, d_long
     assert d_stub > 0.04, d_stub
+    with pytest.raises(ValueError, match="forearm_length"):
+        CapsuleSet(m, forearm_length=0.0)
 
 
 def _random_mask(rng, h=70, w=90):
@@ -336,7 +340,10 @@ def test_rigid_hypotheses_are_ranked_by_the_solvers_energy():
     assert seg.status == "hand"
     cfg = tr.config
     pts = tr._subsample(seg.points, cfg.init_points)
-    sparse = DataTerm(tr._subsample(pts, cfg.init_screen_points), tr.capsules, point_weight=cfg.init_point_to_point)
+    # the initialisation's capsules (its forearm longer than the stub): the ranking must use the term's own
+    sparse = DataTerm(tr._subsample(pts, cfg.init_screen_points), tr._init_capsules,
+                      point_weight=cfg.init_point_to_point)
+    assert tr._init_capsules.p0[0, 0] < tr.capsules.p0[0, 0]
     ys, xs = np.nonzero(seg.mask)
     sil = Silhouette(seg.mask[ys.min():ys.max() + 1, xs.min():xs.max() + 1], xs.min(), ys.min())
     terms = tr._terms(sparse, sil, fr.intrinsics, None)

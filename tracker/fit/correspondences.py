@@ -145,6 +145,8 @@ class CapsuleSet:
         if forearm_length is not None:
             # the forearm's round cone (the first; bone 0) from the wrist back this far (metres at
             # the model's scale 1), instead of the model's stub
+            if not (np.isfinite(forearm_length) and forearm_length > 0):
+                raise ValueError(f"forearm_length must be a length in metres > 0, got {forearm_length!r}")
             assert caps[0].bone == 0
             self.p0[0] = np.array([-forearm_length * model.shape.scale, 0.0, 0.0])
         self.p1 = np.array([c.p1 for c in caps])

@@ -220,7 +220,8 @@ class SilhouetteTerm:
         self.sil = silhouette
         self.capsules = capsules
         self.intr = intr
-        # the forearm stub (bone 0) is cut off in the data (the segmentation keeps only its start)
+        # the forearm (bone 0) is not the hand's outline: the segmentation keeps some of the arm,
+        # cut at a hand's reach, and the tracked step's data ends at the stub
         self.bones, self.local = capsules.axis_samples(samples, skip_bone=0)
         self.weight = weight / max(len(self.bones), 1)
         self._lin = None

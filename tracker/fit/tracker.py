@@ -59,9 +59,10 @@ class TrackerConfig:
     # to, instead of the model's 7 cm stub. The segmented hand keeps up to a hand's reach of the
     # arm (``SegmentationConfig.hand_reach``): with the stub alone, a fit explained those points by
     # sliding the palm onto the arm, fingers over a fist (held-out dev gestures: started at the
-    # true pose, 30 iterations went 5-15 -> 38-57 mm off), and a correct fit left 18-33% of its
+    # true pose, 30 iterations went 5-16 -> 38-57 mm off), and a correct fit left 18-33% of its
     # points unexplained, which the monitor calls lost. The tracked step still cuts the data at the
-    # stub. 0: the stub. 14 cm measured the same on the dev split (docs/architecture.md).
+    # stub. 0: the stub. 20 cm takes in the 17-20 cm of forearm behind a fist's wrist; 14 cm was
+    # better on the dev scenes, worse on motion, and put one dev entry 28 mm off (docs/architecture.md).
     init_forearm_length: float = 0.2
     # Initial poses looked up in a table of rendered hands (tracker.fit.proposals): how many join
     # the hypotheses, and how many of them are sure of a place in the race's first round (the
@@ -155,7 +156,7 @@ def _is_int(x) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
-def _check_config(cfg: TrackerConfig) -> None:
+def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
     """An InputError (a ValueError) naming the field for a setting the tracker cannot work with (it
     would fail later, on some frame, with an IndexError or a division by zero, or silently do
     nothing); the command line prints it as a message."""
@@ -187,9 +188,13 @@ def _check_config(cfg: TrackerConfig) -> None:
               "predict_gap_s"):
         if not getattr(cfg, f) > 0:
             bad(f, "> 0")
-    for f in ("predict_gain", "predict_max_m", "predict_max_rad", "init_forearm_length"):
+    for f in ("predict_gain", "predict_max_m", "predict_max_rad"):
         if not getattr(cfg, f) >= 0:
             bad(f, ">= 0")
+    L = cfg.init_forearm_length
+    if isinstance(L, bool) or not isinstance(L, (int, float, np.integer, np.floating)) or not (
+            L == 0 or (np.isfinite(L) and L >= shape.forearm_length)):
+        bad("init_forearm_length", f"0 (the model's stub) or a length in metres at least the stub's ({shape.forearm_length})")
     lo, hi = cfg.scale_range
     if not 0.0 < lo <= 1.0 <= hi:
         bad("scale_range", "(low, high) with 0 < low <= 1 <= high")
@@ -206,7 +211,7 @@ class HandTracker:
         self.base_shape = shape or HandShape()
         self.segmenter = HandSegmenter(segmentation)
         self.proposals = None
-        _check_config(self.config)
+        _check_config(self.config, self.base_shape)
         if self.config.init_proposals > 0:
             from tracker.fit.proposals import DEFAULT_TABLE, ProposalTable
 
