@@ -9,6 +9,7 @@ import math
 import os
 import re
 import select
+import signal
 import struct
 import subprocess
 import sys
@@ -68,6 +69,9 @@ def _env() -> dict:
 
 def _set_ctty() -> None:  # in the child: the pty (its stdin) becomes its controlling terminal
     fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+    # ^C must interrupt the child as it does a session started from a shell: a test run launched
+    # as a background job (``make test &``) ignores SIGINT, and a child would inherit that
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def run_on_pty(code: str, cols: int = 120, on_output=None, timeout: float = 30.0) -> tuple[int, bytes]:
