@@ -125,6 +125,30 @@ def test_a_cold_start_does_not_slide_the_palm_onto_the_forearm(index):
     assert cold_start(init_forearm_length=0.0)[1] > 0.04  # the stub alone: the palm on the arm
 
 
+@pytest.mark.parametrize("seq", [3, 12], ids=["point, side", "thumb up, side"])
+def test_hypotheses_reach_a_hand_whose_segmented_centre_lies_on_the_forearm(gesture_frames, seq):
+    """Seen from the little finger's side with the forearm in view, the segmented palm centre (the
+    point deepest inside the silhouette) lies 9-10 cm back on the arm. The hypotheses placed
+    with their fingertips at the data's end along the arm bring a palm within 3 cm of the true
+    one; placed at the centre alone, none comes within 8 cm."""
+    from tracker.model.hand_model import palm_centre
+
+    fr = gesture_frames[seq]
+    true_palm = palm_centre(fr.groundtruth.keypoints_m)
+
+    def nearest_palm(**kw):
+        tr = HandTracker(config=TrackerConfig(**kw))
+        seg = tr.segmenter(fr)
+        assert seg.status == "hand" and seg.arm_direction is not None
+        assert np.linalg.norm(seg.palm_center - true_palm) > 0.08
+        pts = tr._subsample(seg.points, tr.config.init_points)
+        return min(np.linalg.norm(palm_centre(tr.model.keypoints(th)) - true_palm)
+                   for th in tr._hypotheses(pts, seg.palm_center, seg.arm_direction))
+
+    assert nearest_palm() < 0.03
+    assert nearest_palm(init_end_shift=0.0) > 0.08
+
+
 def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_the_margin():
     """``rerace_every``: the initialisation's search runs again every 10 tracked frames; its winner
     replaces the estimate only when its energy is lower by ``rerace_margin``. A held-out dev

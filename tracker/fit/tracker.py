@@ -64,6 +64,12 @@ class TrackerConfig:
     # stub. 0: the stub. 20 cm takes in the 17-20 cm of forearm behind a fist's wrist; 14 cm was
     # better on the dev scenes, worse on motion, and put one dev entry 28 mm off (docs/architecture.md).
     init_forearm_length: float = 0.2
+    # With the forearm seen, the segmented palm centre (the point deepest inside the silhouette)
+    # often lies back on the arm (held-out dev gestures with the arm in view: a third of the
+    # frames more than 5 cm off, most 8-10 cm back), and every hypothesis started there. Each
+    # posture's hypotheses are then also placed with its fingertips at the data's end along the
+    # fingers' axis, when that moves them by more than this (metres; 0: off).
+    init_end_shift: float = 0.03
     # Initial poses looked up in a table of rendered hands (tracker.fit.proposals): how many join
     # the hypotheses, and how many of them are sure of a place in the race's first round (the
     # held-out dev split, 16 sequences a suite: gestures 38 -> 27 mm, scenes 26 -> 18 mm, motion
@@ -188,7 +194,7 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
               "predict_gap_s"):
         if not getattr(cfg, f) > 0:
             bad(f, "> 0")
-    for f in ("predict_gain", "predict_max_m", "predict_max_rad"):
+    for f in ("predict_gain", "predict_max_m", "predict_max_rad", "init_end_shift"):
         if not getattr(cfg, f) >= 0:
             bad(f, ">= 0")
     L = cfg.init_forearm_length
@@ -747,13 +753,24 @@ class HandTracker:
             Rs.append(np.stack([np.broadcast_to(x, z.shape), np.cross(z, x), z], axis=2))
         Rs = np.concatenate(Rs)
         rotvecs = [log_so3(R) for R in Rs]
+        # with the forearm seen, the segmented palm centre often lies back on the arm: each posture
+        # is also placed with its fingertips at the data's end along the fingers' axis
+        to_end = arm_direction is not None and len(axes) == 1 and self.config.init_end_shift > 0
+        if to_end:
+            xa = axes[0] / np.linalg.norm(axes[0])
+            reach = float(np.max(pts @ xa) - c @ xa)
         out = []
         for posture in postures:
             th0 = np.concatenate([np.zeros(N_POSE), posture])
             kp = self.model.keypoints(th0)
             # at the identity root the keypoints are S p: a rotated hand's palm is R (S p_palm) + t, at c
             ts = c - Rs @ palm_centre(kp)
-            for r, t in zip(rotvecs, ts):
+            if to_end:
+                ext = float(np.max((kp - palm_centre(kp)) @ Rs[0].T @ xa))
+                shift = reach - ext
+                if abs(shift) > self.config.init_end_shift:
+                    ts = np.concatenate([ts, ts + shift * xa])
+            for r, t in zip(rotvecs * (len(ts) // len(rotvecs)), ts):
                 th = th0.copy()
                 th[3:6] = r
                 th[0:3] = t
