@@ -132,6 +132,7 @@ def test_hypotheses_reach_a_hand_whose_segmented_centre_lies_on_the_forearm(gest
     with their fingertips at the data's end along the arm bring a palm within 3 cm of the true
     one; placed at the centre alone, none comes within 8 cm."""
     from tracker.model.hand_model import palm_centre
+    from tracker.model.rotations import exp_so3
 
     fr = gesture_frames[seq]
     true_palm = palm_centre(fr.groundtruth.keypoints_m)
@@ -142,11 +143,18 @@ def test_hypotheses_reach_a_hand_whose_segmented_centre_lies_on_the_forearm(gest
         assert seg.status == "hand" and seg.arm_direction is not None
         assert np.linalg.norm(seg.palm_center - true_palm) > 0.08
         pts = tr._subsample(seg.points, tr.config.init_points)
-        return min(np.linalg.norm(palm_centre(tr.model.keypoints(th)) - true_palm)
-                   for th in tr._hypotheses(pts, seg.palm_center, seg.arm_direction))
+        hyps = tr._hypotheses(pts, seg.palm_center, seg.arm_direction)
+        # the hypotheses whose farthest keypoint along their fingers' axis is the points' end there
+        at_end = 0
+        for th in hyps:
+            x = exp_so3(th[3:6])[:, 0]
+            at_end += abs(np.max(tr.model.keypoints(th) @ x) - np.max(pts @ x)) < 1e-9
+        return min(np.linalg.norm(palm_centre(tr.model.keypoints(th)) - true_palm) for th in hyps), at_end
 
-    assert nearest_palm() < 0.03
-    assert nearest_palm(init_end_shift=0.0) > 0.08
+    near, at_end = nearest_palm()
+    assert near < 0.03 and at_end >= 8, (near, at_end)  # one posture's rolls at least
+    near, at_end = nearest_palm(init_end_shift=0.0)
+    assert near > 0.08 and at_end == 0, (near, at_end)
 
 
 def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_the_margin():

@@ -67,8 +67,9 @@ class TrackerConfig:
     # With the forearm seen, the segmented palm centre (the point deepest inside the silhouette)
     # often lies back on the arm (held-out dev gestures with the arm in view: a third of the
     # frames more than 5 cm off, most 8-10 cm back), and every hypothesis started there. Each
-    # posture's hypotheses are then also placed with its fingertips at the data's end along the
-    # fingers' axis, when that moves them by more than this (metres; 0: off).
+    # posture's hypotheses are then also placed with its farthest keypoint (a fingertip, a fist's
+    # knuckle) at the data's end along the fingers' axis, when that moves them by more than this
+    # (metres; 0: off).
     init_end_shift: float = 0.03
     # Initial poses looked up in a table of rendered hands (tracker.fit.proposals): how many join
     # the hypotheses, and how many of them are sure of a place in the race's first round (the
@@ -194,9 +195,12 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
               "predict_gap_s"):
         if not getattr(cfg, f) > 0:
             bad(f, "> 0")
-    for f in ("predict_gain", "predict_max_m", "predict_max_rad", "init_end_shift"):
+    for f in ("predict_gain", "predict_max_m", "predict_max_rad"):
         if not getattr(cfg, f) >= 0:
             bad(f, ">= 0")
+    e = cfg.init_end_shift
+    if isinstance(e, bool) or not isinstance(e, (int, float, np.integer, np.floating)) or not (np.isfinite(e) and e >= 0):
+        bad("init_end_shift", "a finite length in metres >= 0 (0: off)")
     L = cfg.init_forearm_length
     if isinstance(L, bool) or not isinstance(L, (int, float, np.integer, np.floating)) or not (
             L == 0 or (np.isfinite(L) and L >= shape.forearm_length)):
@@ -715,7 +719,8 @@ class HandTracker:
         from it, seen from either side and between: the third principal axis alone cannot tell a
         palm from a back, nor is it defined for a hand seen edge-on), each with a few postures
         (relaxed, open, a fist, and the last estimate's). When the segmentation saw the forearm,
-        the fingers point away from it: one direction only."""
+        the fingers point away from it: one direction only, and each posture is placed a second
+        time with its farthest keypoint at the points' end along that axis (``init_end_shift``)."""
         mu = pts.mean(axis=0)
         _, sv, Vt = np.linalg.svd(pts - mu, full_matrices=False)
         e1 = Vt[0]
@@ -754,7 +759,7 @@ class HandTracker:
         Rs = np.concatenate(Rs)
         rotvecs = [log_so3(R) for R in Rs]
         # with the forearm seen, the segmented palm centre often lies back on the arm: each posture
-        # is also placed with its fingertips at the data's end along the fingers' axis
+        # is also placed with its farthest keypoint at the data's end along the fingers' axis
         to_end = arm_direction is not None and len(axes) == 1 and self.config.init_end_shift > 0
         if to_end:
             xa = axes[0] / np.linalg.norm(axes[0])
