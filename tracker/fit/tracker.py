@@ -163,6 +163,11 @@ def _is_int(x) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
+def _is_length(x) -> bool:
+    """A finite real number >= 0 (numpy scalars too), not a bool."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and bool(np.isfinite(x)) and x >= 0
+
+
 def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
     """An InputError (a ValueError) naming the field for a setting the tracker cannot work with (it
     would fail later, on some frame, with an IndexError or a division by zero, or silently do
@@ -198,12 +203,10 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
     for f in ("predict_gain", "predict_max_m", "predict_max_rad"):
         if not getattr(cfg, f) >= 0:
             bad(f, ">= 0")
-    e = cfg.init_end_shift
-    if isinstance(e, bool) or not isinstance(e, (int, float, np.integer, np.floating)) or not (np.isfinite(e) and e >= 0):
+    if not _is_length(cfg.init_end_shift):
         bad("init_end_shift", "a finite length in metres >= 0 (0: off)")
     L = cfg.init_forearm_length
-    if isinstance(L, bool) or not isinstance(L, (int, float, np.integer, np.floating)) or not (
-            L == 0 or (np.isfinite(L) and L >= shape.forearm_length)):
+    if not (_is_length(L) and (L == 0 or L >= shape.forearm_length)):
         bad("init_forearm_length", f"0 (the model's stub) or a length in metres at least the stub's ({shape.forearm_length})")
     lo, hi = cfg.scale_range
     if not 0.0 < lo <= 1.0 <= hi:
@@ -769,9 +772,10 @@ class HandTracker:
             th0 = np.concatenate([np.zeros(N_POSE), posture])
             kp = self.model.keypoints(th0)
             # at the identity root the keypoints are S p: a rotated hand's palm is R (S p_palm) + t, at c
-            ts = c - Rs @ palm_centre(kp)
+            pk = palm_centre(kp)
+            ts = c - Rs @ pk
             if to_end:
-                ext = float(np.max((kp - palm_centre(kp)) @ Rs[0].T @ xa))
+                ext = float(np.max((kp - pk) @ Rs[0].T @ xa))  # the same for every roll about xa
                 shift = reach - ext
                 if abs(shift) > self.config.init_end_shift:
                     ts = np.concatenate([ts, ts + shift * xa])
