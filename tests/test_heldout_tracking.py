@@ -38,11 +38,13 @@ def test_the_face_is_never_taken_for_the_hand(face_frames, use_color):
 
 
 def test_no_hand_scenes_give_no_hand():
-    """A person in view with no hand raised (face, body, table): no frame segments to a hand."""
+    """A person in view with no hand raised (face, body, table): no frame segments to a hand, nor
+    with the search's farther look (out to ``z_max_far``, where the body stands)."""
     frames = _scene_frames("nohand", every=3)
     assert len(frames) >= 30
     seg = HandSegmenter()
     assert [fr.meta["sequence_frame"] for fr in frames if seg(fr).status == "hand"] == []
+    assert [fr.meta["sequence_frame"] for fr in frames if seg(fr, far=True).status == "hand"] == []
 
 
 def test_gloved_and_pale_hands_in_front_of_the_body_are_found_by_depth():
@@ -367,3 +369,57 @@ def test_the_far_limit_share_is_a_checked_setting():
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(InputError, match="max_beyond"):
             SegmentationConfig(max_beyond=bad)
+
+
+def test_a_hand_beyond_the_working_volume_is_found_by_the_search_for_a_lost_hand():
+    """A held-out dev scene's hand held at 1.19 m, beyond the working volume's far limit (1.15 m)
+    and in the issue's range (0.5-1.2 m): the working volume alone cuts it (no hand), the search
+    for a lost hand looks again out to ``z_max_far`` and finds it, and a cold start there tracks
+    it within the status's promise of 25 mm (17-20 mm measured; tracked on from nearer, the same
+    frames are 8-10 mm off). With the farther look off, the same frames are lost."""
+    from tracker.model.hand_model import palm_centre
+
+    src = H.HeldoutSource(suite="scenes", split="dev", seed=2, sequences=1)
+    frames = [src.frame(j) for j in range(38, 46)]
+    seg = HandSegmenter()
+    for fr in frames:
+        truth = fr.groundtruth.keypoints_m
+        assert palm_centre(truth)[2] > seg.config.z_max
+        assert seg(fr).status == "no_hand"
+        s = seg(fr, far=True)
+        assert s.status == "hand", s.reason
+        assert np.mean(fr.meta["label"][s.mask] == LABEL_HAND) > 0.4
+        assert np.linalg.norm(s.palm_center - palm_centre(truth)) < 0.06
+    tracker = HandTracker()
+    states = [tracker.step(fr) for fr in frames]
+    assert states[-1].status == "tracking", [s.status for s in states]
+    tracked = [np.linalg.norm(s.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean()
+               for s, fr in zip(states, frames) if s.status == "tracking"]
+    assert len(tracked) >= 5 and max(tracked) < 0.025, tracked
+    off = HandTracker(segmentation=SegmentationConfig(z_max_far=0.0))
+    assert {off.step(fr).status for fr in frames} == {"lost"}
+
+
+def test_the_tracked_window_reaches_a_far_hand_and_no_further():
+    """The depth window around a tracked estimate ends at the working volume's far limit, or, for
+    an estimate beyond it (found by the farther look), 2 cm behind its deepest cone end (the
+    person's body behind the hand stays out), never beyond ``z_max_far``."""
+    from tracker.fit.tracker import FAR_WINDOW
+
+    tr = HandTracker()
+    near, far = tr.segmenter.config.z_max, tr.segmenter.config.z_max_far
+    assert tr._far_limit(0.9) == near
+    assert tr._far_limit(near - FAR_WINDOW) == near
+    assert tr._far_limit(1.2) == pytest.approx(1.2 + FAR_WINDOW)
+    assert tr._far_limit(1.4) == far
+    assert HandTracker(segmentation=SegmentationConfig(z_max_far=0.0))._far_limit(1.2) == near
+
+
+def test_the_farther_look_is_a_checked_setting():
+    from tracker.errors import InputError
+
+    for bad in (-0.1, 1.0, 1.15, float("inf"), float("nan"), True, "1.3"):
+        with pytest.raises(InputError, match="z_max_far"):
+            SegmentationConfig(z_max_far=bad)
+    assert HandSegmenter(SegmentationConfig(z_max_far=0.0))._far is None
+    assert SegmentationConfig(z_max=1.4, z_max_far=1.6).z_max_far == 1.6

@@ -9,7 +9,7 @@ gives status "no_hand", never an exception.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -24,6 +24,11 @@ from tracker.frame import Frame
 class SegmentationConfig:
     z_min: float = 0.35  # metres
     z_max: float = 1.15
+    # When nothing inside z_max is a hand, a search from a lost hand (``far=True``) looks again out
+    # to this depth (metres; 0: off): a hand held at 1.15-1.2 m (the held-out scenes: 5-6% of the
+    # frames with a hand) was cut by z_max, while a volume reaching this far on every frame takes
+    # in the person's body behind the hand (held-out dev scenes at 1.3 m: 25.1 -> 41.1 mm).
+    z_max_far: float = 1.3
     x_range: tuple | None = None  # (min, max) metres in the camera frame, or None
     y_range: tuple | None = None
     # Depth decides: a fixed skin-colour box passes faces and misses pale, dark, brightly lit or gloved
@@ -71,6 +76,10 @@ class SegmentationConfig:
     max_beyond: float = 0.4
 
     def __post_init__(self) -> None:
+        far = self.z_max_far
+        if isinstance(far, bool) or not isinstance(far, (int, float)) or not (far == 0 or self.z_max < far < np.inf):
+            raise InputError(f"SegmentationConfig.z_max_far must be 0 (off) or a depth in metres beyond z_max "
+                             f"({self.z_max!r}), got {far!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
 
@@ -226,6 +235,9 @@ class HandSegmenter:
     def __init__(self, config: SegmentationConfig | None = None) -> None:
         self.config = config or SegmentationConfig()
         self._rays = None
+        far = self.config.z_max_far
+        # the second look, out to z_max_far: the same rules with the far limit there
+        self._far = HandSegmenter(replace(self.config, z_max=far, z_max_far=0.0)) if far > 0 else None
 
     def _ray_grid(self, intr):
         if self._rays is None or self._rays[0] != intr:
@@ -265,7 +277,17 @@ class HandSegmenter:
                 is_large[int(b)] = bool(area > cfg.max_area)
         return labels, pool, is_large
 
-    def __call__(self, frame: Frame) -> Segmentation:
+    def __call__(self, frame: Frame, far: bool = False) -> Segmentation:
+        """The frame's hand. ``far``: when nothing inside ``z_max`` is a hand, look again out to
+        ``z_max_far`` (a search for a lost hand; the reason reported is the working volume's)."""
+        seg = self._segment(frame)
+        if far and self._far is not None and seg.status != "hand":
+            beyond = self._far._segment(frame)
+            if beyond.status == "hand":
+                return beyond
+        return seg
+
+    def _segment(self, frame: Frame) -> Segmentation:
         cfg = self.config
         d = frame.depth
         H, W = d.shape

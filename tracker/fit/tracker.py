@@ -36,6 +36,9 @@ from tracker.fit.solver import DampedLeastSquares, SolverConfig
 log = logging.getLogger(__name__)
 
 FOREARM_BONE = 0  # the model's bone 0 is the forearm stub (tracker.model.hand_model)
+#: metres behind an estimate's deepest cone end (an axis) that its hand's surface may lie: a
+#: finger's radius and the depth noise
+FAR_WINDOW = 0.02
 
 
 @dataclass(frozen=True)
@@ -329,7 +332,7 @@ class HandTracker:
                     # Every so many frames, check the estimate against the whole frame's hand: the
                     # crop around the estimate cannot see a hand that moved far away.
                     t1 = time.perf_counter()
-                    seg = self.segmenter(frame)
+                    seg = self.segmenter(frame, far=self._beyond_volume(self.theta))
                     ms["verify"] = (time.perf_counter() - t1) * 1000
                     if self._not_a_hand(seg):
                         log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
@@ -342,7 +345,7 @@ class HandTracker:
                 # lost on this frame: try a fresh initialisation at once
             self.tracking = False
         t1 = time.perf_counter()
-        seg = self.segmenter(frame)
+        seg = self.segmenter(frame, far=True)
         self.last_points = seg.points
         ms["segment"] = ms.get("segment", 0.0) + (time.perf_counter() - t1) * 1000
         if seg.status != "hand" or len(seg.points) < self.config.min_points:
@@ -356,7 +359,7 @@ class HandTracker:
         frame, self._pending_verify = self._pending_verify, None
         if frame is None or not self.tracking or self.theta is None:
             return
-        seg = self.segmenter(frame)
+        seg = self.segmenter(frame, far=self._beyond_volume(self.theta))
         if self._not_a_hand(seg):
             log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
             self.tracking = False
@@ -392,6 +395,22 @@ class HandTracker:
         sample = self._subsample(points, self.config.check_points)
         d = self.capsules.distances(pose, sample)
         return float(np.mean(d > self.config.outlier_mm / 1000)) <= self.config.explained_fraction
+
+    def _far_limit(self, deepest: float) -> float:
+        """The far limit (metres) of the depth window around an estimate whose deepest cone end lies
+        at ``deepest``: the working volume's ``z_max``, or, for a hand that the search found beyond
+        it (``SegmentationConfig.z_max_far``), 2 cm behind the estimate: its own depth, not the
+        person's body behind it."""
+        cfg = self.segmenter.config
+        if cfg.z_max_far <= 0:
+            return cfg.z_max
+        return float(min(cfg.z_max_far, max(cfg.z_max, deepest + FAR_WINDOW)))
+
+    def _beyond_volume(self, theta: np.ndarray) -> bool:
+        """Whether the estimate reaches beyond the working volume's far limit (a hand that the search
+        found out there is checked against the same farther look)."""
+        A, B = self.capsules.posed(self.model.forward(theta))
+        return bool(max(A[:, 2].max(), B[:, 2].max()) + FAR_WINDOW > self.segmenter.config.z_max)
 
     def _lost(self, frame: Frame, reason: str, ms: dict) -> HandState:
         self.tracking = False
@@ -579,8 +598,8 @@ class HandTracker:
             return np.zeros((0, 3)), None, None
         d = frame.depth[v0:v1, u0:u1]
         seg_cfg = self.segmenter.config
-        mask, vs, us = window_candidates(frame, v0, v1, u0, u1, max(zmin, seg_cfg.z_min), min(zmax, seg_cfg.z_max),
-                                         seg_cfg)
+        mask, vs, us = window_candidates(frame, v0, v1, u0, u1, max(zmin, seg_cfg.z_min),
+                                         min(zmax, self._far_limit(z.max())), seg_cfg)
         if len(vs) < cfg.min_points:
             return np.zeros((0, 3)), None, None
         sil = Silhouette(mask, u0, v0)
