@@ -401,25 +401,145 @@ def test_a_hand_beyond_the_working_volume_is_found_by_the_search_for_a_lost_hand
 
 
 def test_the_tracked_window_reaches_a_far_hand_and_no_further():
-    """The depth window around a tracked estimate ends at the working volume's far limit, or, for
-    an estimate beyond it (found by the farther look), 2 cm behind its deepest cone end (the
-    person's body behind the hand stays out), never beyond ``z_max_far``."""
+    """The depth window around a tracked estimate ends at the working volume's far limit, also for
+    a hand inside it whose fingers reach beyond; for an estimate whose palm lies beyond it (found
+    by the farther look), 2 cm behind its hand's deepest cone end (the person's body behind it
+    stays out), never beyond ``z_max_far``."""
     from tracker.fit.tracker import FAR_WINDOW
+    from tracker.model.hand_model import palm_centre
 
     tr = HandTracker()
     near, far = tr.segmenter.config.z_max, tr.segmenter.config.z_max_far
-    assert tr._far_limit(0.9) == near
-    assert tr._far_limit(near - FAR_WINDOW) == near
-    assert tr._far_limit(1.2) == pytest.approx(1.2 + FAR_WINDOW)
-    assert tr._far_limit(1.4) == far
-    assert HandTracker(segmentation=SegmentationConfig(z_max_far=0.0))._far_limit(1.2) == near
+
+    def limit(palm_z, tracker=tr):
+        theta = np.zeros(28)
+        theta[3:6] = [np.pi / 2, 0.0, 0.0]  # fingers pointing away from the camera: the tips the deepest
+        pose = tracker.model.forward(theta)
+        theta[2] = palm_z - palm_centre(tracker.model.keypoints(pose))[2]
+        pose = tracker.model.forward(theta)
+        A, B = tracker.capsules.posed(pose)
+        deepest = tracker._deepest(A, B)
+        return tracker._far_limit(pose, A, B), deepest
+
+    assert limit(0.9)[0] == near
+    lim, deepest = limit(near - 0.01)
+    assert deepest > near and lim == near  # fingers beyond, palm inside: the volume's limit
+    lim, deepest = limit(1.16)
+    assert lim == pytest.approx(deepest + FAR_WINDOW) and near < lim < far
+    assert limit(1.4)[0] == far
+    off = HandTracker(segmentation=SegmentationConfig(z_max_far=0.0))
+    assert limit(1.2, off)[0] == near
 
 
 def test_the_farther_look_is_a_checked_setting():
     from tracker.errors import InputError
 
-    for bad in (-0.1, 1.0, 1.15, float("inf"), float("nan"), True, "1.3"):
+    for bad in (-0.1, float("inf"), float("nan"), True, "1.3", None):
         with pytest.raises(InputError, match="z_max_far"):
             SegmentationConfig(z_max_far=bad)
     assert HandSegmenter(SegmentationConfig(z_max_far=0.0))._far is None
-    assert SegmentationConfig(z_max=1.4, z_max_far=1.6).z_max_far == 1.6
+    # a working volume that already reaches as far (a user's z_max of 1.5 m): no farther look, no error
+    assert HandSegmenter(SegmentationConfig(z_max=1.5))._far is None
+    wide = HandTracker(segmentation=SegmentationConfig(z_max=1.5))
+    theta = np.zeros(28)
+    theta[2] = 1.6
+    assert not wide._beyond_volume(theta)  # beyond its z_max, but no farther look to check with
+    A, B = wide.capsules.posed(wide.model.forward(theta))
+    assert wide._far_limit(wide.model.forward(theta), A, B) == 1.5
+    assert HandSegmenter(SegmentationConfig(z_max=1.4, z_max_far=1.6))._far.config.z_max == 1.6
+    assert HandSegmenter(SegmentationConfig(z_max_far=np.float64(1.25)))._far.config.z_max == 1.25
+
+
+class _Recording:
+    """A segmenter that records the ``far`` argument of each call."""
+
+    def __init__(self, seg):
+        self.seg, self.config, self.calls = seg, seg.config, []
+
+    def __call__(self, frame, far=False):
+        self.calls.append(far)
+        return self.seg(frame, far=far)
+
+
+@pytest.mark.parametrize("defer", [False, True], ids=["verify", "idle"])
+def test_the_whole_frame_check_looks_far_for_a_far_hand_only(defer):
+    """The check every ``verify_every`` tracked frames (in the step, or deferred to ``idle()``)
+    segments with the farther look for an estimate beyond the working volume, whose hand the
+    volume alone cannot see (else it could not tell that the estimate still explains it, or sits
+    on a region rejected out there), and without it for a nearer one: the search for a lost hand
+    always looks far."""
+    from tracker.sim.source import SyntheticSource
+
+    cases = [(H.HeldoutSource(suite="scenes", split="dev", seed=2, sequences=1), range(38, 50), True),
+             (SyntheticSource(frames=12, seed=0, motion="gestures"), range(0, 12), False)]
+    for src, frames, beyond in cases:
+        tracker = HandTracker(config=TrackerConfig(verify_every=3, defer_verify=defer))
+        rec = tracker.segmenter = _Recording(tracker.segmenter)
+        checks = []
+        for j in frames:
+            was_tracking = tracker.tracking
+            before = len(rec.calls)
+            st = tracker.step(src.frame(j))
+            if defer:
+                tracker.idle()
+            new = rec.calls[before:]
+            if was_tracking and st.status == "tracking" and new:
+                checks += new
+            elif not was_tracking and new:
+                assert new[0] is True  # the search for a lost hand
+        assert len(checks) >= 2, checks
+        assert set(checks) == {beyond}, (beyond, checks)
+
+
+def _dome(z: float, radius: float = 0.09):
+    """A depth frame with nothing but a dome (a head's front: convex, wider than a palm) at depth z."""
+    from tracker.camera import KINECT_V1
+    from tracker.frame import Frame
+
+    intr = KINECT_V1
+    v, u = np.mgrid[0:intr.height, 0:intr.width]
+    x, y = (u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z
+    rho2 = x ** 2 + y ** 2
+    depth = np.where(rho2 < radius ** 2, z - np.sqrt(np.maximum(radius ** 2 - rho2, 0.0)) + radius, 0.0)
+    return Frame(0, depth.astype(np.float32), intr, None, 0)
+
+
+def test_the_farther_look_reports_what_it_rejected_out_there():
+    """Nothing inside the working volume, a head-like dome at 1.22 m: the working volume alone
+    rejects no candidate; the farther look rejects the dome, and that rejection (with where it
+    was) is what comes back, so that a tracker's check can drop an estimate sitting on it."""
+    seg = HandSegmenter()
+    fr = _dome(1.22)
+    near = seg(fr)
+    assert near.status == "no_hand" and near.palm_center is None
+    far = seg(fr, far=True)
+    assert far.status == "no_hand" and far.palm_center is not None, far.reason
+    assert abs(far.palm_center[2] - 1.22) < 0.1
+    assert "head" in far.reason
+
+
+def test_no_second_pass_where_nothing_lies_beyond_the_volume():
+    """The farther look costs a second segmentation only where there is depth beyond ``z_max``
+    and within ``z_max_far``: a dome at 1.0 m (the volume) or at 1.5 m (beyond both) gives the
+    same answer as the volume alone, without the second pass."""
+    seg = HandSegmenter()
+
+    def fail(frame):
+        raise AssertionError("second pass")
+
+    seg._far._segment = fail
+    for z in (1.0, 1.5):
+        fr = _dome(z)
+        assert seg(fr, far=True).reason == seg(fr).reason
+    with pytest.raises(AssertionError, match="second pass"):
+        seg(_dome(1.22), far=True)
+
+
+def test_the_working_volume_is_a_checked_setting():
+    from tracker.errors import InputError
+
+    for field, bad in (("z_min", -0.1), ("z_max", float("nan")), ("z_max", "1.2"), ("z_min", None), ("z_max", True)):
+        with pytest.raises(InputError, match=field):
+            SegmentationConfig(**{field: bad})
+    with pytest.raises(InputError, match="less than z_max"):
+        SegmentationConfig(z_min=1.2, z_max=1.0)

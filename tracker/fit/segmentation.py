@@ -9,6 +9,7 @@ gives status "no_hand", never an exception.
 """
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -28,6 +29,7 @@ class SegmentationConfig:
     # to this depth (metres; 0: off): a hand held at 1.15-1.2 m (the held-out scenes: 5-6% of the
     # frames with a hand) was cut by z_max, while a volume reaching this far on every frame takes
     # in the person's body behind the hand (held-out dev scenes at 1.3 m: 25.1 -> 41.1 mm).
+    # Not beyond z_max: nothing more to look at (off).
     z_max_far: float = 1.3
     x_range: tuple | None = None  # (min, max) metres in the camera frame, or None
     y_range: tuple | None = None
@@ -76,10 +78,15 @@ class SegmentationConfig:
     max_beyond: float = 0.4
 
     def __post_init__(self) -> None:
+        for name in ("z_min", "z_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0 <= v < np.inf:
+                raise InputError(f"SegmentationConfig.{name} must be a depth in metres, got {v!r}")
+        if not self.z_min < self.z_max:
+            raise InputError(f"SegmentationConfig.z_min ({self.z_min!r}) must be less than z_max ({self.z_max!r})")
         far = self.z_max_far
-        if isinstance(far, bool) or not isinstance(far, (int, float)) or not (far == 0 or self.z_max < far < np.inf):
-            raise InputError(f"SegmentationConfig.z_max_far must be 0 (off) or a depth in metres beyond z_max "
-                             f"({self.z_max!r}), got {far!r}")
+        if isinstance(far, bool) or not isinstance(far, numbers.Real) or not 0 <= far < np.inf:
+            raise InputError(f"SegmentationConfig.z_max_far must be 0 (off) or a depth in metres, got {far!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
 
@@ -237,7 +244,7 @@ class HandSegmenter:
         self._rays = None
         far = self.config.z_max_far
         # the second look, out to z_max_far: the same rules with the far limit there
-        self._far = HandSegmenter(replace(self.config, z_max=far, z_max_far=0.0)) if far > 0 else None
+        self._far = HandSegmenter(replace(self.config, z_max=far, z_max_far=0.0)) if far > self.config.z_max else None
 
     def _ray_grid(self, intr):
         if self._rays is None or self._rays[0] != intr:
@@ -279,12 +286,19 @@ class HandSegmenter:
 
     def __call__(self, frame: Frame, far: bool = False) -> Segmentation:
         """The frame's hand. ``far``: when nothing inside ``z_max`` is a hand, look again out to
-        ``z_max_far`` (a search for a lost hand; the reason reported is the working volume's)."""
+        ``z_max_far`` (a search for a lost hand, or the check of a hand found out there). With no
+        hand either way, the working volume's answer, unless it rejected no candidate and the
+        farther look did: then the farther one's, so that a tracker can tell that its estimate sits
+        on a region rejected out there."""
         seg = self._segment(frame)
-        if far and self._far is not None and seg.status != "hand":
-            beyond = self._far._segment(frame)
-            if beyond.status == "hand":
-                return beyond
+        if not far or self._far is None or seg.status == "hand":
+            return seg
+        d = frame.depth
+        if not np.any((d > self.config.z_max) & (d <= self._far.config.z_max)):
+            return seg  # nothing out there: no second pass (a person standing in view costs one)
+        beyond = self._far._segment(frame)
+        if beyond.status == "hand" or (seg.palm_center is None and beyond.palm_center is not None):
+            return beyond
         return seg
 
     def _segment(self, frame: Frame) -> Segmentation:

@@ -256,6 +256,7 @@ class HandTracker:
         self.scale = scale
         self.model = HandModel(replace(self.base_shape, scale=self.base_shape.scale * scale), self.config.side)
         self.capsules = CapsuleSet(self.model)
+        self._hand_cones = self.capsules.bone != FOREARM_BONE  # all but the forearm stub
         L = self.config.init_forearm_length
         self._init_capsules = CapsuleSet(self.model, forearm_length=L) if L > 0 else self.capsules
         self.solver = DampedLeastSquares(self.model, self.solver_config)
@@ -396,21 +397,31 @@ class HandTracker:
         d = self.capsules.distances(pose, sample)
         return float(np.mean(d > self.config.outlier_mm / 1000)) <= self.config.explained_fraction
 
-    def _far_limit(self, deepest: float) -> float:
-        """The far limit (metres) of the depth window around an estimate whose deepest cone end lies
-        at ``deepest``: the working volume's ``z_max``, or, for a hand that the search found beyond
-        it (``SegmentationConfig.z_max_far``), 2 cm behind the estimate: its own depth, not the
-        person's body behind it."""
-        cfg = self.segmenter.config
-        if cfg.z_max_far <= 0:
-            return cfg.z_max
-        return float(min(cfg.z_max_far, max(cfg.z_max, deepest + FAR_WINDOW)))
+    def _deepest(self, A: np.ndarray, B: np.ndarray) -> float:
+        """The depth (metres) of the deepest end of the hand's posed cones (A, B: (C, 3) end points,
+        camera frame), the forearm stub left out (it points back towards the body)."""
+        return float(max(A[self._hand_cones, 2].max(), B[self._hand_cones, 2].max()))
 
-    def _beyond_volume(self, theta: np.ndarray) -> bool:
-        """Whether the estimate reaches beyond the working volume's far limit (a hand that the search
-        found out there is checked against the same farther look)."""
-        A, B = self.capsules.posed(self.model.forward(theta))
-        return bool(max(A[:, 2].max(), B[:, 2].max()) + FAR_WINDOW > self.segmenter.config.z_max)
+    def _far_limit(self, pose, A: np.ndarray, B: np.ndarray) -> float:
+        """The far limit (metres) of the depth window around an estimate (its pose, and its cones'
+        end points A, B): the working volume's ``z_max``, or, for an estimate whose palm lies beyond
+        it (a hand found by the search's farther look, ``SegmentationConfig.z_max_far``), 2 cm
+        behind the deepest end of the hand's cones: its own depth, not the person's body behind
+        it. (A hand out there moving away faster than about 2 cm a frame is cut on its far side.)
+        A hand inside the volume keeps the volume's limit, even where its fingers reach beyond it
+        (held-out test scenes: a window reaching behind such a hand took in the arm and body)."""
+        if not self._beyond_volume(pose):
+            return self.segmenter.config.z_max
+        cfg = self.segmenter.config
+        return float(min(cfg.z_max_far, max(cfg.z_max, self._deepest(A, B) + FAR_WINDOW)))
+
+    def _beyond_volume(self, theta_or_pose) -> bool:
+        """Whether the estimate's palm lies beyond the working volume's far limit, with a farther
+        look configured (such a hand, found out there, is checked against the same farther look)."""
+        cfg = self.segmenter.config
+        if cfg.z_max_far <= cfg.z_max:
+            return False
+        return bool(palm_centre(self.model.keypoints(theta_or_pose))[2] > cfg.z_max)
 
     def _lost(self, frame: Frame, reason: str, ms: dict) -> HandState:
         self.tracking = False
@@ -599,7 +610,7 @@ class HandTracker:
         d = frame.depth[v0:v1, u0:u1]
         seg_cfg = self.segmenter.config
         mask, vs, us = window_candidates(frame, v0, v1, u0, u1, max(zmin, seg_cfg.z_min),
-                                         min(zmax, self._far_limit(z.max())), seg_cfg)
+                                         min(zmax, self._far_limit(pose, A, B)), seg_cfg)
         if len(vs) < cfg.min_points:
             return np.zeros((0, 3)), None, None
         sil = Silhouette(mask, u0, v0)

@@ -28,7 +28,7 @@ def survey(frames: Iterable[Frame], preview: str | Path | None = None, progress:
         valid_fraction.append(v.size / fr.depth.size)
         with_color += fr.color is not None
         with_gt += fr.groundtruth is not None
-        s = seg(fr)
+        s = seg(fr, far=True)  # as the tracker's search for a hand looks
         if s.status == "hand":
             hand_frames += 1
             hand_pixels.append(s.pixel_count)
