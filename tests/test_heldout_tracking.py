@@ -45,6 +45,8 @@ def test_no_hand_scenes_give_no_hand():
     seg = HandSegmenter()
     assert [fr.meta["sequence_frame"] for fr in frames if seg(fr).status == "hand"] == []
     assert [fr.meta["sequence_frame"] for fr in frames if seg(fr, far=True).status == "hand"] == []
+    # not vacuous: the farther look has depth to look at in these scenes
+    assert sum(np.any((fr.depth > seg.config.z_max) & (fr.depth <= seg.config.z_max_far)) for fr in frames) >= 10
 
 
 def test_gloved_and_pale_hands_in_front_of_the_body_are_found_by_depth():
@@ -393,6 +395,9 @@ def test_a_hand_beyond_the_working_volume_is_found_by_the_search_for_a_lost_hand
     tracker = HandTracker()
     states = [tracker.step(fr) for fr in frames]
     assert states[-1].status == "tracking", [s.status for s in states]
+    # tracked on in the window that reaches the hand, not initialised afresh on every frame
+    assert sum("init" in s.ms for s in states) <= 2, [s.status for s in states]
+    assert tracker._far_track
     tracked = [np.linalg.norm(s.keypoints_m - fr.groundtruth.keypoints_m, axis=1).mean()
                for s, fr in zip(states, frames) if s.status == "tracking"]
     assert len(tracked) >= 5 and max(tracked) < 0.025, tracked
@@ -402,8 +407,9 @@ def test_a_hand_beyond_the_working_volume_is_found_by_the_search_for_a_lost_hand
 
 def test_the_tracked_window_reaches_a_far_hand_and_no_further():
     """The depth window around a tracked estimate ends at the working volume's far limit, also for
-    a hand inside it whose fingers reach beyond; for an estimate whose palm lies beyond it (found
-    by the farther look), 2 cm behind its hand's deepest cone end (the person's body behind it
+    a hand inside it whose fingers reach beyond, and for any estimate of a hand that the volume
+    found; for a hand that the farther look found, while its palm lies beyond the limit, 2 cm
+    behind its hand's deepest cone end, the forearm stub left out (the person's body behind it
     stays out), never beyond ``z_max_far``."""
     from tracker.fit.tracker import FAR_WINDOW
     from tracker.model.hand_model import palm_centre
@@ -411,9 +417,9 @@ def test_the_tracked_window_reaches_a_far_hand_and_no_further():
     tr = HandTracker()
     near, far = tr.segmenter.config.z_max, tr.segmenter.config.z_max_far
 
-    def limit(palm_z, tracker=tr):
+    def limit(palm_z, tracker=tr, turn=(0.0, -np.pi / 2, 0.0)):
         theta = np.zeros(28)
-        theta[3:6] = [np.pi / 2, 0.0, 0.0]  # fingers pointing away from the camera: the tips the deepest
+        theta[3:6] = turn  # default: the fingers pointing away from the camera, the tips the deepest
         pose = tracker.model.forward(theta)
         theta[2] = palm_z - palm_centre(tracker.model.keypoints(pose))[2]
         pose = tracker.model.forward(theta)
@@ -421,13 +427,27 @@ def test_the_tracked_window_reaches_a_far_hand_and_no_further():
         deepest = tracker._deepest(A, B)
         return tracker._far_limit(pose, A, B), deepest
 
+    tr._far_track = True  # as after the farther look found the hand
     assert limit(0.9)[0] == near
     lim, deepest = limit(near - 0.01)
     assert deepest > near and lim == near  # fingers beyond, palm inside: the volume's limit
     lim, deepest = limit(1.16)
     assert lim == pytest.approx(deepest + FAR_WINDOW) and near < lim < far
     assert limit(1.4)[0] == far
+    # the fingers towards the camera: the forearm stub is the deepest cone end, and is left out
+    theta = np.zeros(28)
+    theta[3:6] = (0.0, np.pi / 2, 0.0)
+    theta[2] = 1.24
+    pose = tr.model.forward(theta)
+    A, B = tr.capsules.posed(pose)
+    assert tr._beyond_volume(pose)
+    assert max(A[:, 2].max(), B[:, 2].max()) > tr._deepest(A, B) + 0.03
+    assert tr._far_limit(pose, A, B) == pytest.approx(tr._deepest(A, B) + FAR_WINDOW)
+    # a hand that the working volume found keeps its limit wherever the estimate goes
+    tr._far_track = False
+    assert limit(1.16)[0] == near
     off = HandTracker(segmentation=SegmentationConfig(z_max_far=0.0))
+    off._far_track = True
     assert limit(1.2, off)[0] == near
 
 
@@ -477,16 +497,15 @@ def test_the_whole_frame_check_looks_far_for_a_far_hand_only(defer):
         rec = tracker.segmenter = _Recording(tracker.segmenter)
         checks = []
         for j in frames:
-            was_tracking = tracker.tracking
             before = len(rec.calls)
             st = tracker.step(src.frame(j))
             if defer:
+                # the check itself is all that idle() segments
+                before = len(rec.calls)
                 tracker.idle()
-            new = rec.calls[before:]
-            if was_tracking and st.status == "tracking" and new:
-                checks += new
-            elif not was_tracking and new:
-                assert new[0] is True  # the search for a lost hand
+                checks += rec.calls[before:]
+            elif "verify" in st.ms:
+                checks.append(rec.calls[before])  # the step's first segmentation is the check's
         assert len(checks) >= 2, checks
         assert set(checks) == {beyond}, (beyond, checks)
 
@@ -507,13 +526,15 @@ def _dome(z: float, radius: float = 0.09):
 def test_the_farther_look_reports_what_it_rejected_out_there():
     """Nothing inside the working volume, a head-like dome at 1.22 m: the working volume alone
     rejects no candidate; the farther look rejects the dome, and that rejection (with where it
-    was) is what comes back, so that a tracker's check can drop an estimate sitting on it."""
+    was, marked ``far``) is what comes back, so that a tracker's check can drop an estimate
+    sitting on it."""
     seg = HandSegmenter()
     fr = _dome(1.22)
     near = seg(fr)
     assert near.status == "no_hand" and near.palm_center is None
     far = seg(fr, far=True)
-    assert far.status == "no_hand" and far.palm_center is not None, far.reason
+    assert far.status == "no_hand" and far.palm_center is not None and far.far, far.reason
+    assert not near.far
     assert abs(far.palm_center[2] - 1.22) < 0.1
     assert "head" in far.reason
 

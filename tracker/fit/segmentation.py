@@ -28,7 +28,8 @@ class SegmentationConfig:
     # When nothing inside z_max is a hand, a search from a lost hand (``far=True``) looks again out
     # to this depth (metres; 0: off): a hand held at 1.15-1.2 m (the held-out scenes: 5-6% of the
     # frames with a hand) was cut by z_max, while a volume reaching this far on every frame takes
-    # in the person's body behind the hand (held-out dev scenes at 1.3 m: 25.1 -> 41.1 mm).
+    # in the person's body behind the hand (held-out dev scenes, 40 sequences, an earlier round's
+    # build, the volume to 1.3 m: 25.1 -> 41.1 mm).
     # Not beyond z_max: nothing more to look at (off).
     z_max_far: float = 1.3
     x_range: tuple | None = None  # (min, max) metres in the camera frame, or None
@@ -98,6 +99,7 @@ class Segmentation(NamedTuple):
     palm_center: np.ndarray | None  # (3,); with "no_hand": the rejected candidate's, if any
     reason: str  # why there is no hand, or ""
     arm_direction: np.ndarray | None = None  # (3,) unit vector from the forearm towards the palm, if seen
+    far: bool = False  # found (or rejected) by the farther look, beyond z_max (``HandSegmenter(frame, far=True)``)
 
     @property
     def pixel_count(self) -> int:
@@ -287,9 +289,9 @@ class HandSegmenter:
     def __call__(self, frame: Frame, far: bool = False) -> Segmentation:
         """The frame's hand. ``far``: when nothing inside ``z_max`` is a hand, look again out to
         ``z_max_far`` (a search for a lost hand, or the check of a hand found out there). With no
-        hand either way, the working volume's answer, unless it rejected no candidate and the
-        farther look did: then the farther one's, so that a tracker can tell that its estimate sits
-        on a region rejected out there."""
+        hand either way, the farther look's answer where it rejected a candidate (with its centre),
+        so that a tracker can tell that its estimate sits on a region rejected out there, else the
+        working volume's. Results of the farther look have ``far`` set."""
         seg = self._segment(frame)
         if not far or self._far is None or seg.status == "hand":
             return seg
@@ -297,8 +299,8 @@ class HandSegmenter:
         if not np.any((d > self.config.z_max) & (d <= self._far.config.z_max)):
             return seg  # nothing out there: no second pass (a person standing in view costs one)
         beyond = self._far._segment(frame)
-        if beyond.status == "hand" or (seg.palm_center is None and beyond.palm_center is not None):
-            return beyond
+        if beyond.status == "hand" or beyond.palm_center is not None:
+            return beyond._replace(far=True)
         return seg
 
     def _segment(self, frame: Frame) -> Segmentation:

@@ -275,6 +275,7 @@ class HandTracker:
         if self.scale != 1.0:
             self._set_model(1.0)
         self._frame_count = 0
+        self._far_track = False  # the estimate comes from the farther look's hand (``_initialise``)
         #: the target points (N, 3), camera frame, metres, that the last step fitted (for logging)
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
@@ -404,9 +405,9 @@ class HandTracker:
 
     def _far_limit(self, pose, A: np.ndarray, B: np.ndarray) -> float:
         """The far limit (metres) of the depth window around an estimate (its pose, and its cones'
-        end points A, B): the working volume's ``z_max``, or, for an estimate whose palm lies beyond
-        it (a hand found by the search's farther look, ``SegmentationConfig.z_max_far``), 2 cm
-        behind the deepest end of the hand's cones: its own depth, not the person's body behind
+        end points A, B): the working volume's ``z_max``, or, for a hand that the search's farther
+        look found (``SegmentationConfig.z_max_far``) whose palm still lies beyond it
+        (``_beyond_volume``), 2 cm behind the deepest end of the hand's cones: its own depth, not the person's body behind
         it. (A hand out there moving away faster than about 2 cm a frame is cut on its far side.)
         A hand inside the volume keeps the volume's limit, even where its fingers reach beyond it
         (held-out test scenes: a window reaching behind such a hand took in the arm and body)."""
@@ -416,10 +417,11 @@ class HandTracker:
         return float(min(cfg.z_max_far, max(cfg.z_max, self._deepest(A, B) + FAR_WINDOW)))
 
     def _beyond_volume(self, theta_or_pose) -> bool:
-        """Whether the estimate's palm lies beyond the working volume's far limit, with a farther
-        look configured (such a hand, found out there, is checked against the same farther look)."""
+        """Whether the estimate is a hand that the farther look found (``_far_track``) and its palm
+        still lies beyond the working volume's far limit: such a hand is tracked in a window that
+        reaches it and checked against the same farther look."""
         cfg = self.segmenter.config
-        if cfg.z_max_far <= cfg.z_max:
+        if cfg.z_max_far <= cfg.z_max or not self._far_track:
             return False
         return bool(palm_centre(self.model.keypoints(theta_or_pose))[2] > cfg.z_max)
 
@@ -673,6 +675,10 @@ class HandTracker:
 
     # ------------------------------------------------------------------ initialisation
     def _initialise(self, frame: Frame, seg, ms: dict) -> HandState:
+        # a hand that the farther look found is tracked and checked out there; one that the working
+        # volume found is not (an estimate sliding back off it onto the arm or body behind gets no
+        # data beyond the volume to hold on to)
+        self._far_track = bool(seg.far)
         t = time.perf_counter()
         res, data, _ = self._search(frame, seg)
         ms["init"] = (time.perf_counter() - t) * 1000
