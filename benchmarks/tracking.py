@@ -173,6 +173,40 @@ def bench_heldout(splits=("dev", "test"), label: str = "default", config: Tracke
                               "side": side, **figures}))
 
 
+def bench_far_look(split: str = "test", every: int = 4) -> None:
+    """What the farther look for a lost hand (``SegmentationConfig.z_max_far``) costs and finds, on
+    the held-out scenes' frames where the working volume has no hand (every ``every``-th frame):
+    the segmentation's milliseconds without and with it, how many frames it gives a hand, and how
+    many of those are mostly the target hand's pixels (the renderer's labels)."""
+    import time
+
+    from tracker.fit.segmentation import HandSegmenter
+    from tracker.sim.heldout import HeldoutSource
+    from tracker.sim.keypoint_render import LABEL_HAND
+
+    seg = HandSegmenter()
+    frames = [fr for fr in HeldoutSource(suite="scenes", split=split) if fr.meta["sequence_frame"] % every == 0]
+    seg(frames[0], far=True)  # compile
+    near_ms, far_ms, found, target = [], [], 0, 0
+    for fr in frames:
+        t0 = time.perf_counter()
+        if seg(fr).status == "hand":
+            continue
+        t1 = time.perf_counter()
+        s = seg(fr, far=True)
+        t2 = time.perf_counter()
+        near_ms.append((t1 - t0) * 1000)
+        far_ms.append((t2 - t1) * 1000)
+        if s.status == "hand":
+            found += 1
+            target += bool(np.mean(fr.meta["label"][s.mask] == LABEL_HAND) > 0.5)
+    print(json.dumps({"bench": "tracking.far_look", "suite": "scenes", "split": split,
+                      "frames_without_hand_in_volume": len(near_ms), "far_look_hand": found,
+                      "far_look_target_hand": target,
+                      "segment_ms": {"volume": stats_summary(near_ms, ("median", "p95")),
+                                     "with_far_look": stats_summary(far_ms, ("median", "p95"))}}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="the benchmark sequence only")
@@ -192,6 +226,7 @@ def main() -> None:
                       SegmentationConfig(max_beyond=1.0))
         # a left hand: the test split mirrored (the same sequences: a gap is the tracker's asymmetry)
         bench_heldout(("test",), "left hand", side="left")
+        bench_far_look()
         bench_sr305(Path(args.out) / "sr305")
         bench_correspondences()
 

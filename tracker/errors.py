@@ -1,8 +1,17 @@
 """Errors the product raises on bad input: each names the file and the field at fault."""
+import numbers
+
+import numpy as np
 
 
 class InputError(ValueError):
     """Bad user input (a file, a config field, a frame): the message says which and why."""
+
+
+def is_length(x) -> bool:
+    """A finite real number >= 0 (numpy scalars too), not a bool: what a length or depth setting
+    in metres must be (the configs' checks name the field when it is not)."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and bool(np.isfinite(x)) and x >= 0
 
 
 class FrameError(InputError):

@@ -9,7 +9,6 @@ gives status "no_hand", never an exception.
 """
 from __future__ import annotations
 
-import numbers
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -17,7 +16,7 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
-from tracker.errors import InputError
+from tracker.errors import InputError, is_length
 from tracker.frame import Frame
 
 
@@ -79,15 +78,12 @@ class SegmentationConfig:
     max_beyond: float = 0.4
 
     def __post_init__(self) -> None:
-        for name in ("z_min", "z_max"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0 <= v < np.inf:
-                raise InputError(f"SegmentationConfig.{name} must be a depth in metres, got {v!r}")
+        for name, want in (("z_min", "a depth in metres"), ("z_max", "a depth in metres"),
+                           ("z_max_far", "0 (off) or a depth in metres")):
+            if not is_length(getattr(self, name)):
+                raise InputError(f"SegmentationConfig.{name} must be {want}, got {getattr(self, name)!r}")
         if not self.z_min < self.z_max:
             raise InputError(f"SegmentationConfig.z_min ({self.z_min!r}) must be less than z_max ({self.z_max!r})")
-        far = self.z_max_far
-        if isinstance(far, bool) or not isinstance(far, numbers.Real) or not 0 <= far < np.inf:
-            raise InputError(f"SegmentationConfig.z_max_far must be 0 (off) or a depth in metres, got {far!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
 
@@ -296,7 +292,7 @@ class HandSegmenter:
         if not far or self._far is None or seg.status == "hand":
             return seg
         d = frame.depth
-        if not np.any((d > self.config.z_max) & (d <= self._far.config.z_max)):
+        if not np.any((d > self.config.z_max) & (d <= self.config.z_max_far)):
             return seg  # nothing out there: no second pass (a person standing in view costs one)
         beyond = self._far._segment(frame)
         if beyond.status == "hand" or beyond.palm_center is not None:

@@ -21,7 +21,7 @@ import numpy as np
 from tracker.fit.correspondences import CapsuleSet
 from tracker.fit.energies import (CollisionTerm, DataTerm, PostureTerm, QuadraticPrior, Silhouette, SilhouetteTerm,
                        posture_weights)
-from tracker.errors import InputError
+from tracker.errors import InputError, is_length
 from tracker.frame import Frame
 from tracker.model.hand_model import N_POSE, HandModel, HandShape, palm_centre
 from tracker.hand_state import HandState
@@ -166,11 +166,6 @@ def _is_int(x) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
-def _is_length(x) -> bool:
-    """A finite real number >= 0 (numpy scalars too), not a bool."""
-    return isinstance(x, numbers.Real) and not isinstance(x, bool) and bool(np.isfinite(x)) and x >= 0
-
-
 def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
     """An InputError (a ValueError) naming the field for a setting the tracker cannot work with (it
     would fail later, on some frame, with an IndexError or a division by zero, or silently do
@@ -206,10 +201,10 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
     for f in ("predict_gain", "predict_max_m", "predict_max_rad"):
         if not getattr(cfg, f) >= 0:
             bad(f, ">= 0")
-    if not _is_length(cfg.init_end_shift):
+    if not is_length(cfg.init_end_shift):
         bad("init_end_shift", "a finite length in metres >= 0 (0: off)")
     L = cfg.init_forearm_length
-    if not (_is_length(L) and (L == 0 or L >= shape.forearm_length)):
+    if not (is_length(L) and (L == 0 or L >= shape.forearm_length)):
         bad("init_forearm_length", f"0 (the model's stub) or a length in metres at least the stub's ({shape.forearm_length})")
     lo, hi = cfg.scale_range
     if not 0.0 < lo <= 1.0 <= hi:
@@ -407,13 +402,13 @@ class HandTracker:
         """The far limit (metres) of the depth window around an estimate (its pose, and its cones'
         end points A, B): the working volume's ``z_max``, or, for a hand that the search's farther
         look found (``SegmentationConfig.z_max_far``) whose palm still lies beyond it
-        (``_beyond_volume``), 2 cm behind the deepest end of the hand's cones: its own depth, not the person's body behind
-        it. (A hand out there moving away faster than about 2 cm a frame is cut on its far side.)
+        (``_beyond_volume``), 2 cm behind the deepest end of the hand's cones: its own depth, not
+        the person's body behind it. (A hand out there moving away faster than about 2 cm a frame is cut on its far side.)
         A hand inside the volume keeps the volume's limit, even where its fingers reach beyond it
         (held-out test scenes: a window reaching behind such a hand took in the arm and body)."""
-        if not self._beyond_volume(pose):
-            return self.segmenter.config.z_max
         cfg = self.segmenter.config
+        if not self._beyond_volume(pose):
+            return cfg.z_max
         return float(min(cfg.z_max_far, max(cfg.z_max, self._deepest(A, B) + FAR_WINDOW)))
 
     def _beyond_volume(self, theta_or_pose) -> bool:
