@@ -564,3 +564,36 @@ def test_the_working_volume_is_a_checked_setting():
             SegmentationConfig(**{field: bad})
     with pytest.raises(InputError, match="less than z_max"):
         SegmentationConfig(z_min=1.2, z_max=1.0)
+
+
+@pytest.mark.parametrize("seed", [18, 34], ids=["beside the head", "over the shoulder"])
+def test_a_hand_joined_to_the_body_is_found_at_the_end_of_the_surface(seed):
+    """The raised hand, its arm and the person's body are one surface in the depth image (the arm
+    meets the shoulder with no depth edge): the near end of that surface was the head, or a
+    forearm's end that is no hand. At the surface's ends along it (the fingertips, the top of the
+    head) the hand is found; with those ends off, it is not."""
+    from tracker.model.hand_model import palm_centre
+
+    fr = H.HeldoutSource(suite="scenes", split="dev", seed=seed, sequences=1).frame(20)
+    label = fr.meta["label"]
+    seg = HandSegmenter()
+    cfg = seg.config
+    # the premise: the hand's pixels lie in a component larger than a hand with the head and body
+    mask = (fr.depth >= cfg.z_min) & (fr.depth <= cfg.z_max)
+    labels, pool, large = seg._components(fr.depth, mask, cfg.depth_edge, fr.intrinsics.fx)
+    b = np.bincount(labels[(label == LABEL_HAND) & mask]).argmax()
+    assert large[b] and np.any((labels == b) & (label == LABEL_HEAD))
+    s = seg(fr)
+    assert s.status == "hand"
+    assert np.mean(label[s.mask] == LABEL_HAND) > 0.5
+    assert np.linalg.norm(s.palm_center - palm_centre(fr.groundtruth.keypoints_m)) < 0.07
+    off = HandSegmenter(SegmentationConfig(surface_ends=0))(fr)
+    assert off.status != "hand" or np.mean(label[off.mask] == LABEL_HAND) < 0.3
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "4", None])
+def test_the_surface_ends_are_a_checked_setting(bad):
+    from tracker.errors import InputError
+
+    with pytest.raises(InputError, match="surface_ends"):
+        SegmentationConfig(surface_ends=bad)

@@ -17,6 +17,7 @@ from numba import njit
 from scipy import ndimage
 
 from tracker.errors import InputError, is_length
+from tracker.fit.geodesic import SurfaceEnds
 from tracker.frame import Frame
 
 
@@ -69,6 +70,12 @@ class SegmentationConfig:
     # end wins when its solidity is lower by this much (the held-out dev split: hands 0.56-0.84,
     # forearm ends that the near-end rule took 0.86-0.92)
     end_solidity_margin: float = 0.08
+    # A surface larger than a hand (a hand joined to the body by its arm, raised beside the head or
+    # held in front of the chest) is also tried at its ends along the surface (``tracker.fit.geodesic``:
+    # the points farthest from the middle of the torso: fingertips, the top of the head, the other
+    # hand), at most this many; the nearest candidate that is a hand's outline wins (0: the near
+    # end only)
+    surface_ends: int = 4
     wide_radius: float = 0.040
     wide_max_solidity: float = 0.88
     # A surface that crosses the working volume's far limit (a head, an arm or the body standing
@@ -84,6 +91,9 @@ class SegmentationConfig:
                 raise InputError(f"SegmentationConfig.{name} must be {want}, got {getattr(self, name)!r}")
         if not self.z_min < self.z_max:
             raise InputError(f"SegmentationConfig.z_min ({self.z_min!r}) must be less than z_max ({self.z_max!r})")
+        if isinstance(self.surface_ends, bool) or not isinstance(self.surface_ends, (int, np.integer)) \
+                or self.surface_ends < 0:
+            raise InputError(f"SegmentationConfig.surface_ends must be a count >= 0 (0: off), got {self.surface_ends!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
 
@@ -229,6 +239,20 @@ def _first_rejection(reason, center, why: str, cand):
     return (why if reason is None else reason), center
 
 
+#: pixels from the image's edge: an end of a surface whose nearest part (``palm_search_radius``
+#: along it) comes this close is where the view cuts the surface
+END_EDGE_PX = 4
+
+
+def _nearest_hand(cands: list, cfg: SegmentationConfig):
+    """Of several candidates of one surface, the nearest (median depth) that is a hand's outline;
+    the first when none is."""
+    hands = [c for c in cands if isinstance(c, _Candidate) and not c.not_a_hand(cfg)]
+    if not hands:
+        return cands[0]
+    return min(hands, key=lambda c: float(np.median(c.points[:, 2])))
+
+
 def _no_hand(shape, reason: str, center: np.ndarray | None = None) -> Segmentation:
     """No hand; ``center``: where the rejected candidate was (camera frame), if there was one."""
     return Segmentation("no_hand", np.zeros(shape, dtype=bool), np.zeros((0, 3)), center, reason)
@@ -241,8 +265,11 @@ class HandSegmenter:
         self.config = config or SegmentationConfig()
         self._rays = None
         far = self.config.z_max_far
-        # the second look, out to z_max_far: the same rules with the far limit there
-        self._far = HandSegmenter(replace(self.config, z_max=far, z_max_far=0.0)) if far > self.config.z_max else None
+        # the second look, out to z_max_far: the same rules with the far limit there, but not at the
+        # ends of a large surface: out there that is the body standing behind, whose ends are the
+        # person's own hands hanging by their side (held-out dev scenes: found before the hand)
+        self._far = (HandSegmenter(replace(self.config, z_max=far, z_max_far=0.0, surface_ends=0))
+                     if far > self.config.z_max else None)
 
     def _ray_grid(self, intr):
         if self._rays is None or self._rays[0] != intr:
@@ -352,6 +379,9 @@ class HandSegmenter:
                 first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
         for comp in large[:1]:  # the nearest of them (one try: a body is never a hand)
             cand = self._candidate(d, mask, comp, rx, ry, frame.intrinsics.fx)
+            if cfg.surface_ends > 0:
+                ends = self._end_candidates(d, comp, rx, ry, frame.intrinsics.fx, (H, W), (r0, c0))
+                cand = _nearest_hand([cand] + ends, cfg)
             why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
             if not why:
                 return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
@@ -387,6 +417,40 @@ class HandSegmenter:
                     cand.not_a_hand(cfg) or other.solidity < cand.solidity - cfg.end_solidity_margin):
                 cand = other
         return cand
+
+    def _end_candidates(self, d, comp, rx, ry, fx, shape, origin) -> list:
+        """Hand candidates at the ends of a large surface (``geodesic.SurfaceEnds``), each from the
+        part of the surface within a hand's reach of its end along the surface. ``shape``: the
+        image's (H, W); ``origin``: the window's first row and column in it."""
+        cfg = self.config
+        ends = SurfaceEnds(comp, d, rx, ry, cfg.depth_edge, cfg.surface_ends)
+        out = []
+        H, W = shape
+        for k in range(len(ends.ends)):
+            g = ends.distance(k)
+            region = g <= cfg.hand_reach
+            seed = g <= cfg.palm_search_radius
+            if seed.sum() < cfg.min_pixels:
+                continue
+            sy, sx = np.nonzero(seed)
+            sy, sx = sy + origin[0], sx + origin[1]
+            if min(sy.min(), sx.min(), H - 1 - sy.max(), W - 1 - sx.max()) < END_EDGE_PX:
+                continue  # where the image cuts the surface (a table, the body): it runs on out of view
+            z_near = float(np.percentile(d[seed], 2))
+            # work in the region's box (the outline just outside it included): the same candidate, its
+            # solidity to rounding (the hull of shifted coordinates), at a fraction of the cost
+            ys, xs = np.nonzero(region)
+            win = (slice(max(ys.min() - 4, 0), ys.max() + 5), slice(max(xs.min() - 4, 0), xs.max() + 5))
+            cand = self._hand_near(d[win], region[win], seed[win], region[win], z_near, rx[win], ry[win], fx)
+            if isinstance(cand, _Candidate):
+                full = np.zeros(comp.shape, dtype=bool)
+                full[win] = cand.mask
+                cand = cand._replace(mask=full)
+            if isinstance(cand, _Candidate) and cand.radius > cfg.wide_radius:
+                # an end of the surface wider than a palm is the top of a head or a corner of the body
+                cand = f"an end of a larger surface wider than a palm ({1000 * cand.radius:.0f} mm inscribed radius)"
+            out.append(cand)
+        return out
 
     def _far_end(self, d, comp, center, rx, ry) -> np.ndarray | None:
         """The pixels of ``comp`` within ``palm_search_radius`` of its point furthest (in 3-D)
