@@ -1,6 +1,7 @@
 """Geodesic distances over a depth mask (tracker.fit.geodesic): the compiled Dijkstra against
 scipy's, and the ends of a surface on a shape whose ends are known."""
 import numpy as np
+import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -66,9 +67,10 @@ def _figure():
     return d > 0, d, rx, ry
 
 
-def test_the_ends_of_a_figure_are_its_limbs_and_not_a_row_along_one():
+@pytest.mark.parametrize("step", [1, 3], ids=["every pixel", "thinned as the segmentation does"])
+def test_the_ends_of_a_figure_are_its_limbs_and_not_a_row_along_one(step):
     mask, d, rx, ry = _figure()
-    ends = SurfaceEnds(mask, d, rx, ry, max_jump=0.025, count=3, min_distance=0.05, step=1)
+    ends = SurfaceEnds(mask, d, rx, ry, max_jump=0.025, count=3, min_distance=0.05, step=step)
     tops = [tuple(e) for e in ends.ends]
     # the raised arm's end first (farthest along the surface from the torso's middle), then the
     # head's top; not a second point along the arm
@@ -80,6 +82,12 @@ def test_the_ends_of_a_figure_are_its_limbs_and_not_a_row_along_one():
     assert near.sum() > 100 and u.max() < 72 and v.max() < 60
     # a square held in front of the chest is cut off by its depth edge: not reached at all
     assert np.all(np.isinf(ends.distance(0)[(d > 0) & (d < 0.99)]))
+    # every other pixel of the figure has a distance, also off the thinned grid's samples (only
+    # a few beside the square's edge, whose nearest sample is the square's, are left unreached)
+    body = mask & (d > 0.99)
+    assert np.mean(np.isinf(ends.distance(0)[body])) < 0.01
+    if step == 1:
+        assert not np.isinf(ends.distance(0)[body]).any()
 
 
 def test_a_small_surface_has_no_ends_beyond_the_least_distance():

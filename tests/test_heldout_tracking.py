@@ -581,12 +581,17 @@ def test_a_hand_joined_to_the_body_is_found_at_the_end_of_the_surface(seed):
     # the premise: the hand's pixels lie in a component larger than a hand with the head and body
     mask = (fr.depth >= cfg.z_min) & (fr.depth <= cfg.z_max)
     labels, pool, large = seg._components(fr.depth, mask, cfg.depth_edge, fr.intrinsics.fx)
-    b = np.bincount(labels[(label == LABEL_HAND) & mask]).argmax()
-    assert large[b] and np.any((labels == b) & (label == LABEL_HEAD))
+    b = int(np.bincount(labels[(label == LABEL_HAND) & mask]).argmax())
+    assert b in pool and large[b] and np.any((labels == b) & (label == LABEL_HEAD))
+    # out in the farther look, a large surface is the body behind, its ends the hanging hands: none
+    assert seg._far.config.surface_ends == 0
     s = seg(fr)
     assert s.status == "hand"
     assert np.mean(label[s.mask] == LABEL_HAND) > 0.5
-    assert np.linalg.norm(s.palm_center - palm_centre(fr.groundtruth.keypoints_m)) < 0.07
+    # the centre is the point deepest inside the silhouette, which with the forearm in view lies
+    # up to 9 cm from the palm keypoints (TrackerConfig.palm_offset; measured here 51 and 77 mm,
+    # where the near end's was 154 mm off or there was none)
+    assert np.linalg.norm(s.palm_center - palm_centre(fr.groundtruth.keypoints_m)) < 0.09
     off = HandSegmenter(SegmentationConfig(surface_ends=0))(fr)
     assert off.status != "hand" or np.mean(label[off.mask] == LABEL_HAND) < 0.3
 

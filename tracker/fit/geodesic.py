@@ -63,8 +63,8 @@ class SurfaceEnds:
     farthest from the core and every end before (the distances from a new end are folded in by
     one more Dijkstra pass), so a limb gives one end, not a row of them along it.
 
-    ``ends``: (row, col) pixels, farthest first. ``within(k, radius)``: the component's pixels
-    within ``radius`` metres along the surface of end k: a hand's own pixels, not the head or the
+    ``ends``: (row, col) pixels, farthest first. ``distance(k)``: each pixel's distance along the
+    surface from end k; those within a hand's reach are a hand's own pixels, not the head or the
     chest it is held in front of (a depth edge lies between them, which the surface does not cross)."""
 
     def __init__(self, comp: np.ndarray, d: np.ndarray, rx: np.ndarray, ry: np.ndarray, max_jump: float,
@@ -92,8 +92,13 @@ class SurfaceEnds:
             _geodesic(P, c, k, jump, g)
             self._from_end.append(g)
             np.minimum(acc, g, out=acc)
-        self._shape, self._cells = comp.shape, (ys, xs, np.minimum((ys - y0) // step, c.shape[0] - 1),
-                                                np.minimum((xs - x0) // step, c.shape[1] - 1))
+        # Each pixel takes the distance of the nearest sample that lies on the component (its own
+        # block's corner may lie just off it, at the outline or in a thin finger), so no pixel of the
+        # component is lost; one whose nearest sample the surface does not reach stays unreached.
+        gy = np.clip(np.rint((ys - y0) / step).astype(np.int64), 0, c.shape[0] - 1)
+        gx = np.clip(np.rint((xs - x0) / step).astype(np.int64), 0, c.shape[1] - 1)
+        _, (ny, nx) = ndimage.distance_transform_edt(~c, return_indices=True)
+        self._shape, self._cells = comp.shape, (ys, xs, ny[gy, gx], nx[gy, gx])
 
     def distance(self, k: int) -> np.ndarray:
         """Each pixel's distance (metres, along the surface) from end k, full size (inf outside
