@@ -207,6 +207,48 @@ def bench_far_look(split: str = "test", every: int = 4) -> None:
                                      "with_far_look": stats_summary(far_ms, ("median", "p95"))}}))
 
 
+def bench_surface_ends(split: str = "test", every: int = 4) -> None:
+    """What trying a surface larger than a hand at its ends (``SegmentationConfig.surface_ends``)
+    costs and changes, on the held-out scenes' frames (every ``every``-th): the segmentation's
+    milliseconds without and with it, on the frames where it picks another region; how many of
+    those regions are mostly the target hand's pixels (the renderer's labels) without and with it;
+    and the frames without a hand that it gives a hand."""
+    import time
+
+    from tracker.fit.segmentation import HandSegmenter, SegmentationConfig
+    from tracker.sim.heldout import HeldoutSource
+    from tracker.sim.keypoint_render import LABEL_HAND
+
+    off, on = HandSegmenter(SegmentationConfig(surface_ends=0)), HandSegmenter()
+    frames = [fr for fr in HeldoutSource(suite="scenes", split=split) if fr.meta["sequence_frame"] % every == 0]
+    on(frames[0])  # compile
+
+    def target(fr, s) -> bool:
+        return s.status == "hand" and bool(np.mean(fr.meta["label"][s.mask] == LABEL_HAND) > 0.5)
+
+    off_ms, on_ms, changed, hand_off, hand_on, nohand_on = [], [], 0, 0, 0, 0
+    for fr in frames:
+        t0 = time.perf_counter()
+        a = off(fr)
+        t1 = time.perf_counter()
+        b = on(fr)
+        t2 = time.perf_counter()
+        if not fr.groundtruth.visible:
+            nohand_on += b.status == "hand" and a.status != "hand"
+        if a.status == b.status and np.array_equal(a.mask, b.mask):
+            continue
+        changed += 1
+        off_ms.append((t1 - t0) * 1000)
+        on_ms.append((t2 - t1) * 1000)
+        hand_off += target(fr, a)
+        hand_on += target(fr, b)
+    print(json.dumps({"bench": "tracking.surface_ends", "suite": "scenes", "split": split, "frames": len(frames),
+                      "frames_changed": changed, "target_hand_without": hand_off, "target_hand_with": hand_on,
+                      "no_hand_frames_given_a_hand": nohand_on,
+                      "segment_ms_changed_frames": {"without": stats_summary(off_ms, ("median", "p95")),
+                                                    "with": stats_summary(on_ms, ("median", "p95"))}}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="the benchmark sequence only")
@@ -227,6 +269,7 @@ def main() -> None:
         # a left hand: the test split mirrored (the same sequences: a gap is the tracker's asymmetry)
         bench_heldout(("test",), "left hand", side="left")
         bench_far_look()
+        bench_surface_ends()
         bench_sr305(Path(args.out) / "sr305")
         bench_correspondences()
 

@@ -14,6 +14,12 @@ def is_length(x) -> bool:
     return isinstance(x, numbers.Real) and not isinstance(x, bool) and bool(np.isfinite(x)) and x >= 0
 
 
+def is_count(x) -> bool:
+    """An integer (numpy integers too), not a bool: what a count setting must be (the range is the
+    caller's to check and name)."""
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
 class FrameError(InputError):
     """A depth/colour frame that cannot be used (wrong dtype, shape, all invalid)."""
 

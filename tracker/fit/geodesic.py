@@ -5,8 +5,8 @@ surface with the arm, the shoulder and the torso in the depth image: the arm slo
 shoulder with no depth edge. Nearest-first then picks whatever of that surface lies nearest, and
 a palm-sized interior near it (the head, the chest). Along the surface, though, the hand lies at
 the end of the arm: measured from the middle of the torso, its fingertips are among the points
-farthest away, as are the top of the head and the other hand. ``surface_ends`` finds those ends;
-the segmentation tries a hand at each.
+farthest away, as are the top of the head and the other hand. ``SurfaceEnds`` finds those ends;
+the segmentation tries a hand at each (``SegmentationConfig.surface_ends``).
 
 Distances are in metres along the surface (8-neighbour steps between the pixels' 3-D points, on
 a grid thinned by ``step``), in the camera frame.

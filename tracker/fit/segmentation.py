@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
-from tracker.errors import InputError, is_length
+from tracker.errors import InputError, is_count, is_length
 from tracker.fit.geodesic import SurfaceEnds
 from tracker.frame import Frame
 
@@ -91,8 +91,7 @@ class SegmentationConfig:
                 raise InputError(f"SegmentationConfig.{name} must be {want}, got {getattr(self, name)!r}")
         if not self.z_min < self.z_max:
             raise InputError(f"SegmentationConfig.z_min ({self.z_min!r}) must be less than z_max ({self.z_max!r})")
-        if isinstance(self.surface_ends, bool) or not isinstance(self.surface_ends, (int, np.integer)) \
-                or self.surface_ends < 0:
+        if not is_count(self.surface_ends) or self.surface_ends < 0:
             raise InputError(f"SegmentationConfig.surface_ends must be a count >= 0 (0: off), got {self.surface_ends!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")

@@ -12,7 +12,6 @@ size is calibrated online during the first frames (one Gauss-Newton step on the 
 from __future__ import annotations
 
 import logging
-import numbers
 import time
 from dataclasses import dataclass, replace
 
@@ -21,7 +20,7 @@ import numpy as np
 from tracker.fit.correspondences import CapsuleSet
 from tracker.fit.energies import (CollisionTerm, DataTerm, PostureTerm, QuadraticPrior, Silhouette, SilhouetteTerm,
                        posture_weights)
-from tracker.errors import InputError, is_length
+from tracker.errors import InputError, is_count, is_length
 from tracker.frame import Frame
 from tracker.model.hand_model import N_POSE, HandModel, HandShape, palm_centre
 from tracker.hand_state import HandState
@@ -162,10 +161,6 @@ class TrackerConfig:
     free_space: FreeSpaceConfig | None = FreeSpaceConfig()
 
 
-def _is_int(x) -> bool:
-    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
-
-
 def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
     """An InputError (a ValueError) naming the field for a setting the tracker cannot work with (it
     would fail later, on some frame, with an IndexError or a division by zero, or silently do
@@ -174,15 +169,15 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
         raise InputError(f"TrackerConfig.{field} must be {want}, got {getattr(cfg, field)!r}")
 
     for f in ("max_points", "init_screen_points", "init_points", "check_points", "min_points", "init_rolls"):
-        if not _is_int(getattr(cfg, f)) or getattr(cfg, f) < 1:
+        if not is_count(getattr(cfg, f)) or getattr(cfg, f) < 1:
             bad(f, "an integer >= 1")
     for f in ("iterations", "init_iterations", "icp_iterations", "scale_frames", "verify_every", "pc_iterations",
               "refine_iterations", "pc_only_iterations", "rerace_every", "init_proposals", "init_proposal_slots",
               "init_border_px"):
-        if not _is_int(getattr(cfg, f)) or getattr(cfg, f) < 0:
+        if not is_count(getattr(cfg, f)) or getattr(cfg, f) < 0:
             bad(f, "an integer >= 0")
     race = cfg.init_race
-    if not race or any(len(r) != 2 or not (_is_int(r[0]) and _is_int(r[1])) or r[0] < 1 or r[1] < 0 for r in race):
+    if not race or any(len(r) != 2 or not (is_count(r[0]) and is_count(r[1])) or r[0] < 1 or r[1] < 0 for r in race):
         bad("init_race", "one or more (candidates kept >= 1, iterations >= 0) pairs of integers")
     unknown = [g for g in cfg.init_gestures if g not in GESTURES]
     if unknown:
