@@ -173,6 +173,17 @@ def bench_heldout(splits=("dev", "test"), label: str = "default", config: Tracke
                               "side": side, **figures}))
 
 
+def bench_from_truth(split: str = "test") -> None:
+    """What tracking alone loses (``evaluate_from_truth``): each held-out sequence started at the
+    model's fit of its true keypoints, past the entry, and tracked on; one line per suite."""
+    from tracker.fit.evaluation import evaluate_from_truth
+    from tracker.sim.heldout import HeldoutSource
+
+    for suite in ("motion", "gestures", "scenes"):
+        figures = evaluate_from_truth(HeldoutSource(suite=suite, split=split), HandTracker)
+        print(json.dumps({"bench": "tracking.from_truth", "suite": suite, "split": split, **figures}))
+
+
 def bench_far_look(split: str = "test", every: int = 4) -> None:
     """What the farther look for a lost hand (``SegmentationConfig.z_max_far``) costs and finds, on
     the held-out scenes' frames where the working volume has no hand (every ``every``-th frame):
@@ -268,6 +279,7 @@ def main() -> None:
                       SegmentationConfig(max_beyond=1.0))
         # a left hand: the test split mirrored (the same sequences: a gap is the tracker's asymmetry)
         bench_heldout(("test",), "left hand", side="left")
+        bench_from_truth()
         bench_far_look()
         bench_surface_ends()
         bench_sr305(Path(args.out) / "sr305")

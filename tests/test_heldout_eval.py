@@ -120,3 +120,49 @@ def test_wrong_fits_are_told_apart_by_kind():
     bent = truth.copy()
     bent[[7, 8]] = truth[6] + (truth[[7, 8]] - truth[6]) @ exp_so3(np.radians(80) * np.cross(axis, normal)).T
     assert wrong_fit_kind(bent, truth) == "posture"
+
+
+def test_tracking_from_the_truth_starts_there_and_measures_what_tracking_loses():
+    """``evaluate_from_truth``: a held-out sequence started at the model's fit of its true keypoints
+    is tracked from its first frame (no initialisation), near the truth; the floor is the fit's own error."""
+    from tracker.fit.evaluation import evaluate_from_truth
+    from tracker.fit.tracker import HandTracker
+    from tracker.sim.heldout import HeldoutSource
+
+    made = []
+
+    def make():
+        made.append(HandTracker())
+        return made[-1]
+
+    src = HeldoutSource(suite="gestures", split="test", sequences=2, frames=24)
+    out = evaluate_from_truth(src, make)
+    assert len(made) == 2 and out["sequences"] == 2
+    with_hand = sum(fr.groundtruth.visible for fr in src)
+    assert 0 < out["frames"] < with_hand  # the frames after each start (past the entry)
+    assert 0 < out["ik_floor_mm"]["mean"] < 8.0
+    # started at the truth: tracked from the first frame on, not initialised, and near it at first
+    assert out["frames_until_first_loss"]["min"] >= 1
+    assert out["error_by_quarter_mm"][0] < 15.0
+    assert out["keypoint_error_mm"]["mean"] >= out["ik_floor_mm"]["mean"] - 1.0
+    assert all(t.reraces == 0 for t in made)
+
+
+def test_start_at_refuses_a_pose_or_size_it_cannot_use():
+    import pytest
+
+    from tracker.errors import InputError
+    from tracker.fit.tracker import HandTracker
+
+    tr = HandTracker()
+    with pytest.raises(InputError, match="theta must be 28 finite numbers"):
+        tr.start_at(np.zeros(27))
+    with pytest.raises(InputError, match="theta must be 28 finite numbers"):
+        tr.start_at(np.full(28, np.nan))
+    with pytest.raises(InputError, match=r"scale must be a number in the tracker's scale_range \[0.8, 1.25\]"):
+        tr.start_at(np.zeros(28), scale=2.0)
+    assert tr.theta is None and not tr.tracking  # nothing taken from a refused start
+    theta = np.r_[0.0, 0.0, 0.7, np.zeros(25)]
+    theta[6] = 10.0  # beyond the joint's limit: clipped
+    tr.start_at(theta, scale=1.1)
+    assert tr.tracking and tr.scale == 1.1 and tr.model.within_limits(tr.theta)

@@ -258,3 +258,72 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
         "ms_per_frame": summary([r.ms for r in tracking], ("median", "p95")),
     }
     return out, records
+
+
+def evaluate_from_truth(frames: Iterable[Frame], make_tracker: Callable[[], HandTracker],
+                        skip: float = 0.25) -> dict:
+    """What tracking alone loses: each sequence (``frame.meta["sequence"]``) is started at the
+    truth, past its first ``skip`` of the frames with the hand (the entry), and tracked on as a
+    user's session would be (monitor and re-initialisation included). The start is the model's
+    own fit of the true keypoints (``keypoint_fit.fit_keypoints``, the size fitted too); its error
+    on the frames after the start is the floor (``ik_floor_mm``: the nearest the model comes to
+    those keypoints). Figures over the frames after the start that show the hand: the keypoint
+    error of every estimate (whatever its status) and per quarter of the frames (the drift), the
+    share reported tracking and, of those, more than 25 mm off, and the frames until the status
+    first leaves ``tracking``."""
+    from tracker.fit.keypoint_fit import fit_keypoints
+
+    by_seq: dict = {}
+    for fr in frames:
+        by_seq.setdefault(fr.meta.get("sequence"), []).append(fr)
+    errors, tips, floor, quarters, until_lost = [], [], [], [[], [], [], []], []
+    tracked = tracked_wrong = shown = never_lost = 0
+    for seq_frames in by_seq.values():
+        with_hand = [k for k, fr in enumerate(seq_frames) if fr.groundtruth is not None and fr.groundtruth.visible
+                     and fr.groundtruth.keypoints_m is not None]
+        if len(with_hand) < 4:
+            continue
+        start = with_hand[int(skip * len(with_hand))]
+        after = [k for k in with_hand if k > start]
+        tracker = make_tracker()
+        truth = np.stack([seq_frames[k].groundtruth.keypoints_m for k in [start] + after])
+        fit = fit_keypoints(truth, shape=tracker.base_shape, side=tracker.config.side, fit_wrist=True)
+        tracker.start_at(fit.theta[0], float(np.clip(fit.scale, *tracker.config.scale_range)))
+        floor.extend(float(np.linalg.norm(tracker.model.keypoints(th) - kp, axis=1).mean()) * 1000
+                     for th, kp in zip(fit.theta[1:], truth[1:]))
+        lost_at = None
+        seq_err = []
+        for k in range(start + 1, len(seq_frames)):
+            fr = seq_frames[k]
+            st = tracker.step(fr)
+            gt = fr.groundtruth
+            if gt is None or not gt.visible or gt.keypoints_m is None:
+                continue
+            shown += 1
+            if st.status != "tracking" and lost_at is None:
+                lost_at = len(seq_err)
+            if st.keypoints_m is None:
+                continue
+            e = np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1) * 1000
+            errors.append(e)
+            tips.append(e[list(FINGERTIP_KEYPOINTS)])
+            seq_err.append(float(e.mean()))
+            if st.status == "tracking":
+                tracked += 1
+                tracked_wrong += e.mean() > 25
+        until_lost.append(len(seq_err) if lost_at is None else lost_at)
+        never_lost += lost_at is None
+        for q, part in enumerate(np.array_split(np.asarray(seq_err), 4)):
+            quarters[q].extend(part.tolist())
+    kp = np.concatenate(errors) if errors else np.zeros(0)
+    return {
+        "sequences": len(until_lost), "frames": shown,
+        "ik_floor_mm": summary(floor, ("mean",)),
+        "keypoint_error_mm": summary(kp, ("mean", "p95")),
+        "fingertip_error_mm": summary(np.concatenate(tips) if tips else np.zeros(0), ("mean", "p95")),
+        "error_by_quarter_mm": [round(float(np.mean(q)), 2) if q else None for q in quarters],
+        "tracking_fraction": round(tracked / max(shown, 1), 4),
+        "tracking_over_25mm": round(tracked_wrong / max(tracked, 1), 4) if tracked else None,
+        "frames_until_first_loss": summary(until_lost, ("median", "min")),
+        "sequences_never_lost": never_lost,
+    }

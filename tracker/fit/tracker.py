@@ -22,7 +22,7 @@ from tracker.fit.energies import (CollisionTerm, DataTerm, PostureTerm, Quadrati
                        posture_weights)
 from tracker.errors import InputError, is_count, is_length
 from tracker.frame import Frame
-from tracker.model.hand_model import N_POSE, HandModel, HandShape, palm_centre
+from tracker.model.hand_model import N_PARAMS, N_POSE, HandModel, HandShape, palm_centre
 from tracker.hand_state import HandState
 from tracker.fit.monitor import FreeSpaceConfig, fingers_in_free_space
 from tracker.fit.rigid_icp import rigid_icp_batch
@@ -270,6 +270,26 @@ class HandTracker:
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
         self.reraces = self.rerace_switches = 0
+        self._forget_motion()
+
+    def start_at(self, theta: np.ndarray, scale: float | None = None) -> None:
+        """Track on from a known pose: θ (28,: the root in the camera frame of the frames to come,
+        metres and a rotation vector, then the posture in radians, clipped to the joint limits) and
+        the hand's size (the model's scale; None: the current one). The next frame is a tracked
+        step, not an initialisation; the size calibration goes on from ``scale`` as from any start
+        (a benchmark that starts at the truth measures what tracking alone loses)."""
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (N_PARAMS,) or not np.all(np.isfinite(theta)):
+            raise InputError(f"HandTracker.start_at: theta must be {N_PARAMS} finite numbers, got shape {theta.shape}")
+        if scale is not None:
+            lo, hi = self.config.scale_range
+            if not (is_length(scale) and lo <= scale <= hi):
+                raise InputError(f"HandTracker.start_at: scale must be a number in the tracker's scale_range "
+                                 f"[{lo}, {hi}], got {scale!r}")
+            self._set_model(float(scale))
+        self.theta = self.model.clamp(theta)
+        self.tracking = True
+        self._far_track = False
         self._forget_motion()
 
     # ------------------------------------------------------------------ per frame
