@@ -122,9 +122,10 @@ def test_wrong_fits_are_told_apart_by_kind():
     assert wrong_fit_kind(bent, truth) == "posture"
 
 
+
 def test_tracking_from_the_truth_starts_there_and_measures_what_tracking_loses():
-    """``evaluate_from_truth``: a held-out sequence started at the model's fit of its true keypoints
-    is tracked from its first frame (no initialisation), near the truth; the floor is the fit's own error."""
+    """``evaluate_from_truth``: a held-out sequence started at the keypoint fit of its true
+    keypoints is tracked from its first frame (no initialisation), near the truth."""
     from tracker.fit.evaluation import evaluate_from_truth
     from tracker.fit.tracker import HandTracker
     from tracker.sim.heldout import HeldoutSource
@@ -137,15 +138,84 @@ def test_tracking_from_the_truth_starts_there_and_measures_what_tracking_loses()
 
     src = HeldoutSource(suite="gestures", split="test", sequences=2, frames=24)
     out = evaluate_from_truth(src, make)
-    assert len(made) == 2 and out["sequences"] == 2
+    assert len(made) == 4 and out["sequences"] == 2  # per sequence: one started at the truth, one cold
     with_hand = sum(fr.groundtruth.visible for fr in src)
     assert 0 < out["frames"] < with_hand  # the frames after each start (past the entry)
-    assert 0 < out["ik_floor_mm"]["mean"] < 8.0
+    assert 0 < out["ik_floor_mm"]["mean"] < 8.0 and out["start_fit_mm"]["max"] < 8.0
     # started at the truth: tracked from the first frame on, not initialised, and near it at first
-    assert out["frames_until_first_loss"]["min"] >= 1
+    assert out["sequences_never_lost"] + out["frames_until_first_loss"]["n"] == 2
+    assert out["frames_until_first_loss"]["min"] is None or out["frames_until_first_loss"]["min"] >= 1
     assert out["error_by_quarter_mm"][0] < 15.0
-    assert out["keypoint_error_mm"]["mean"] >= out["ik_floor_mm"]["mean"] - 1.0
-    assert all(t.reraces == 0 for t in made)
+    assert 0 < out["cold_start"]["tracking_fraction"] <= 1 and out["cold_start"]["keypoint_error_mm"]["mean"] > 0
+
+
+class _Scripted:
+    """A real tracker whose steps answer from a script: (status, offset of the keypoints from the
+    truth in mm along x), one per frame after the start."""
+
+    def __init__(self, script):
+        from tracker.fit.tracker import HandTracker
+
+        self.real = HandTracker()
+        self.script = list(script)
+        self.started = None
+
+    def __getattr__(self, name):
+        return getattr(self.real, name)
+
+    def start_at(self, theta, scale=None):
+        self.started = (theta, scale)
+        self.real.start_at(theta, scale)
+
+    def step(self, fr):
+        status, off = self.script.pop(0)
+        kp = fr.groundtruth.keypoints_m + [off / 1000, 0, 0] if fr.groundtruth.visible else None
+        return HandState(fr.index, fr.t_ns, status, kp, np.zeros(28))
+
+
+def test_from_the_truth_figures_count_what_happened_after_the_start():
+    from tracker.fit.evaluation import evaluate_from_truth
+    from tracker.model.hand_model import HandModel
+
+    model = HandModel()
+    frames = []
+    for seq in range(2):
+        for k in range(9):  # 8 frames with the hand; the start is the third (skip 0.25)
+            th = np.r_[0.0, 0.0, 0.7, 0.1 * k, 0.0, 0.0, np.zeros(22)]
+            gt = GroundTruth(th, model.keypoints(th), visible=k != 5 if seq == 1 else k != 0)
+            frames.append(Frame(9 * seq + k, np.zeros((480, 640), np.float32), KINECT_V1, t_ns=k,
+                                groundtruth=gt, meta={"sequence": seq}))
+    # sequence 0: hand in frames 1-8, start at frame 3; then 5 frames: tracked throughout
+    # sequence 1: hand in frames 0-4 and 6-8, start at frame 2; 6 frames after, frame 5 without the
+    # hand; the first frame with the hand not tracked is frame 6 (init), after 2 tracked
+    scripts = [[("tracking", 5.0), ("tracking", 10.0), ("tracking", 30.0), ("tracking", 10.0), ("tracking", 5.0)],
+               [("tracking", 2.0), ("tracking", 2.0), ("lost", 0.0), ("init", 40.0), ("tracking", 4.0), ("tracking", 4.0)]]
+    made = []
+
+    cold = [("lost", 0.0)] * 3 + [("init", 50.0), ("tracking", 20.0), ("tracking", 30.0), ("tracking", 20.0),
+                                   ("tracking", 20.0), ("tracking", 20.0)]
+
+    def make():  # each sequence: the scripted start at the truth, then a cold start over all its frames
+        made.append(_Scripted(scripts[len(made) // 2] if len(made) % 2 == 0 else cold))
+        return made[-1]
+
+    out = evaluate_from_truth(frames, make)
+    assert out["sequences"] == 2 and out["frames"] == 5 + 5  # the frame without the hand not counted
+    assert all(not t.script for t in made)  # every frame after the start stepped, the start not
+    assert out["start_fit_mm"]["max"] < 2.0  # the model's own keypoints: fitted (nearly) exactly
+    assert out["sequences_never_lost"] == 1
+    assert out["frames_until_first_loss"] == {"n": 1, "median": 2.0, "min": 2.0}
+    assert out["tracking_fraction"] == round(9 / 10, 4)  # frame 5's "lost" shows no hand: not counted
+    assert out["tracking_over_25mm"] == round(1 / 9, 4)  # 30 mm (40 mm is init, not tracking)
+    # quarters: each sequence's frames with an estimate split in four, the sequences' means averaged
+    assert out["error_by_quarter_mm"][0] == round((7.5 + 2.0) / 2, 2)
+    assert out["error_by_quarter_mm"][1] == round((30 + 40) / 2, 2)
+    assert out["keypoint_error_mm"]["mean"] == round((5 + 10 + 30 + 10 + 5 + 2 + 2 + 40 + 4 + 4) / 10, 3)
+    # the cold starts on the same frames (after each start, with the hand): seq 0 frames 4-8, seq 1
+    # frames 3, 4, 6, 7, 8 (its frame 5 shows no hand)
+    c = out["cold_start"]
+    assert c["keypoint_error_mm"]["mean"] == round((20 + 30 + 20 + 20 + 20 + 50 + 20 + 20 + 20 + 20) / 10, 3)
+    assert c["tracking_fraction"] == round(9 / 10, 4) and c["tracking_over_25mm"] == round(1 / 9, 4)
 
 
 def test_start_at_refuses_a_pose_or_size_it_cannot_use():
@@ -155,14 +225,15 @@ def test_start_at_refuses_a_pose_or_size_it_cannot_use():
     from tracker.fit.tracker import HandTracker
 
     tr = HandTracker()
-    with pytest.raises(InputError, match="theta must be 28 finite numbers"):
-        tr.start_at(np.zeros(27))
-    with pytest.raises(InputError, match="theta must be 28 finite numbers"):
-        tr.start_at(np.full(28, np.nan))
+    for bad, what in ((np.zeros(27), "got shape"), (np.full(28, np.nan), "NaN or inf"), ("pose", "numbers")):
+        with pytest.raises(InputError, match=f"theta must be 28 .*{what}"):
+            tr.start_at(bad)
     with pytest.raises(InputError, match=r"scale must be a number in the tracker's scale_range \[0.8, 1.25\]"):
         tr.start_at(np.zeros(28), scale=2.0)
-    assert tr.theta is None and not tr.tracking  # nothing taken from a refused start
+    assert tr.theta is None and not tr.tracking and tr.scale == 1.0  # nothing taken from a refused start
     theta = np.r_[0.0, 0.0, 0.7, np.zeros(25)]
     theta[6] = 10.0  # beyond the joint's limit: clipped
     tr.start_at(theta, scale=1.1)
     assert tr.tracking and tr.scale == 1.1 and tr.model.within_limits(tr.theta)
+    tr.start_at(theta)  # None: the size as it is
+    assert tr.tracking and tr.scale == 1.1

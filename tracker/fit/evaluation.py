@@ -1,6 +1,7 @@
 """Tracking accuracy and speed against ground truth (the `teleop eval` JSON contract)."""
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
@@ -13,6 +14,8 @@ from tracker.hand_state import HandState
 from tracker.fit import BENCHMARK_SPEC  # noqa: F401 - re-exported
 from tracker.stats import summary
 from tracker.fit.tracker import HandTracker
+
+log = logging.getLogger(__name__)
 
 #: The synthetic Kinect benchmark (`teleop eval synthetic`, benchmarks/tracking.py): seeded, the same
 
@@ -260,48 +263,74 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
     return out, records
 
 
+
+def _sequences(frames: Iterable[Frame]):
+    """The frames in runs of one ``meta["sequence"]`` each (None: all one sequence), one run at a
+    time (a held-out suite's frames hold megabytes each: never all of them at once)."""
+    from itertools import groupby
+
+    for _, run in groupby(frames, key=lambda fr: fr.meta.get("sequence")):
+        yield list(run)
+
+
 def evaluate_from_truth(frames: Iterable[Frame], make_tracker: Callable[[], HandTracker],
                         skip: float = 0.25) -> dict:
     """What tracking alone loses: each sequence (``frame.meta["sequence"]``) is started at the
-    truth, past its first ``skip`` of the frames with the hand (the entry), and tracked on as a
-    user's session would be (monitor and re-initialisation included). The start is the model's
-    own fit of the true keypoints (``keypoint_fit.fit_keypoints``, the size fitted too); its error
-    on the frames after the start is the floor (``ik_floor_mm``: the nearest the model comes to
-    those keypoints). Figures over the frames after the start that show the hand: the keypoint
-    error of every estimate (whatever its status) and per quarter of the frames (the drift), the
-    share reported tracking and, of those, more than 25 mm off, and the frames until the status
-    first leaves ``tracking``."""
+    truth, past its first ``skip`` (0 <= skip < 1) of the frames with the hand (the entry), and
+    tracked on as a user's session would be (monitor and re-initialisation included). The start is
+    the keypoint fit of the true keypoints (``keypoint_fit.fit_keypoints``, the size fitted too, at
+    the tracker's size limits); that fit's error on the frames after the start is ``ik_floor_mm``
+    (the keypoint fit's own error: an upper bound on the nearest the model comes), on the start
+    frame ``start_fit_mm``. Figures over the frames after the start that show the hand: the
+    keypoint error (mm) of every estimate, whatever its status, and per quarter of each sequence's
+    frames (the drift; the mean of the sequences' quarters), the share reported tracking and, of
+    those, more than 25 mm off; of the sequences whose status ever leaves ``tracking``, how many
+    frames with the hand it kept before (``frames_until_first_loss``), and how many never do.
+    ``cold_start``: the same frames' figures from a cold start (a tracker of its own through the
+    whole sequence), so that the two compare on the same frames. Sequences with fewer than 4
+    frames with the hand after the start are left out (logged)."""
+    from dataclasses import replace
+
+    from tracker.errors import InputError
     from tracker.fit.keypoint_fit import fit_keypoints
 
-    by_seq: dict = {}
-    for fr in frames:
-        by_seq.setdefault(fr.meta.get("sequence"), []).append(fr)
-    errors, tips, floor, quarters, until_lost = [], [], [], [[], [], [], []], []
-    tracked = tracked_wrong = shown = never_lost = 0
-    for seq_frames in by_seq.values():
+    if not (isinstance(skip, (int, float)) and 0.0 <= skip < 1.0):
+        raise InputError(f"evaluate_from_truth: skip must be a share in [0, 1), got {skip!r}")
+    errors, tips, floor, start_fit, quarters, until_lost = [], [], [], [], [[], [], [], []], []
+    cold_err, cold_tracked = [], []
+    tracked = tracked_wrong = shown = never_lost = used = 0
+    for seq_frames in _sequences(frames):
         with_hand = [k for k, fr in enumerate(seq_frames) if fr.groundtruth is not None and fr.groundtruth.visible
                      and fr.groundtruth.keypoints_m is not None]
-        if len(with_hand) < 4:
-            continue
-        start = with_hand[int(skip * len(with_hand))]
+        start = with_hand[int(skip * len(with_hand))] if with_hand else 0
         after = [k for k in with_hand if k > start]
+        if len(after) < 4:
+            log.info("from the truth: sequence %s left out (%d frames with the hand after the start)",
+                     seq_frames[0].meta.get("sequence"), len(after))
+            continue
+        used += 1
         tracker = make_tracker()
         truth = np.stack([seq_frames[k].groundtruth.keypoints_m for k in [start] + after])
         fit = fit_keypoints(truth, shape=tracker.base_shape, side=tracker.config.side, fit_wrist=True)
-        tracker.start_at(fit.theta[0], float(np.clip(fit.scale, *tracker.config.scale_range)))
-        floor.extend(float(np.linalg.norm(tracker.model.keypoints(th) - kp, axis=1).mean()) * 1000
-                     for th, kp in zip(fit.theta[1:], truth[1:]))
+        scale = float(np.clip(fit.scale, *tracker.config.scale_range))
+        if scale != fit.scale:  # a hand beyond the tracker's size limits: fitted again at the limit
+            shape = replace(tracker.base_shape, scale=tracker.base_shape.scale * scale)
+            fit = fit_keypoints(truth, shape=shape, side=tracker.config.side, fit_wrist=True, fit_scale=False)
+        tracker.start_at(fit.theta[0], scale)
+        fit_err = [float(np.linalg.norm(tracker.model.keypoints(th) - kp, axis=1).mean()) * 1000
+                   for th, kp in zip(fit.theta, truth)]
+        start_fit.append(fit_err[0])
+        floor.extend(fit_err[1:])
         lost_at = None
         seq_err = []
-        for k in range(start + 1, len(seq_frames)):
-            fr = seq_frames[k]
+        for fr in seq_frames[start + 1:]:
             st = tracker.step(fr)
             gt = fr.groundtruth
             if gt is None or not gt.visible or gt.keypoints_m is None:
                 continue
             shown += 1
             if st.status != "tracking" and lost_at is None:
-                lost_at = len(seq_err)
+                lost_at = len(seq_err)  # frames with the hand tracked before this one
             if st.keypoints_m is None:
                 continue
             e = np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1) * 1000
@@ -310,20 +339,42 @@ def evaluate_from_truth(frames: Iterable[Frame], make_tracker: Callable[[], Hand
             seq_err.append(float(e.mean()))
             if st.status == "tracking":
                 tracked += 1
-                tracked_wrong += e.mean() > 25
-        until_lost.append(len(seq_err) if lost_at is None else lost_at)
-        never_lost += lost_at is None
+                tracked_wrong += bool(e.mean() > 25)
+        # the same frames from a cold start (a tracker of its own through the whole sequence)
+        cold = make_tracker()
+        for k, fr in enumerate(seq_frames):
+            st = cold.step(fr)
+            gt = fr.groundtruth
+            if k <= start or gt is None or not gt.visible or gt.keypoints_m is None:
+                continue
+            if st.keypoints_m is not None:
+                e = float(np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1).mean()) * 1000
+                cold_err.append(e)
+                if st.status == "tracking":
+                    cold_tracked.append(e)
+        if lost_at is None:
+            never_lost += 1
+        else:
+            until_lost.append(lost_at)
         for q, part in enumerate(np.array_split(np.asarray(seq_err), 4)):
-            quarters[q].extend(part.tolist())
+            if part.size:
+                quarters[q].append(float(part.mean()))
     kp = np.concatenate(errors) if errors else np.zeros(0)
     return {
-        "sequences": len(until_lost), "frames": shown,
+        "sequences": used, "frames": shown,
         "ik_floor_mm": summary(floor, ("mean",)),
+        "start_fit_mm": summary(start_fit, ("mean", "max")),
         "keypoint_error_mm": summary(kp, ("mean", "p95")),
         "fingertip_error_mm": summary(np.concatenate(tips) if tips else np.zeros(0), ("mean", "p95")),
         "error_by_quarter_mm": [round(float(np.mean(q)), 2) if q else None for q in quarters],
         "tracking_fraction": round(tracked / max(shown, 1), 4),
-        "tracking_over_25mm": round(tracked_wrong / max(tracked, 1), 4) if tracked else None,
-        "frames_until_first_loss": summary(until_lost, ("median", "min")),
+        "tracking_over_25mm": round(float(tracked_wrong) / tracked, 4) if tracked else None,
+        "frames_until_first_loss": summary(until_lost, ("n", "median", "min")),
         "sequences_never_lost": never_lost,
+        # the same frames from a cold start: the mean keypoint error of every estimate, the share
+        # of the frames reported tracking and, of those, more than 25 mm off
+        "cold_start": {"keypoint_error_mm": summary(cold_err, ("mean",)),
+                       "tracking_fraction": round(len(cold_tracked) / max(shown, 1), 4),
+                       "tracking_over_25mm": (round(float(np.mean(np.asarray(cold_tracked) > 25)), 4)
+                                              if cold_tracked else None)},
     }

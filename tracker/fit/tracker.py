@@ -273,24 +273,30 @@ class HandTracker:
         self._forget_motion()
 
     def start_at(self, theta: np.ndarray, scale: float | None = None) -> None:
-        """Track on from a known pose: θ (28,: the root in the camera frame of the frames to come,
-        metres and a rotation vector, then the posture in radians, clipped to the joint limits) and
-        the hand's size (the model's scale; None: the current one). The next frame is a tracked
-        step, not an initialisation; the size calibration goes on from ``scale`` as from any start
-        (a benchmark that starts at the truth measures what tracking alone loses)."""
-        theta = np.asarray(theta, dtype=float)
-        if theta.shape != (N_PARAMS,) or not np.all(np.isfinite(theta)):
-            raise InputError(f"HandTracker.start_at: theta must be {N_PARAMS} finite numbers, got shape {theta.shape}")
-        if scale is not None:
-            lo, hi = self.config.scale_range
-            if not (is_length(scale) and lo <= scale <= hi):
-                raise InputError(f"HandTracker.start_at: scale must be a number in the tracker's scale_range "
-                                 f"[{lo}, {hi}], got {scale!r}")
-            self._set_model(float(scale))
+        """Start a sequence at a known pose: θ (28,: the root in the camera frame of the frames to
+        come, metres and a rotation vector, then the posture in radians, clipped to the joint
+        limits) and the hand's size (the model's scale; None: the current one). Like ``reset()``,
+        the sequence before is forgotten (a deferred check, the motion, the size calibration's
+        count: it calibrates on from ``scale`` as from a fresh fit); the next frame is a tracked
+        step, not an initialisation. A refused θ or scale changes nothing."""
+        try:
+            theta = np.asarray(theta, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(f"HandTracker.start_at: theta must be {N_PARAMS} numbers, got {type(theta).__name__}") from None
+        if theta.shape != (N_PARAMS,):
+            raise InputError(f"HandTracker.start_at: theta must be {N_PARAMS} numbers, got shape {theta.shape}")
+        if not np.all(np.isfinite(theta)):
+            raise InputError(f"HandTracker.start_at: theta must be {N_PARAMS} finite numbers, got NaN or inf")
+        lo, hi = self.config.scale_range
+        if scale is not None and not (is_length(scale) and lo <= scale <= hi):
+            raise InputError(f"HandTracker.start_at: scale must be a number in the tracker's scale_range "
+                             f"[{lo}, {hi}], got {scale!r}")
+        size = self.scale if scale is None else float(scale)
+        self.reset()
+        if size != self.scale:
+            self._set_model(size)
         self.theta = self.model.clamp(theta)
         self.tracking = True
-        self._far_track = False
-        self._forget_motion()
 
     # ------------------------------------------------------------------ per frame
     def step(self, frame: Frame) -> HandState:
