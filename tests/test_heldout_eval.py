@@ -58,6 +58,8 @@ def test_status_honesty_entry_and_no_hand_frames_are_counted():
     assert out["sequences_with_hand"] == 2 and out["sequences_never_tracking"] == 1
     assert out["frames_to_tracking_after_entry"] == {"n": 1, "median": 1.0, "max": 1.0}
     assert out["init_ms"]["median"] == 10.0
+    # sequence 0's tracked frames with the hand (5, 30, 100 mm); sequence 1 never tracked: left out
+    assert out["keypoint_error_mm_by_sequence"] == [45.0]
 
 
 def test_teleop_eval_reports_each_held_out_suite_apart(capsys):

@@ -209,6 +209,7 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
     kinds = dict.fromkeys(WRONG_FIT_KINDS, 0)
     tracker, current, entered, tracked_once = None, object(), None, False
     nohand_tracking = nohand_frames = with_hand = 0
+    by_seq: dict = {}  # sequence -> mean keypoint errors (mm) of its frames reported tracking
     for fr in frames:
         seq = fr.meta.get("sequence")
         if tracker is None or seq != current:
@@ -238,6 +239,8 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
             if kerr is not None and st.status == "tracking" and kerr.mean() > 25:
                 kinds[wrong_fit_kind(st.keypoints_m, gt.keypoints_m)] += 1
         records.append(EvalRecord(fr.index, st.status, vis, kerr, None, ms, dict(st.ms), st.residual_mm))
+        if kerr is not None and st.status == "tracking":
+            by_seq.setdefault(seq, []).append(float(kerr.mean()))
         if progress:
             progress()
     visible = [r for r in records if r.visible]
@@ -259,6 +262,9 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
         "within_3_frames": round(float(np.mean(np.asarray(entry) <= 3)), 4) if entry else None,
         "init_ms": summary(init_ms, ("median", "p95")),
         "ms_per_frame": summary([r.ms for r in tracking], ("median", "p95")),
+        # each sequence's mean over its tracked frames, in the source's order (sequences never
+        # tracked left out): how much one sequence moves the suite's figure
+        "keypoint_error_mm_by_sequence": [round(float(np.mean(v)), 2) for v in by_seq.values()],
     }
     return out, records
 
