@@ -156,10 +156,12 @@ def bench_modes(spec: str, label: str, modes=("full", "pc", "hierarchical")) -> 
 
 
 def bench_heldout(splits=("dev", "test"), label: str = "default", config: TrackerConfig | None = None,
-                  segmentation: SegmentationConfig | None = None, side: str = "right") -> None:
+                  segmentation: SegmentationConfig | None = None, side: str = "right",
+                  sequences: int | None = None) -> None:
     """The held-out suites (tracker.sim.heldout: another renderer, real motion as made, posed
     gestures, scenes with a person), a cold start per sequence; one line per suite and split.
-    ``side`` left: the same sequences mirrored (a left hand), tracked with ``side`` left."""
+    ``side`` left: the same sequences mirrored (a left hand), tracked with ``side`` left.
+    ``sequences``: a suite's count (None: the suites' defaults, 6 / 8 / 8)."""
     if side != "right":
         config = replace(config or TrackerConfig(), side=side)
     from tracker.sim.heldout import evaluate_suites
@@ -168,7 +170,7 @@ def bench_heldout(splits=("dev", "test"), label: str = "default", config: Tracke
         return HandTracker(config=config, segmentation=segmentation)
 
     for split in splits:
-        for suite, figures in evaluate_suites(make, split, side=side).items():
+        for suite, figures in evaluate_suites(make, split, sequences=sequences, side=side).items():
             print(json.dumps({"bench": "tracking.heldout", "label": label, "suite": suite, "split": split,
                               "side": side, **figures}))
 
@@ -279,6 +281,9 @@ def main() -> None:
                       SegmentationConfig(max_beyond=1.0))
         # a left hand: the test split mirrored (the same sequences: a gap is the tracker's asymmetry)
         bench_heldout(("test",), "left hand", side="left")
+        # the default suites' 6-8 sequences let one sequence move a figure by millimetres (and the
+        # same code gave other figures on another machine): three times as many, the test split
+        bench_heldout(("test",), "24 sequences a suite", sequences=24)
         bench_from_truth()
         bench_far_look()
         bench_surface_ends()
