@@ -4,6 +4,7 @@ suites through `teleop eval` (one key per suite)."""
 import json
 
 import numpy as np
+import pytest
 
 from tracker.camera import KINECT_V1
 from tracker.fit.evaluation import evaluate_sequences
@@ -218,6 +219,15 @@ def test_from_the_truth_figures_count_what_happened_after_the_start():
     c = out["cold_start"]
     assert c["keypoint_error_mm"]["mean"] == round((20 + 30 + 20 + 20 + 20 + 50 + 20 + 20 + 20 + 20) / 10, 3)
     assert c["tracking_fraction"] == round(9 / 10, 4) and c["tracking_over_25mm"] == round(1 / 9, 4)
+
+
+@pytest.mark.parametrize("skip", [1.0, -0.1, "a quarter", True])
+def test_from_the_truth_refuses_a_skip_it_cannot_use(skip):
+    from tracker.errors import InputError
+    from tracker.fit.evaluation import evaluate_from_truth
+
+    with pytest.raises(InputError, match=r"skip must be a share in \[0, 1\)"):
+        evaluate_from_truth([], lambda: None, skip=skip)
 
 
 def test_start_at_refuses_a_pose_or_size_it_cannot_use():

@@ -17,8 +17,6 @@ from tracker.fit.tracker import HandTracker
 
 log = logging.getLogger(__name__)
 
-#: The synthetic Kinect benchmark (`teleop eval synthetic`, benchmarks/tracking.py): seeded, the same
-
 
 @dataclass
 class EvalRecord:
@@ -279,6 +277,25 @@ def _sequences(frames: Iterable[Frame]):
         yield list(run)
 
 
+def _shows_hand(fr: Frame) -> bool:
+    gt = fr.groundtruth
+    return gt is not None and bool(gt.visible) and gt.keypoints_m is not None
+
+
+def _run_after(tracker: HandTracker, seq_frames: list, first: int, start: int) -> list[EvalRecord]:
+    """``tracker`` stepped over ``seq_frames[first:]``; the records (status, keypoint errors in mm,
+    None without an estimate) of the frames after ``start`` that show the hand."""
+    out = []
+    for k in range(first, len(seq_frames)):
+        fr = seq_frames[k]
+        st = tracker.step(fr)
+        if k <= start or not _shows_hand(fr):
+            continue
+        kerr = None if st.keypoints_m is None else np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1) * 1000
+        out.append(EvalRecord(fr.index, st.status, True, kerr, None, 0.0))
+    return out
+
+
 def evaluate_from_truth(frames: Iterable[Frame], make_tracker: Callable[[], HandTracker],
                         skip: float = 0.25) -> dict:
     """What tracking alone loses: each sequence (``frame.meta["sequence"]``) is started at the
@@ -297,17 +314,15 @@ def evaluate_from_truth(frames: Iterable[Frame], make_tracker: Callable[[], Hand
     frames with the hand after the start are left out (logged)."""
     from dataclasses import replace
 
-    from tracker.errors import InputError
+    from tracker.errors import InputError, is_length
     from tracker.fit.keypoint_fit import fit_keypoints
 
-    if not (isinstance(skip, (int, float)) and 0.0 <= skip < 1.0):
+    if not (is_length(skip) and skip < 1.0):
         raise InputError(f"evaluate_from_truth: skip must be a share in [0, 1), got {skip!r}")
-    errors, tips, floor, start_fit, quarters, until_lost = [], [], [], [], [[], [], [], []], []
-    cold_err, cold_tracked = [], []
-    tracked = tracked_wrong = shown = never_lost = used = 0
+    truth_records, cold_records, floor, start_fit, quarters, until_lost = [], [], [], [], [[], [], [], []], []
+    never_lost = used = 0
     for seq_frames in _sequences(frames):
-        with_hand = [k for k, fr in enumerate(seq_frames) if fr.groundtruth is not None and fr.groundtruth.visible
-                     and fr.groundtruth.keypoints_m is not None]
+        with_hand = [k for k, fr in enumerate(seq_frames) if _shows_hand(fr)]
         start = with_hand[int(skip * len(with_hand))] if with_hand else 0
         after = [k for k in with_hand if k > start]
         if len(after) < 4:
@@ -327,59 +342,46 @@ def evaluate_from_truth(frames: Iterable[Frame], make_tracker: Callable[[], Hand
                    for th, kp in zip(fit.theta, truth)]
         start_fit.append(fit_err[0])
         floor.extend(fit_err[1:])
-        lost_at = None
-        seq_err = []
-        for fr in seq_frames[start + 1:]:
-            st = tracker.step(fr)
-            gt = fr.groundtruth
-            if gt is None or not gt.visible or gt.keypoints_m is None:
-                continue
-            shown += 1
-            if st.status != "tracking" and lost_at is None:
-                lost_at = len(seq_err)  # frames with the hand tracked before this one
-            if st.keypoints_m is None:
-                continue
-            e = np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1) * 1000
-            errors.append(e)
-            tips.append(e[list(FINGERTIP_KEYPOINTS)])
-            seq_err.append(float(e.mean()))
-            if st.status == "tracking":
-                tracked += 1
-                tracked_wrong += bool(e.mean() > 25)
+        records = _run_after(tracker, seq_frames, start + 1, start)
+        truth_records += records
         # the same frames from a cold start (a tracker of its own through the whole sequence)
-        cold = make_tracker()
-        for k, fr in enumerate(seq_frames):
-            st = cold.step(fr)
-            gt = fr.groundtruth
-            if k <= start or gt is None or not gt.visible or gt.keypoints_m is None:
-                continue
-            if st.keypoints_m is not None:
-                e = float(np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1).mean()) * 1000
-                cold_err.append(e)
-                if st.status == "tracking":
-                    cold_tracked.append(e)
+        cold_records += _run_after(make_tracker(), seq_frames, 0, start)
+        # a tracked state always has an estimate: the records before the first other status are
+        # the frames with the hand tracked before it
+        lost_at = next((i for i, r in enumerate(records) if r.status != "tracking"), None)
         if lost_at is None:
             never_lost += 1
         else:
             until_lost.append(lost_at)
+        seq_err = [float(r.keypoint_error_mm.mean()) for r in records if r.keypoint_error_mm is not None]
         for q, part in enumerate(np.array_split(np.asarray(seq_err), 4)):
             if part.size:
                 quarters[q].append(float(part.mean()))
-    kp = np.concatenate(errors) if errors else np.zeros(0)
+
+    def figures(records: list[EvalRecord]) -> tuple[list, list]:
+        """The records with an estimate, and the mean errors of those reported tracking."""
+        with_estimate = [r for r in records if r.keypoint_error_mm is not None]
+        return with_estimate, [float(r.keypoint_error_mm.mean()) for r in with_estimate if r.status == "tracking"]
+
+    estimated, tracked = figures(truth_records)
+    kp, tips = _keypoint_errors(estimated)
+    cold_estimated, cold_tracked = figures(cold_records)
+    shown = len(truth_records)
     return {
         "sequences": used, "frames": shown,
         "ik_floor_mm": summary(floor, ("mean",)),
         "start_fit_mm": summary(start_fit, ("mean", "max")),
         "keypoint_error_mm": summary(kp, ("mean", "p95")),
-        "fingertip_error_mm": summary(np.concatenate(tips) if tips else np.zeros(0), ("mean", "p95")),
+        "fingertip_error_mm": summary(tips, ("mean", "p95")),
         "error_by_quarter_mm": [round(float(np.mean(q)), 2) if q else None for q in quarters],
-        "tracking_fraction": round(tracked / max(shown, 1), 4),
-        "tracking_over_25mm": round(float(tracked_wrong) / tracked, 4) if tracked else None,
+        "tracking_fraction": round(len(tracked) / max(shown, 1), 4),
+        "tracking_over_25mm": round(float(np.mean(np.asarray(tracked) > 25)), 4) if tracked else None,
         "frames_until_first_loss": summary(until_lost, ("n", "median", "min")),
         "sequences_never_lost": never_lost,
         # the same frames from a cold start: the mean keypoint error of every estimate, the share
         # of the frames reported tracking and, of those, more than 25 mm off
-        "cold_start": {"keypoint_error_mm": summary(cold_err, ("mean",)),
+        "cold_start": {"keypoint_error_mm": summary([float(r.keypoint_error_mm.mean()) for r in cold_estimated],
+                                                    ("mean",)),
                        "tracking_fraction": round(len(cold_tracked) / max(shown, 1), 4),
                        "tracking_over_25mm": (round(float(np.mean(np.asarray(cold_tracked) > 25)), 4)
                                               if cold_tracked else None)},
