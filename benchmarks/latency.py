@@ -107,6 +107,8 @@ def e2e(frames, bridge: BridgeProcess, bus: BusConfig, cpu_latency_us: int | Non
             out.update({"machine_stops_over_10ms": len(watcher.gaps), "frames_during_a_stop": sum(hit),
                         "e2e_ms_frames_without_a_stop": summary(clear),
                         "e2e_over_15ms_without_a_stop": _share_over(clear, 15.0)})
+    # the deferred search again (rerace_every) runs in the idle stage, after each command is out
+    out["search_again"] = {"searches": tracker.reraces, "switches": tracker.rerace_switches}
     out.update({"stages_ms": stats.stages(), "gc": stats.gc, "commands_sent": stats.commands_sent,
                 "commands_accepted": info["accepted"] - before.get("accepted", 0),
                 "commands_rejected": info["rejected"]})

@@ -425,8 +425,9 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verify-every", type=int, help="frames between whole-frame checks of the estimate "
                    "(default 10; 1 for recordings whose frames lie far apart in time)")
     p.add_argument("--rerace-every", type=int, metavar="N",
-                   help="every N tracked frames, search the frame afresh and take the better fit (default 0: "
-                        "off; costs an initialisation, about 100 ms, on those frames: for recordings, not live work)")
+                   help="every N tracked frames, search the frame afresh and take the clearly better fit "
+                        "(default 10; 0: off; costs an initialisation, 40-60 ms, on those frames; a live "
+                        "session runs it after each command is out, spread over four frames)")
 
 
 def _add_ros2_args(p: argparse.ArgumentParser) -> None:

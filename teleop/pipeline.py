@@ -197,7 +197,9 @@ def run_pipeline(frames, tracker, retargeter, sender: CommandSender, pacer=None,
                 st.t_first = now
             st.t_last = now
             if hasattr(tracker, "idle"):
-                tracker.idle()  # deferred checks, after the command is out
+                tracker.idle()  # deferred checks and search, after the command is out
+                if getattr(tracker, "last_idle_ms", 0.0) > 0:
+                    st.stage_ms.setdefault("idle", []).append(tracker.last_idle_ms)
             if on_frame is not None:
                 on_frame(fr, hs, rr, st)
             collector.between_frames()  # the garbage collector's turn, after the frame's work

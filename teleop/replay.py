@@ -168,7 +168,9 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
 
     from .messages import HandState, JointCommand
 
-    tracker = HandTracker(config=TrackerConfig(mode=mode))
+    # the live session's tracker (teleop.session): its whole-frame checks and its search again
+    # deferred to idle(), called after each frame as the pipeline does
+    tracker = HandTracker(config=TrackerConfig(mode=mode, defer_verify=True))
     retargeter = None
     if hand is not None:
         from retarget.retargeter import Retargeter
@@ -192,6 +194,7 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
         t_step = old_cmd[1] if old_cmd is not None else fr.t_ns / 1e9
         rr = retargeter.step(hs.theta if drives_robot(hs.status) else None, hs.alpha, t=t_step) if retargeter else None
         ms.append((time.perf_counter() - t) * 1000)
+        tracker.idle()
         n += 1
         tracking += hs.status == "tracking"
         if old is not None:

@@ -161,14 +161,11 @@ def test_hypotheses_reach_a_hand_whose_segmented_centre_lies_on_the_forearm(gest
     assert near > 0.08 and at_end == 0, (near, at_end)
 
 
-def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_the_margin():
-    """``rerace_every``: the initialisation's search runs again every 10 tracked frames; its winner
-    replaces the estimate only when its energy is lower by ``rerace_margin``. A held-out dev
-    sequence started with the palm flipped (a wrong pose that lies on the data): the search finds
-    fits it takes; with a margin no fit can clear, it takes none and the run is the plain tracker's.
-    (Since the size calibration's fix it no longer lowers the held-out dev errors: docs/architecture.md.)"""
+def _flipped_start():
+    """A held-out dev gestures sequence, the index of its first frame with the whole hand in view,
+    and a wrong start there that lies on the data: the truth's keypoint fit with the palm flipped
+    about the hand's long axis."""
     from tracker.fit.keypoint_fit import fit_keypoints
-    from tracker.fit.tracker import TrackerConfig
     from tracker.model.hand_model import palm_centre
     from tracker.model.rotations import exp_so3, log_so3
 
@@ -180,11 +177,24 @@ def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_
     c = palm_centre(kp)
     flipped = th.copy()
     flipped[3:6], flipped[0:3] = log_so3(R @ exp_so3(th[3:6])), c + R @ (th[0:3] - c)
+    return frames, frames.index(vis[0]), flipped
+
+
+def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_the_margin():
+    """``rerace_every``: the initialisation's search runs again every 10 tracked frames; its winner
+    replaces the estimate only when its energy is lower by ``rerace_margin``. A held-out dev
+    sequence started with the palm flipped (a wrong pose that lies on the data): the search finds
+    fits it takes; with a margin no fit can clear, it takes none and the run is the plain tracker's
+    (``rerace_every`` 0). On this sequence the fits it takes have a lower energy but are no closer
+    to the truth: the test is of the schedule and the margin, the gain is measured in benchmarks."""
+    from tracker.fit.tracker import TrackerConfig
+
+    frames, first, flipped = _flipped_start()
 
     def run(tr):
         tr.theta, tr.tracking = tr.model.clamp(flipped), True
         out = []
-        for fr in frames[frames.index(vis[0]):]:
+        for fr in frames[first:]:
             st = tr.step(fr)
             out.append((st.status, None if st.keypoints_m is None else st.keypoints_m.copy()))
         return out
@@ -193,7 +203,7 @@ def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_
     # this start recovers by itself (17-18 mm off at every search again, which never beats it), so
     # there would be no switch to check; the stub keeps the wrong estimate, 53-61 mm off.
     stub = dict(init_forearm_length=0.0)
-    plain = run(HandTracker(config=TrackerConfig(**stub)))
+    plain = run(HandTracker(config=TrackerConfig(rerace_every=0, **stub)))
     tracked = sum(s == "tracking" for s, _ in plain)
     on = HandTracker(config=TrackerConfig(rerace_every=10, **stub))
     run(on)
@@ -204,6 +214,51 @@ def test_searching_again_while_tracking_runs_on_schedule_and_switches_only_past_
     assert [s for s, _ in same] == [s for s, _ in plain]
     for (_, a), (_, b) in zip(same, plain):
         assert (a is None) == (b is None) and (a is None or np.array_equal(a, b))
+
+
+def test_the_deferred_search_again_is_the_inline_one_after_publishing():
+    """With ``defer_verify`` (live pipelines) the search again runs in ``idle()``, after the frame's
+    state is out, instead of inside ``step()``: the step's state carries no search time, and the
+    run (statuses, keypoints, searches, switches) is the inline one's to the bit. The same flipped
+    start as above, so that the search switches at least once."""
+    from tracker.fit.tracker import TrackerConfig
+
+    frames, first, flipped = _flipped_start()
+    cfg = dict(init_forearm_length=0.0, rerace_every=10, verify_every=0, idle_pieces=0)
+
+    def run(tr, idle):
+        tr.theta, tr.tracking = tr.model.clamp(flipped), True
+        out, idle_ms = [], []
+        for fr in frames[first:]:
+            st = tr.step(fr)
+            out.append((st.status, None if st.keypoints_m is None else st.keypoints_m.copy(), "rerace" in st.ms))
+            if idle:
+                tr.idle()
+                idle_ms.append(tr.last_idle_ms)
+        return out, idle_ms
+
+    inline, deferred = HandTracker(config=TrackerConfig(**cfg)), HandTracker(config=TrackerConfig(defer_verify=True, **cfg))
+    a, _ = run(inline, idle=False)
+    b, idle_ms = run(deferred, idle=True)
+    assert inline.reraces >= 3 and inline.rerace_switches >= 1
+    assert (deferred.reraces, deferred.rerace_switches) == (inline.reraces, inline.rerace_switches)
+    assert sum(r for _, _, r in a) == inline.reraces and not any(r for _, _, r in b)
+    assert sum(ms > 0 for ms in idle_ms) == deferred.reraces
+    for (sa, ka, _), (sb, kb, _) in zip(a, b):
+        assert sa == sb and (ka is None) == (kb is None) and (ka is None or np.array_equal(ka, kb))
+    # One piece per call (the default): each search runs over the idle time of three frames (its
+    # frame's segmentation, the ranking, the race and the choice on its frame) and a fourth when it
+    # found a better fit (the fit moved on to the latest frame and checked there), one search at a
+    # time, and still switches; a second run gives the same results to the bit (pieces, not
+    # milliseconds: a recording tracked again gives the session's results)
+    spread = HandTracker(config=TrackerConfig(defer_verify=True, **{**cfg, "idle_pieces": 1}))
+    c, idle_ms = run(spread, idle=True)
+    assert spread.reraces >= 2 and spread.rerace_switches >= 1
+    assert 3 * spread.reraces < sum(ms > 0 for ms in idle_ms) <= 4 * spread.reraces
+    assert not any(r for _, _, r in c)
+    again, _ = run(HandTracker(config=TrackerConfig(defer_verify=True, **{**cfg, "idle_pieces": 1})), idle=True)
+    for (sa, ka, _), (sb, kb, _) in zip(c, again):
+        assert sa == sb and (ka is None) == (kb is None) and (ka is None or np.array_equal(ka, kb))
 
 
 @pytest.mark.parametrize("seed,frames", [(22, range(0, 3)), (28, range(0, 6))], ids=["head", "upper arm"])
@@ -493,7 +548,8 @@ def test_the_whole_frame_check_looks_far_for_a_far_hand_only(defer):
     cases = [(H.HeldoutSource(suite="scenes", split="dev", seed=2, sequences=1), range(38, 50), True),
              (SyntheticSource(frames=12, seed=0, motion="gestures"), range(0, 12), False)]
     for src, frames, beyond in cases:
-        tracker = HandTracker(config=TrackerConfig(verify_every=3, defer_verify=defer))
+        # the search again off: with it, idle() also segments for the search
+        tracker = HandTracker(config=TrackerConfig(verify_every=3, defer_verify=defer, rerace_every=0))
         rec = tracker.segmenter = _Recording(tracker.segmenter)
         checks = []
         for j in frames:

@@ -117,11 +117,25 @@ class TrackerConfig:
     # While tracking, every so many tracked frames the initialisation's whole search runs again on
     # the frame, and its winner replaces the estimate when its energy is lower by ``rerace_margin``
     # (a share) and it has no finger in free space: a wrong posture that lies on the data is left.
-    # It costs an initialisation (about 100 ms) on those frames, so it is off for live work and an
-    # option for recordings (``teleop track --rerace-every N``); since the size calibration's
-    # fix it no longer lowers the held-out dev errors (docs/architecture.md). 0: off.
-    rerace_every: int = 0
+    # Wrong fits called tracking are mostly whole stretches in a wrong basin whose right one has a
+    # half to a fifth of the energy (held-out dev, at wrong initialisations: the truth's keypoint
+    # fit refined on the same terms lower in 80% of them), which a later frame's search finds more
+    # often. Held-out dev split, 40 sequences a suite, mean keypoint error (share of tracked frames
+    # over 25 mm): gestures 17.2 -> 16.1 mm (9.9 -> 6.1%), motion 13.7 -> 12.7 (9.9 -> 6.4%),
+    # scenes 19.0 -> 18.8 (10.8 -> 8.7%); every 5 frames no better. It costs an initialisation
+    # (40-60 ms) on those frames: with ``defer_verify`` (live sessions) it runs in ``idle()``, in
+    # pieces (``idle_pieces``). 0: off.
+    rerace_every: int = 10
     rerace_margin: float = 0.15
+    # Pieces of the deferred search again (``defer_verify``) per ``idle()`` call: it goes on at the
+    # next call (the size calibration waits meanwhile: the search's terms are on the model it
+    # started with). Its four pieces (the frame's segmentation, the hypotheses' ranking, the race,
+    # the choice on the latest frame) take 10-20 ms each on this project's 2-core machine, which
+    # leaves a 30 Hz frame's period to a 3 ms tracked step and the command; the whole search (45-60
+    # ms) would hold up the next frame. Counted in pieces, not milliseconds, so that a recording
+    # tracked again (``teleop replay --retrack``) gives the session's results. 0: the whole search
+    # at one call.
+    idle_pieces: int = 1
     # The tracked step after fresh fits starts from the last one moved on by its root's velocity
     # (translation and rotation between the last two fresh fits): a hand entering the view moves
     # 5-9 cm a frame, beyond the crop's margin around a pose left where it was, so each frame had
@@ -172,7 +186,7 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
         if not is_count(getattr(cfg, f)) or getattr(cfg, f) < 1:
             bad(f, "an integer >= 1")
     for f in ("iterations", "init_iterations", "icp_iterations", "scale_frames", "verify_every", "pc_iterations",
-              "refine_iterations", "pc_only_iterations", "rerace_every", "init_proposals", "init_proposal_slots",
+              "refine_iterations", "pc_only_iterations", "rerace_every", "idle_pieces", "init_proposals", "init_proposal_slots",
               "init_border_px"):
         if not is_count(getattr(cfg, f)) or getattr(cfg, f) < 0:
             bad(f, "an integer >= 0")
@@ -206,6 +220,15 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
         bad("scale_range", "(low, high) with 0 < low <= 1 <= high")
     if cfg.side not in ("right", "left"):
         bad("side", "right or left")
+
+
+def _drive(steps):
+    """Run a generator of work in pieces (``HandTracker._search_steps``) to its end: its return value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
 
 
 class HandTracker:
@@ -269,6 +292,9 @@ class HandTracker:
         #: the target points (N, 3), camera frame, metres, that the last step fitted (for logging)
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
+        self._rerace_job = None  # the deferred search again in progress (``idle()``)
+        self._latest_frame: Frame | None = None  # the last frame stepped (the deferred search decides on it)
+        self.last_idle_ms = 0.0
         self.reraces = self.rerace_switches = 0
         self._forget_motion()
 
@@ -302,31 +328,71 @@ class HandTracker:
     def step(self, frame: Frame) -> HandState:
         """One frame → its hand state (the camera frame of ``frame``, metres)."""
         state = self._step(frame)
+        self._latest_frame = frame
+        if state.status != "tracking":
+            self._rerace_job = None  # the estimate it would have corrected is gone
         every = self.config.rerace_every
         if every > 0 and state.status == "tracking" and self._frame_count % every == 0:
+            if self.config.defer_verify:
+                # off the latency-critical path, like the deferred check: ``idle()`` runs it, in
+                # ``idle_pieces`` at a time (one search at once: a due one is skipped meanwhile)
+                if self._rerace_job is None:
+                    self._rerace_job = self._rerace_steps(frame)
+                return state
             t = time.perf_counter()
-            self._rerace(frame)
+            _drive(self._rerace_steps(frame))
             state.ms["rerace"] = (time.perf_counter() - t) * 1000
             state.ms["total"] = state.ms.get("total", 0.0) + state.ms["rerace"]
         return state
 
-    def _rerace(self, frame: Frame) -> None:
-        """The initialisation's search again on this frame; its winner replaces the estimate for
-        the next frame (this frame's state stays the tracked one) when it explains the frame
-        clearly better (``rerace_margin``) without a finger in free space. The estimate itself has
-        none: it was reported ``tracking``."""
+    def _rerace_steps(self, frame: Frame):
+        """The initialisation's search again on this frame (a generator: ``_search_steps``); its
+        winner replaces the estimate when it explains the frame clearly better (``rerace_margin``,
+        both refined on the same terms) without a finger in free space (the estimate has none: it
+        was reported ``tracking``). This frame's state stays the tracked one.
+
+        When frames were tracked while the search ran (``idle()``), a winner chosen on the search's
+        frame is moved on by the estimate's own motion since then (its root's rigid motion, its own
+        posture) and taken only when, both refined on the latest frame's initialisation terms, it
+        explains that frame no worse than the estimate. (Moved on and taken unchecked, the winners
+        of hands that kept moving were worse: held-out dev motion, 40 sequences, 13.7 -> 14.6 mm;
+        chosen on the latest frame alone, with the margin, gestures gained less: 16.3 against 15.7.)"""
+        theta0 = self.theta.copy()
         seg = self.segmenter(frame)
         if seg.status != "hand" or len(seg.points) < self.config.min_points:
             return
         self.reraces += 1
-        res, _, terms = self._search(frame, seg)
-        cur = self._continue(self.theta, terms, self.config.init_iterations)
-        if not self._ghost_fingers(res.theta, frame) and res.energy < (1.0 - self.config.rerace_margin) * cur.energy:
-            log.debug("frame %d: the search again found a better fit (energy %.3g vs %.3g)", frame.index,
-                      res.energy, cur.energy)
-            self.theta = res.theta.copy()
-            self._forget_motion()  # the switch is no motion
-            self.rerace_switches += 1
+        yield
+        res, _, terms = yield from self._search_steps(frame, seg)
+        # the choice on the search's frame, both refined on its terms
+        cur = self._continue(theta0, terms, self.config.init_iterations)
+        if self._ghost_fingers(res.theta, frame) or res.energy >= (1.0 - self.config.rerace_margin) * cur.energy:
+            return
+        latest = self._latest_frame
+        if latest is not frame:
+            yield
+            latest = self._latest_frame  # the frame the estimate is now on
+            seg = self.segmenter(latest)
+            if seg.status != "hand" or len(seg.points) < self.config.min_points:
+                return
+            pts, sil = self._search_data(seg)
+            terms = self._terms(DataTerm(pts, self._init_capsules, point_weight=self.config.init_point_to_point),
+                                sil, latest.intrinsics, None)
+            # the estimate moved on since the search's frame: so does the winner (x_cam = R x + t),
+            # and on the latest frame it must still explain the hand no worse than the estimate
+            R_d = exp_so3(self.theta[3:6]) @ exp_so3(theta0[3:6]).T
+            moved = res.theta.copy()
+            moved[3:6] = log_so3(R_d @ exp_so3(res.theta[3:6]))
+            moved[0:3] = R_d @ (res.theta[0:3] - theta0[0:3]) + self.theta[0:3]
+            res = self._continue(self.model.clamp(moved), terms, self.config.init_iterations)
+            cur = self._continue(self.theta, terms, self.config.init_iterations)
+            if self._ghost_fingers(res.theta, latest) or res.energy >= cur.energy:
+                return
+        log.debug("frame %d: the search again found a better fit (energy %.3g vs %.3g)", latest.index,
+                  res.energy, cur.energy)
+        self.theta = res.theta.copy()
+        self._forget_motion()  # the switch is no motion
+        self.rerace_switches += 1
 
     def _step(self, frame: Frame) -> HandState:
         ms: dict[str, float] = {}
@@ -371,21 +437,39 @@ class HandTracker:
         return self._initialise(frame, seg, ms)
 
     def idle(self) -> None:
-        """Work that can wait until the result is out: the deferred whole-frame check. A pipeline
-        calls it after publishing; when the estimate does not explain the frame's hand, the next
-        frame initialises afresh."""
+        """Work that can wait until the result is out (``defer_verify``): the deferred whole-frame
+        check on the last frame, then ``idle_pieces`` pieces of the deferred search again
+        (``rerace_every``; 0: to its end; it goes on at the next call). A pipeline calls it after
+        publishing; when the estimate does not explain the frame's hand, the next frame
+        initialises afresh; when the search found a better fit, the next frame tracks on from it.
+        Its time, milliseconds, is ``last_idle_ms`` (0: nothing to do)."""
+        t = time.perf_counter()
         frame, self._pending_verify = self._pending_verify, None
-        if frame is None or not self.tracking or self.theta is None:
+        if not self.tracking or self.theta is None:
+            self._rerace_job = None
+        if frame is None and self._rerace_job is None:
+            self.last_idle_ms = 0.0
             return
-        seg = self.segmenter(frame, far=self._beyond_volume(self.theta))
-        if self._not_a_hand(seg):
-            log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
-            self.tracking = False
-            self._forget_motion()
-        elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center):
-            log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
-            self.tracking = False
-            self._forget_motion()
+        if frame is not None and self.tracking and self.theta is not None:
+            seg = self.segmenter(frame, far=self._beyond_volume(self.theta))
+            if self._not_a_hand(seg):
+                log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
+                self.tracking = False
+                self._forget_motion()
+            elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center):
+                log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
+                self.tracking = False
+                self._forget_motion()
+            if not self.tracking:
+                self._rerace_job = None
+        pieces = 0
+        while self._rerace_job is not None and (self.config.idle_pieces == 0 or pieces < self.config.idle_pieces):
+            try:
+                next(self._rerace_job)
+            except StopIteration:
+                self._rerace_job = None
+            pieces += 1
+        self.last_idle_ms = (time.perf_counter() - t) * 1000
 
     def _not_a_hand(self, seg) -> bool:
         """Whether the whole-frame segmentation rejected, as not a hand, the region the estimate is on
@@ -530,7 +614,7 @@ class HandTracker:
             # were culled to those near the model, so they cannot tell that the hand moved away).
             dc = self.capsules.distances(pose, check)
             outliers = max(outliers, float(np.mean(dc > cfg.outlier_mm / 1000)))
-        if cfg.calibrate_scale and self._scale_steps < cfg.scale_frames:
+        if cfg.calibrate_scale and self._scale_steps < cfg.scale_frames and self._rerace_job is None:
             self._calibrate_scale(theta, data)
             self._scale_steps += 1
         lost = residual > cfg.lost_residual_mm or outliers > cfg.lost_outlier_fraction
@@ -720,12 +804,23 @@ class HandTracker:
     def _search(self, frame: Frame, seg):
         """The initialisation's search on a segmented hand: (the winner's solver result, the data
         term on the initialisation's points, the terms it was refined on)."""
-        cfg = self.config
-        pts = self._subsample(seg.points, cfg.init_points)
+        return _drive(self._search_steps(frame, seg))
+
+    def _search_data(self, seg) -> tuple[np.ndarray, Silhouette]:
+        """The initialisation's points (camera frame, metres) and silhouette of a segmented hand."""
+        pts = self._subsample(seg.points, self.config.init_points)
         ys, xs = np.nonzero(seg.mask)
         pad = 20
         v0, u0 = max(ys.min() - pad, 0), max(xs.min() - pad, 0)
-        sil = Silhouette(seg.mask[v0:ys.max() + pad, u0:xs.max() + pad], u0, v0)
+        return pts, Silhouette(seg.mask[v0:ys.max() + pad, u0:xs.max() + pad], u0, v0)
+
+    def _search_steps(self, frame: Frame, seg):
+        """``_search`` in two pieces: a generator that yields after the hypotheses' ranking (10-15
+        ms on this project's 2-core machine) and returns what ``_search`` returns after the race
+        (15-20 ms), so that the search again can run over the idle time of several frames
+        (``idle()``)."""
+        cfg = self.config
+        pts, sil = self._search_data(seg)
         # A race: every hypothesis aligned rigidly on a sparse sample of the points (cheap); then
         # rounds of a few iterations each, on fewer candidates per round (``init_race``): the first
         # in PC space (the 6 + l system: posture moves with the orientation), the others in the
@@ -744,6 +839,7 @@ class HandTracker:
             sure = looked_up[:cfg.init_proposal_slots]
             rest = sorted(ranked + looked_up[cfg.init_proposal_slots:], key=lambda x: x[0])
             ranked = rest[:max(keep0 - len(sure), 0)] + sure + rest[max(keep0 - len(sure), 0):]
+        yield
         data = DataTerm(pts, self._init_capsules, point_weight=cfg.init_point_to_point)
         terms = self._terms(data, sil, frame.intrinsics, None)
         thetas = [th for _, th in ranked]
