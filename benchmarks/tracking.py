@@ -69,7 +69,9 @@ def bench_proposals(spec: str) -> None:
         tracker.reset()
         _, records, _ = evaluate(frames, tracker)
         init[label] = stage_times(records).get("init")
-    # searching again every 10 tracked frames (teleop track --rerace-every 10): its time on those frames
+    # the search again every 10 tracked frames (rerace_every, the default; inline here, as in
+    # teleop track and eval): its time on those frames, which the per-frame p95 of the lines above
+    # now falls on (a live session runs it in idle(), after each command is out)
     tracker = HandTracker(config=TrackerConfig(rerace_every=10))
     _, _, states = evaluate(frames, tracker, keep_states=True)
     rerace = [s.ms["rerace"] for s in states if "rerace" in s.ms]

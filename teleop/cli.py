@@ -427,7 +427,7 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rerace-every", type=int, metavar="N",
                    help="every N tracked frames, search the frame afresh and take the clearly better fit "
                         "(default 10; 0: off; costs an initialisation, 40-60 ms, on those frames; a live "
-                        "session runs it after each command is out, spread over four frames)")
+                        "session runs it after each command is out, spread over three to five frames)")
 
 
 def _add_ros2_args(p: argparse.ArgumentParser) -> None:

@@ -130,6 +130,19 @@ class Recording:
             elif isinstance(rec, Metadata):
                 self.metadata[rec.name] = decode_metadata(rec.metadata)
 
+    def leading_metadata(self) -> dict[str, dict]:
+        """The metadata records before the file's first message (the recorder writes its metadata
+        first): name → dict, without reading the rest of the file."""
+        from mcap.records import Message, Metadata
+
+        out: dict[str, dict] = {}
+        for rec in self.records():
+            if isinstance(rec, Message):
+                break
+            if isinstance(rec, Metadata):
+                out[rec.name] = decode_metadata(rec.metadata)
+        return out
+
     def read_all(self, topics: set[str] | None = None) -> list[RecordedMessage]:
         return list(self.messages(topics))
 

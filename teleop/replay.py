@@ -158,6 +158,31 @@ def recorded_commands(path: str | Path) -> list[RecordedCommand]:
     return [RecordedCommand(m.log_time, m.data) for m in read_recording(path, {"/robot/command"}).messages]
 
 
+#: the tracker settings a recording's ``tracker`` metadata gives for its retrack: when the checks
+#: and the search again ran (a session recorded before the search again was on by default has
+#: ``rerace_every`` 0 there, and a retrack on today's default would not reproduce it)
+SCHEDULE_FIELDS = ("verify_every", "rerace_every", "rerace_margin", "idle_pieces")
+
+
+def _recorded_schedule(path: str | Path) -> dict:
+    """{field: value} of ``SCHEDULE_FIELDS`` from the recording's ``tracker`` metadata (its first
+    file); a field it lacks keeps the tracker's default, and a recording that has none gives {}.
+    A value of the wrong type is an InputError naming the file and the field."""
+
+    md = Recording(check_mcap(path)).leading_metadata().get("tracker", {})
+    if not isinstance(md, dict):
+        return {}
+    out = {}
+    for f in SCHEDULE_FIELDS:
+        if f in md:
+            v = md[f]
+            want = float if f == "rerace_margin" else int
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or (want is int and v != int(v)):
+                raise InputError(f"{path}: metadata 'tracker' field {f!r} must be a number, got {v!r}")
+            out[f] = want(v)
+    return out
+
+
 def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | None = None, rate: float = 0.0,
             frames: int | None = None, progress=None) -> dict:
     """Recorded frames through the current tracker (and retargeter): how far the new estimates and
@@ -169,8 +194,8 @@ def retrack(path: str | Path, mode: str = "hierarchical", hand: str | Path | Non
     from .messages import HandState, JointCommand
 
     # the live session's tracker (teleop.session): its whole-frame checks and its search again
-    # deferred to idle(), called after each frame as the pipeline does
-    tracker = HandTracker(config=TrackerConfig(mode=mode, defer_verify=True))
+    # deferred to idle(), called after each frame as the pipeline does, on the session's schedule
+    tracker = HandTracker(config=TrackerConfig(mode=mode, defer_verify=True, **_recorded_schedule(path)))
     retargeter = None
     if hand is not None:
         from retarget.retargeter import Retargeter

@@ -464,3 +464,27 @@ def test_a_recorder_that_cannot_drain_in_time_is_left_behind(tmp_path, synthetic
         rec.close(timeout_s=0.5)
     assert time.monotonic() - t < 1.5
     release.set()
+
+
+def test_retrack_takes_the_sessions_schedule_from_the_recording(tmp_path, synthetic_frames, demo_recording):
+    """``teleop replay --retrack`` runs the checks and the search again on the schedule the session
+    recorded (its ``tracker`` metadata): a session recorded with the search again off (before it
+    was on by default) is tracked again with it off; a recording without the metadata keeps the
+    defaults; a malformed value names the file and the field."""
+    from teleop.replay import SCHEDULE_FIELDS, _recorded_schedule
+    from tracker.fit.tracker import TrackerConfig
+
+    cfg = TrackerConfig()
+    assert _recorded_schedule(demo_recording) == {f: getattr(cfg, f) for f in SCHEDULE_FIELDS}
+
+    def recorded(name, md):
+        with Recorder(tmp_path / name, RecorderConfig(), md) as rec:
+            for fr in synthetic_frames[:2]:
+                rec.frame(fr, None, _command(fr.index), {"source_t_ns": fr.index, "seq": fr.index})
+        return tmp_path / name
+
+    assert _recorded_schedule(recorded("old.mcap", {"tracker": {"rerace_every": 0, "verify_every": 10}})) == {
+        "rerace_every": 0, "verify_every": 10}
+    assert _recorded_schedule(recorded("none.mcap", {"session": {"test": True}})) == {}
+    with pytest.raises(InputError, match=r"bad\.mcap: metadata 'tracker' field 'rerace_every' must be a number, got 'ten'"):
+        _recorded_schedule(recorded("bad.mcap", {"tracker": {"rerace_every": "ten"}}))

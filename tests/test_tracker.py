@@ -350,3 +350,31 @@ def test_numpy_integers_and_a_zero_compactness_are_settings_it_takes():
 def test_the_command_line_names_a_bad_tracker_setting(tmp_path, caplog):
     assert main(["track", "synthetic:frames=2", "--out", str(tmp_path / "t.jsonl"), "--iterations", "-1"]) != 0
     assert "TrackerConfig.iterations must be an integer >= 0" in caplog.text
+
+
+def test_a_fit_moved_on_by_the_estimates_motion_moves_rigidly():
+    """``moved_on``: the deferred search's winner, found on an older frame, moved by the root's
+    rigid motion of the estimate since then: its keypoints move by exactly that motion, its
+    posture stays; no motion leaves it where it was."""
+    from tracker.fit.tracker import moved_on
+    from tracker.model.rotations import exp_so3, log_so3
+
+    model = HandTracker().model
+    rng = np.random.default_rng(4)
+
+    def pose(t, r):
+        th = np.zeros(28)
+        th[0:3], th[3:6] = t, r
+        th[6:] = rng.uniform(model.lower[6:], model.upper[6:]) * 0.5
+        return th
+
+    then = pose([0.02, -0.05, 0.7], [0.3, -1.1, 0.4])
+    winner = pose([0.03, -0.04, 0.72], [2.6, 0.2, -0.5])
+    R_d, t_d = exp_so3(np.array([0.2, 0.5, -0.3])), np.array([0.04, 0.01, -0.06])
+    now = then.copy()
+    now[3:6] = log_so3(R_d @ exp_so3(then[3:6]))
+    now[0:3] = R_d @ then[0:3] + t_d
+    moved = moved_on(winner, then, now)
+    np.testing.assert_allclose(model.keypoints(moved), model.keypoints(winner) @ R_d.T + t_d, atol=1e-9)
+    assert np.array_equal(moved[6:], winner[6:])
+    np.testing.assert_allclose(moved_on(winner, then, then), winner, atol=1e-12)

@@ -133,8 +133,9 @@ class TrackerConfig:
     # the choice on the latest frame) take 10-20 ms each on this project's 2-core machine, which
     # leaves a 30 Hz frame's period to a 3 ms tracked step and the command; the whole search (45-60
     # ms) would hold up the next frame. Counted in pieces, not milliseconds, so that a recording
-    # tracked again (``teleop replay --retrack``) gives the session's results. 0: the whole search
-    # at one call.
+    # tracked again (``teleop replay --retrack``) gives the session's results. The deferred check
+    # counts as a piece. 0: the whole search at one call. With ``defer_verify`` the caller must
+    # call ``idle()`` after each frame (a search never run keeps the size calibration waiting).
     idle_pieces: int = 1
     # The tracked step after fresh fits starts from the last one moved on by its root's velocity
     # (translation and rotation between the last two fresh fits): a hand entering the view moves
@@ -220,6 +221,17 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
         bad("scale_range", "(low, high) with 0 < low <= 1 <= high")
     if cfg.side not in ("right", "left"):
         bad("side", "right or left")
+
+
+def moved_on(theta: np.ndarray, then: np.ndarray, now: np.ndarray) -> np.ndarray:
+    """θ (28,) moved by the root's rigid motion from the pose ``then`` to the pose ``now`` (both θ,
+    camera frame: x_cam = R x + t), its posture kept: R' = R_d R, t' = R_d (t - t_then) + t_now
+    with R_d = R_now R_thenᵀ."""
+    R_d = exp_so3(now[3:6]) @ exp_so3(then[3:6]).T
+    out = np.array(theta, dtype=float)
+    out[3:6] = log_so3(R_d @ exp_so3(theta[3:6]))
+    out[0:3] = R_d @ (theta[0:3] - then[0:3]) + now[0:3]
+    return out
 
 
 def _drive(steps):
@@ -337,15 +349,15 @@ class HandTracker:
                 # off the latency-critical path, like the deferred check: ``idle()`` runs it, in
                 # ``idle_pieces`` at a time (one search at once: a due one is skipped meanwhile)
                 if self._rerace_job is None:
-                    self._rerace_job = self._rerace_steps(frame)
+                    self._rerace_job = self._rerace_steps(frame, self.theta.copy())
                 return state
             t = time.perf_counter()
-            _drive(self._rerace_steps(frame))
+            _drive(self._rerace_steps(frame, self.theta.copy()))
             state.ms["rerace"] = (time.perf_counter() - t) * 1000
             state.ms["total"] = state.ms.get("total", 0.0) + state.ms["rerace"]
         return state
 
-    def _rerace_steps(self, frame: Frame):
+    def _rerace_steps(self, frame: Frame, theta0: np.ndarray):
         """The initialisation's search again on this frame (a generator: ``_search_steps``); its
         winner replaces the estimate when it explains the frame clearly better (``rerace_margin``,
         both refined on the same terms) without a finger in free space (the estimate has none: it
@@ -356,8 +368,8 @@ class HandTracker:
         posture) and taken only when, both refined on the latest frame's initialisation terms, it
         explains that frame no worse than the estimate. (Moved on and taken unchecked, the winners
         of hands that kept moving were worse: held-out dev motion, 40 sequences, 13.7 -> 14.6 mm;
-        chosen on the latest frame alone, with the margin, gestures gained less: 16.3 against 15.7.)"""
-        theta0 = self.theta.copy()
+        chosen on the latest frame alone, with the margin, gestures gained less: 16.3 against 15.7.)
+        ``theta0``: the estimate on ``frame``."""
         seg = self.segmenter(frame)
         if seg.status != "hand" or len(seg.points) < self.config.min_points:
             return
@@ -378,12 +390,9 @@ class HandTracker:
             pts, sil = self._search_data(seg)
             terms = self._terms(DataTerm(pts, self._init_capsules, point_weight=self.config.init_point_to_point),
                                 sil, latest.intrinsics, None)
-            # the estimate moved on since the search's frame: so does the winner (x_cam = R x + t),
-            # and on the latest frame it must still explain the hand no worse than the estimate
-            R_d = exp_so3(self.theta[3:6]) @ exp_so3(theta0[3:6]).T
-            moved = res.theta.copy()
-            moved[3:6] = log_so3(R_d @ exp_so3(res.theta[3:6]))
-            moved[0:3] = R_d @ (res.theta[0:3] - theta0[0:3]) + self.theta[0:3]
+            # the estimate moved on since the search's frame: so does the winner, and on the
+            # latest frame it must still explain the hand no worse than the estimate
+            moved = moved_on(res.theta, theta0, self.theta)
             res = self._continue(self.model.clamp(moved), terms, self.config.init_iterations)
             cur = self._continue(self.theta, terms, self.config.init_iterations)
             if self._ghost_fingers(res.theta, latest) or res.energy >= cur.energy:
@@ -462,11 +471,16 @@ class HandTracker:
                 self._forget_motion()
             if not self.tracking:
                 self._rerace_job = None
-        pieces = 0
+        # the check, a whole-frame segmentation like a piece's, counts as one
+        pieces = 0 if frame is None else 1
         while self._rerace_job is not None and (self.config.idle_pieces == 0 or pieces < self.config.idle_pieces):
             try:
                 next(self._rerace_job)
             except StopIteration:
+                self._rerace_job = None
+            except Exception:
+                # optional work: a failure of the search must not end the session
+                log.exception("the deferred search again failed; the estimate stands")
                 self._rerace_job = None
             pieces += 1
         self.last_idle_ms = (time.perf_counter() - t) * 1000
@@ -614,7 +628,8 @@ class HandTracker:
             # were culled to those near the model, so they cannot tell that the hand moved away).
             dc = self.capsules.distances(pose, check)
             outliers = max(outliers, float(np.mean(dc > cfg.outlier_mm / 1000)))
-        if cfg.calibrate_scale and self._scale_steps < cfg.scale_frames and self._rerace_job is None:
+        if cfg.calibrate_scale and self._scale_steps < cfg.scale_frames and (self._rerace_job is None
+                                                                           or status != "tracking"):
             self._calibrate_scale(theta, data)
             self._scale_steps += 1
         lost = residual > cfg.lost_residual_mm or outliers > cfg.lost_outlier_fraction
