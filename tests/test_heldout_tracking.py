@@ -566,6 +566,26 @@ def test_the_whole_frame_check_looks_far_for_a_far_hand_only(defer):
         assert set(checks) == {beyond}, (beyond, checks)
 
 
+def test_a_deferred_search_on_a_checked_frame_segments_it_once():
+    """With the defaults (the check and the search again both every 10 tracked frames), the
+    ``idle()`` call after such a frame segments the frame once: the search starts from the
+    check's segmentation, not a second one of its own."""
+    from tracker.sim.source import SyntheticSource
+
+    src = SyntheticSource(frames=45, seed=0, motion="gestures")
+    tracker = HandTracker(config=TrackerConfig(defer_verify=True))
+    rec = tracker.segmenter = _Recording(tracker.segmenter)
+    both = 0
+    for j in range(45):
+        tracker.step(src.frame(j))
+        checking, searches, before = tracker._pending_verify is not None, tracker.reraces, len(rec.calls)
+        tracker.idle()
+        if checking and tracker.reraces == searches + 1:  # this call checked and started a search
+            assert len(rec.calls) - before == 1, rec.calls[before:]
+            both += 1
+    assert both >= 3
+
+
 def _dome(z: float, radius: float = 0.09):
     """A depth frame with nothing but a dome (a head's front: convex, wider than a palm) at depth z."""
     from tracker.camera import KINECT_V1

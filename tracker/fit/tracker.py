@@ -133,8 +133,8 @@ class TrackerConfig:
     # the choice on the latest frame) take 10-20 ms each on this project's 2-core machine, which
     # leaves a 30 Hz frame's period to a 3 ms tracked step and the command; the whole search (45-60
     # ms) would hold up the next frame. Counted in pieces, not milliseconds, so that a recording
-    # tracked again (``teleop replay --retrack``) gives the session's results. The deferred check
-    # counts as a piece. 0: the whole search at one call. With ``defer_verify`` the caller must
+    # tracked again (``teleop replay --retrack``) gives the session's results. A search that starts
+    # on a frame of the deferred check takes the check's segmentation. 0: the whole search at one call. With ``defer_verify`` the caller must
     # call ``idle()`` after each frame (a search never run keeps the size calibration waiting).
     idle_pieces: int = 1
     # The tracked step after fresh fits starts from the last one moved on by its root's velocity
@@ -305,6 +305,7 @@ class HandTracker:
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
         self._rerace_job = None  # the deferred search again in progress (``idle()``)
+        self._frame_seg = None  # (frame, its whole-frame segmentation) within one ``idle()`` call
         self._latest_frame: Frame | None = None  # the last frame stepped (the deferred search decides on it)
         self.last_idle_ms = 0.0
         self.reraces = self.rerace_switches = 0
@@ -370,7 +371,10 @@ class HandTracker:
         of hands that kept moving were worse: held-out dev motion, 40 sequences, 13.7 -> 14.6 mm;
         chosen on the latest frame alone, with the margin, gestures gained less: 16.3 against 15.7.)
         ``theta0``: the estimate on ``frame``."""
-        seg = self.segmenter(frame)
+        # the deferred check's segmentation of this frame, when it ran in the same idle() call
+        # (the same call as this, not looking far): not a second whole-frame segmentation
+        done = self._frame_seg
+        seg = done[1] if done is not None and done[0] is frame else self.segmenter(frame)
         if seg.status != "hand" or len(seg.points) < self.config.min_points:
             return
         self.reraces += 1
@@ -460,7 +464,10 @@ class HandTracker:
             self.last_idle_ms = 0.0
             return
         if frame is not None and self.tracking and self.theta is not None:
-            seg = self.segmenter(frame, far=self._beyond_volume(self.theta))
+            far = self._beyond_volume(self.theta)
+            seg = self.segmenter(frame, far=far)
+            if not far:  # the segmentation a search again on this frame starts with
+                self._frame_seg = (frame, seg)
             if self._not_a_hand(seg):
                 log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
                 self.tracking = False
@@ -471,8 +478,7 @@ class HandTracker:
                 self._forget_motion()
             if not self.tracking:
                 self._rerace_job = None
-        # the check, a whole-frame segmentation like a piece's, counts as one
-        pieces = 0 if frame is None else 1
+        pieces = 0
         while self._rerace_job is not None and (self.config.idle_pieces == 0 or pieces < self.config.idle_pieces):
             try:
                 next(self._rerace_job)
@@ -483,6 +489,7 @@ class HandTracker:
                 log.exception("the deferred search again failed; the estimate stands")
                 self._rerace_job = None
             pieces += 1
+        self._frame_seg = None
         self.last_idle_ms = (time.perf_counter() - t) * 1000
 
     def _not_a_hand(self, seg) -> bool:
