@@ -281,6 +281,9 @@ def main() -> None:
         # what the rules for entering hands and for slices at the far limit bring (the test split)
         bench_heldout(("test",), "entry and far-limit rules off", TrackerConfig(predict_gain=0.0, init_border_px=0),
                       SegmentationConfig(max_beyond=1.0))
+        # a live session's tracker: the whole-frame check and the search again deferred to idle(),
+        # after each frame, the search in pieces over several frames (teleop run, demo, latency)
+        bench_heldout(("test",), "live: check and search deferred", TrackerConfig(defer_verify=True))
         # a left hand: the test split mirrored (the same sequences: a gap is the tracker's asymmetry)
         bench_heldout(("test",), "left hand", side="left")
         # the default suites' 6-8 sequences let one sequence move a figure by millimetres (and the

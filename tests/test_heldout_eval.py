@@ -249,3 +249,18 @@ def test_start_at_refuses_a_pose_or_size_it_cannot_use():
     assert tr.tracking and tr.scale == 1.1 and tr.model.within_limits(tr.theta)
     tr.start_at(theta)  # None: the size as it is
     assert tr.tracking and tr.scale == 1.1
+
+
+def test_evaluation_runs_a_deferred_trackers_idle_work_after_each_frame():
+    """``evaluate`` calls ``idle()`` after each frame, as a pipeline does: a deferred tracker's
+    search again runs there (about as often as an inline tracker's, which runs in the step)."""
+    from tracker.fit.evaluation import evaluate
+    from tracker.fit.tracker import HandTracker, TrackerConfig
+    from tracker.sim.source import SyntheticSource
+
+    src = SyntheticSource(frames=45, seed=0, motion="gestures")
+    frames = [src.frame(j) for j in range(45)]
+    inline, deferred = HandTracker(), HandTracker(config=TrackerConfig(defer_verify=True))
+    evaluate(frames, inline)
+    evaluate(frames, deferred)
+    assert inline.reraces >= 3 and inline.reraces - 1 <= deferred.reraces <= inline.reraces

@@ -30,13 +30,23 @@ class EvalRecord:
     residual_mm: float | None = None
 
 
+def _idle(tracker) -> None:
+    """The tracker's work after a frame is out (``HandTracker.idle``), where it has any (a scripted
+    stand-in need not)."""
+    idle = getattr(tracker, "idle", None)
+    if idle is not None:
+        idle()
+
+
 def evaluate(frames: Iterable[Frame], tracker: HandTracker, on_frame: Callable | None = None,
              keep_states: bool = False) -> tuple[dict, list[EvalRecord], list[HandState]]:
     """Run the tracker over frames; return the summary (contract), per-frame records and states.
 
     Errors are taken over frames whose hand is visible and that have an estimate; the tracking
     fraction over frames whose hand is visible (all frames when there is no visibility).
-    Speed: the wall time of ``tracker.step`` per frame (segmentation + correspondences + solve).
+    Speed: the wall time of ``tracker.step`` per frame (segmentation + correspondences + solve);
+    ``tracker.idle()`` follows each frame untimed, as in a pipeline (a deferred tracker's whole-frame
+    check and search again run there; nothing for an inline one).
     """
     records: list[EvalRecord] = []
     states: list[HandState] = []
@@ -44,6 +54,7 @@ def evaluate(frames: Iterable[Frame], tracker: HandTracker, on_frame: Callable |
         t = time.perf_counter()
         st = tracker.step(fr)
         ms = (time.perf_counter() - t) * 1000
+        _idle(tracker)  # as a pipeline does after publishing (a deferred tracker's check and search)
         gt = fr.groundtruth
         kerr = jerr = None
         vis = None if gt is None else bool(gt.visible)
@@ -215,6 +226,7 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
         t = time.perf_counter()
         st = tracker.step(fr)
         ms = (time.perf_counter() - t) * 1000
+        _idle(tracker)  # as a pipeline does after publishing (a deferred tracker's check and search)
         gt = fr.groundtruth
         vis = gt is not None and bool(gt.visible)
         kerr = None
@@ -289,6 +301,7 @@ def _run_after(tracker: HandTracker, seq_frames: list, first: int, start: int) -
     for k in range(first, len(seq_frames)):
         fr = seq_frames[k]
         st = tracker.step(fr)
+        _idle(tracker)  # as a pipeline does after publishing
         if k <= start or not _shows_hand(fr):
             continue
         kerr = None if st.keypoints_m is None else np.linalg.norm(st.keypoints_m - fr.groundtruth.keypoints_m, axis=1) * 1000
