@@ -264,3 +264,12 @@ def test_evaluation_runs_a_deferred_trackers_idle_work_after_each_frame():
     evaluate(frames, inline)
     evaluate(frames, deferred)
     assert inline.reraces >= 3 and inline.reraces - 1 <= deferred.reraces <= inline.reraces
+    # ... and the held-out suites' evaluation (the benchmark's live line)
+    made = []
+
+    def make():
+        made.append(HandTracker(config=TrackerConfig(defer_verify=True)))
+        return made[-1]
+
+    evaluate_sequences(frames, make)
+    assert len(made) == 1 and made[0].reraces == deferred.reraces

@@ -463,33 +463,35 @@ class HandTracker:
         if frame is None and self._rerace_job is None:
             self.last_idle_ms = 0.0
             return
-        if frame is not None and self.tracking and self.theta is not None:
-            far = self._beyond_volume(self.theta)
-            seg = self.segmenter(frame, far=far)
-            if not far:  # the segmentation a search again on this frame starts with
-                self._frame_seg = (frame, seg)
-            if self._not_a_hand(seg):
-                log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
-                self.tracking = False
-                self._forget_motion()
-            elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center):
-                log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
-                self.tracking = False
-                self._forget_motion()
-            if not self.tracking:
-                self._rerace_job = None
-        pieces = 0
-        while self._rerace_job is not None and (self.config.idle_pieces == 0 or pieces < self.config.idle_pieces):
-            try:
-                next(self._rerace_job)
-            except StopIteration:
-                self._rerace_job = None
-            except Exception:
-                # optional work: a failure of the search must not end the session
-                log.exception("the deferred search again failed; the estimate stands")
-                self._rerace_job = None
-            pieces += 1
-        self._frame_seg = None
+        try:
+            if frame is not None and self.tracking and self.theta is not None:
+                far = self._beyond_volume(self.theta)
+                seg = self.segmenter(frame, far=far)
+                if not far:  # the segmentation a search again on this frame starts with
+                    self._frame_seg = (frame, seg)
+                if self._not_a_hand(seg):
+                    log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
+                    self.tracking = False
+                    self._forget_motion()
+                elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center):
+                    log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
+                    self.tracking = False
+                    self._forget_motion()
+                if not self.tracking:
+                    self._rerace_job = None
+            pieces = 0
+            while self._rerace_job is not None and (self.config.idle_pieces == 0 or pieces < self.config.idle_pieces):
+                try:
+                    next(self._rerace_job)
+                except StopIteration:
+                    self._rerace_job = None
+                except Exception:
+                    # optional work: a failure of the search must not end the session
+                    log.exception("the deferred search again failed; the estimate stands")
+                    self._rerace_job = None
+                pieces += 1
+        finally:
+            self._frame_seg = None  # the frame is not kept beyond this call
         self.last_idle_ms = (time.perf_counter() - t) * 1000
 
     def _not_a_hand(self, seg) -> bool:
