@@ -169,14 +169,17 @@ def _recorded_schedule(path: str | Path) -> dict:
     file); a field it lacks keeps the tracker's default, and a recording that has none gives {}.
     A value of the wrong type is an InputError naming the file and the field."""
 
+    from tracker.fit.tracker import TrackerConfig
+
     md = Recording(check_mcap(path)).leading_metadata().get("tracker", {})
     if not isinstance(md, dict):
         return {}
+    defaults = TrackerConfig()
     out = {}
     for f in SCHEDULE_FIELDS:
         if f in md:
             v = md[f]
-            want = float if f == "rerace_margin" else int
+            want = type(getattr(defaults, f))  # int or float, as the config holds it
             if isinstance(v, bool) or not isinstance(v, (int, float)) or (want is int and v != int(v)):
                 raise InputError(f"{path}: metadata 'tracker' field {f!r} must be a number, got {v!r}")
             out[f] = want(v)

@@ -324,7 +324,7 @@ def test_size_calibration_does_not_creep_over_re_initialisations():
                                           ("lost_outlier_fraction", 1.5), ("palm_offset", -0.1),
                                           ("scale_range", (1.1, 1.25)), ("init_gestures", ("wave",)),
                                           ("max_points", 0), ("side", "both"), ("init_proposals", 2.5),
-                                          ("init_proposal_slots", -1), ("rerace_every", True),
+                                          ("init_proposal_slots", -1), ("rerace_every", True), ("idle_pieces", -1),
                                           ("rerace_margin", 1.0), ("predict_gain", -0.5),
                                           ("predict_gap_s", 0.0), ("init_border_px", 2.5),
                                           ("predict_max_m", -0.1), ("predict_max_rad", float("nan")),

@@ -382,7 +382,7 @@ class HandTracker:
         res, _, terms = yield from self._search_steps(frame, seg)
         # the choice on the search's frame, both refined on its terms
         cur = self._continue(theta0, terms, self.config.init_iterations)
-        if self._ghost_fingers(res.theta, frame) or res.energy >= (1.0 - self.config.rerace_margin) * cur.energy:
+        if not self._beats(res, cur, frame, self.config.rerace_margin):
             return
         latest = self._latest_frame
         if latest is not frame:
@@ -391,21 +391,25 @@ class HandTracker:
             seg = self.segmenter(latest)
             if seg.status != "hand" or len(seg.points) < self.config.min_points:
                 return
-            pts, sil = self._search_data(seg)
-            terms = self._terms(DataTerm(pts, self._init_capsules, point_weight=self.config.init_point_to_point),
-                                sil, latest.intrinsics, None)
+            _, terms = self._init_terms(*self._search_data(seg), latest.intrinsics)
             # the estimate moved on since the search's frame: so does the winner, and on the
             # latest frame it must still explain the hand no worse than the estimate
             moved = moved_on(res.theta, theta0, self.theta)
             res = self._continue(self.model.clamp(moved), terms, self.config.init_iterations)
             cur = self._continue(self.theta, terms, self.config.init_iterations)
-            if self._ghost_fingers(res.theta, latest) or res.energy >= cur.energy:
+            if not self._beats(res, cur, latest, 0.0):
                 return
         log.debug("frame %d: the search again found a better fit (energy %.3g vs %.3g)", latest.index,
                   res.energy, cur.energy)
         self.theta = res.theta.copy()
         self._forget_motion()  # the switch is no motion
         self.rerace_switches += 1
+
+    def _beats(self, res, cur, frame: Frame, margin: float) -> bool:
+        """Whether the search's refined winner ``res`` explains ``frame`` better than the refined
+        estimate ``cur`` (solver results on the same terms): an energy lower by the share
+        ``margin``, and no finger where the depth shows free space."""
+        return not self._ghost_fingers(res.theta, frame) and res.energy < (1.0 - margin) * cur.energy
 
     def _step(self, frame: Frame) -> HandState:
         ms: dict[str, float] = {}
@@ -477,8 +481,8 @@ class HandTracker:
                     log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
                     self.tracking = False
                     self._forget_motion()
-                if not self.tracking:
-                    self._rerace_job = None
+            if not self.tracking:
+                self._rerace_job = None  # the estimate it would have corrected is gone
             pieces = 0
             while self._rerace_job is not None and (self.config.idle_pieces == 0 or pieces < self.config.idle_pieces):
                 try:
@@ -838,6 +842,11 @@ class HandTracker:
         v0, u0 = max(ys.min() - pad, 0), max(xs.min() - pad, 0)
         return pts, Silhouette(seg.mask[v0:ys.max() + pad, u0:xs.max() + pad], u0, v0)
 
+    def _init_terms(self, pts: np.ndarray, sil: Silhouette, intr) -> tuple[DataTerm, list]:
+        """The initialisation's data term on ``pts`` (the longer forearm) and its terms."""
+        data = DataTerm(pts, self._init_capsules, point_weight=self.config.init_point_to_point)
+        return data, self._terms(data, sil, intr, None)
+
     def _search_steps(self, frame: Frame, seg):
         """``_search`` in two pieces: a generator that yields after the hypotheses' ranking (10-15
         ms on this project's 2-core machine) and returns what ``_search`` returns after the race
@@ -864,8 +873,7 @@ class HandTracker:
             rest = sorted(ranked + looked_up[cfg.init_proposal_slots:], key=lambda x: x[0])
             ranked = rest[:max(keep0 - len(sure), 0)] + sure + rest[max(keep0 - len(sure), 0):]
         yield
-        data = DataTerm(pts, self._init_capsules, point_weight=cfg.init_point_to_point)
-        terms = self._terms(data, sil, frame.intrinsics, None)
+        data, terms = self._init_terms(pts, sil, frame.intrinsics)
         thetas = [th for _, th in ranked]
         iterations = 0
         for r, (keep, iters) in enumerate(cfg.init_race):
