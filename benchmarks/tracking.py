@@ -264,6 +264,18 @@ def bench_surface_ends(split: str = "test", every: int = 4) -> None:
                                                     "with": stats_summary(on_ms, ("median", "p95"))}}))
 
 
+def bench_segmentation(splits=("dev", "test"), every: int = 2) -> None:
+    """The hand's segmentation alone, apart from the fit (``evaluate_segmentation``), on the
+    held-out suites' frames (every ``every``-th): whether it finds the hand (the renderer's
+    labels), what else its region holds, and how far its palm centre, where the search places its
+    hypotheses, lies from the true palm; one line per suite and split."""
+    from tracker.sim.heldout import segmentation_suites
+
+    for split in splits:
+        for suite, figures in segmentation_suites(split, every=every).items():
+            print(json.dumps({"bench": "tracking.segmentation", "suite": suite, "split": split, **figures}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="the benchmark sequence only")
@@ -290,6 +302,7 @@ def main() -> None:
         # same code gave other figures on another machine): three times as many, the test split
         bench_heldout(("test",), "24 sequences a suite", sequences=24)
         bench_from_truth()
+        bench_segmentation()
         bench_far_look()
         bench_surface_ends()
         bench_sr305(Path(args.out) / "sr305")

@@ -273,3 +273,58 @@ def test_evaluation_runs_a_deferred_trackers_idle_work_after_each_frame():
 
     evaluate_sequences(frames, make)
     assert len(made) == 1 and made[0].reraces == deferred.reraces
+
+
+def test_the_segmentation_is_judged_by_the_renderers_labels():
+    """``evaluate_segmentation`` with a scripted segmenter whose every answer is known: label
+    image of a hand (100 px), its forearm (200 px) and a head (the rest)."""
+    from types import SimpleNamespace
+
+    from tracker.fit.evaluation import evaluate_segmentation
+    from tracker.model.hand_model import palm_centre
+
+    H, W = 480, 640
+    label = np.full((H, W), 4, np.int16)  # head
+    hand = np.zeros((H, W), bool)
+    hand[0:10, 0:10] = True
+    arm = np.zeros((H, W), bool)
+    arm[0:10, 10:30] = True
+    head = np.zeros((H, W), bool)
+    head[20:40, 0:20] = True
+    label[hand], label[arm] = 1, 2
+    names = {1: "hand", 2: "arm", 4: "head"}
+    palm = palm_centre(KP)
+    off = palm + np.array([0.1, 0.0, 0.0])  # 100 mm off the palm
+    script = [("hand", hand, palm), ("hand", hand | arm, off), ("hand", head, palm),
+              ("none", np.zeros((H, W), bool), None), ("hand", hand, palm), ("none", np.zeros((H, W), bool), None)]
+    frames = [Frame(i, np.zeros((H, W), np.float32), KINECT_V1, t_ns=i,
+                    groundtruth=GroundTruth(None, KP.copy(), visible=i < 4), meta={"label": label})
+              for i in range(6)]
+    calls = []
+
+    def segmenter(fr, far=False):
+        calls.append(far)
+        status, mask, centre = script[fr.index]
+        return SimpleNamespace(status=status, mask=mask, palm_center=centre)
+
+    out = evaluate_segmentation(frames, segmenter, names, hand_label=1)
+    assert calls == [True] * 6  # as the search for a lost hand calls it
+    assert out["frames_with_hand"] == 4 and out["hand_given"] == 0.75
+    assert out["hand_found"] == 0.5  # the head's region covers none of the hand
+    assert out["mostly"]["hand"] == 0.25 and out["mostly"]["arm"] == 0.25 and out["mostly"]["head"] == 0.25
+    assert out["hand_pixels_covered"]["mean"] == round(2 / 3, 3)
+    assert out["palm_centre_error_mm"]["median"] == 0.0
+    assert out["palm_centre_over_80mm"] == round(1 / 3, 4)
+    assert out["no_hand_frames"] == 2 and out["no_hand_frames_given_a_hand"] == 1
+    frames[2] = Frame(2, frames[2].depth, KINECT_V1, t_ns=2, groundtruth=frames[2].groundtruth, meta={})
+    with pytest.raises(ValueError, match="frame 2"):
+        evaluate_segmentation(frames, segmenter, names, hand_label=1)
+
+
+def test_the_held_out_suites_segmentation_finds_the_hand():
+    """The real segmentation on a held-out sequence, judged by the renderer's own labels."""
+    from tracker.sim.heldout import segmentation_suites
+
+    out = segmentation_suites("dev", sequences=1, every=6, suites=("motion",))["motion"]
+    assert out["frames_with_hand"] > 0 and out["hand_found"] > 0.5
+    assert out["mostly"]["head"] == 0.0 and out["palm_centre_error_mm"]["median"] < 80

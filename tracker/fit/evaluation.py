@@ -280,6 +280,64 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
 
 
 
+def evaluate_segmentation(frames: Iterable[Frame], segmenter: Callable, label_names: dict[int, str],
+                          hand_label: int, far_palm_mm: float = 80.0) -> dict:
+    """The hand's segmentation alone, apart from the fit: what the search of a lost hand starts
+    from (``segmenter(frame, far=True)``, as ``HandTracker`` calls it then). Frames need a
+    renderer's per-pixel labels in ``meta["label"]`` (``label_names``: label -> name;
+    ``hand_label``: the tracked hand's) and the true keypoints (camera frame, metres).
+
+    Figures: of the frames with the hand, the share given a hand; the share whose region covers
+    at least half of the hand's own visible pixels (``hand_found``); the share whose region is
+    mostly (over half its pixels) each label's (``mostly``: "head" is the face taken for the hand;
+    "arm" a region that holds the hand but more of its forearm, or the forearm alone); the share of
+    the hand's own pixels the region covers; how far the
+    region's palm centre, where the search places its hypotheses, lies from the true palm centre
+    (mm; beyond ``far_palm_mm`` it is off the palm: on the forearm or elsewhere); the frames
+    without a hand given one; the segmentation's milliseconds."""
+    with_hand = given = found = nohand = nohand_given = 0
+    mostly: dict[str, int] = dict.fromkeys(label_names.values(), 0)
+    mostly["none"] = 0  # no label holds half the region
+    covered, palm_mm, ms = [], [], []
+    for fr in frames:
+        label = fr.meta.get("label")
+        if label is None:
+            raise ValueError(f"frame {fr.index}: no per-pixel labels (meta['label']) to judge a segmentation by")
+        t = time.perf_counter()
+        seg = segmenter(fr, far=True)
+        ms.append((time.perf_counter() - t) * 1000)
+        gt = fr.groundtruth
+        if gt is None or not gt.visible:
+            nohand += 1
+            nohand_given += seg.status == "hand"
+            continue
+        with_hand += 1
+        if seg.status != "hand":
+            continue
+        given += 1
+        inside = label[seg.mask]
+        codes, counts = np.unique(inside, return_counts=True)
+        top = int(np.argmax(counts))
+        name = label_names.get(int(codes[top]))
+        mostly[name if name is not None and counts[top] > 0.5 * len(inside) else "none"] += 1
+        hand_px = label == hand_label
+        covered.append(float((hand_px & seg.mask).sum()) / max(int(hand_px.sum()), 1))
+        found += covered[-1] >= 0.5
+        palm_mm.append(float(np.linalg.norm(seg.palm_center - palm_centre(gt.keypoints_m))) * 1000)
+    palm = np.asarray(palm_mm)
+    return {
+        "frames_with_hand": with_hand,
+        "hand_given": round(given / max(with_hand, 1), 4),
+        "hand_found": round(found / max(with_hand, 1), 4),
+        "mostly": {k: round(v / max(with_hand, 1), 4) for k, v in mostly.items()},
+        "hand_pixels_covered": summary(covered, ("mean", "p5")),
+        "palm_centre_error_mm": summary(palm_mm, ("median", "p95")),
+        f"palm_centre_over_{far_palm_mm:.0f}mm": round(float(np.mean(palm > far_palm_mm)), 4) if len(palm) else None,
+        "no_hand_frames": nohand, "no_hand_frames_given_a_hand": nohand_given,
+        "segment_ms": summary(ms, ("median", "p95")),
+    }
+
+
 def _sequences(frames: Iterable[Frame]):
     """The frames in runs of one ``meta["sequence"]`` each (None: all one sequence), one run at a
     time (a held-out suite's frames hold megabytes each: never all of them at once)."""

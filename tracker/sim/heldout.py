@@ -76,7 +76,7 @@ from tracker.camera import KINECT_V1, Intrinsics
 from tracker.errors import InputError
 from tracker.frame import FRAME_PERIOD_NS, Frame, GroundTruth
 from tracker.paths import shared_path
-from tracker.sim.keypoint_render import (HAND_COLORS, LABEL_ARM, LABEL_BODY, LABEL_HAND, LABEL_HEAD,
+from tracker.sim.keypoint_render import (HAND_COLORS, LABEL_ARM, LABEL_BODY, LABEL_HAND, LABEL_HEAD, LABEL_NAMES,
                                          LABEL_OTHER_ARM, LABEL_OTHER_HAND, LABEL_SLEEVE, LABEL_TABLE, LABEL_WALL,
                                          PARENT, HandGeometry, KeypointRenderer, Layer, Primitives, forearm_end,
                                          hand_primitives)
@@ -829,4 +829,25 @@ def evaluate_suites(make_tracker, split: str = "dev", sequences: int | None = No
             opts["side"] = side
         figures, _ = evaluate_sequences(HeldoutSource(**opts), make_tracker, progress)
         out[suite] = {"source": "heldout:" + ",".join(f"{k}={v}" for k, v in opts.items()), **figures}
+    return out
+
+
+def segmentation_suites(split: str = "dev", sequences: int | None = None, every: int = 1,
+                        suites: tuple = ("motion", "gestures", "scenes"), segmenter=None) -> dict:
+    """Every held-out suite's frames of ``split`` (every ``every``-th of each sequence) through a
+    segmentation alone (``segmenter``; None: the tracker's default ``HandSegmenter``), judged by
+    the renderer's labels: {suite: figures} as ``tracker.fit.evaluation.evaluate_segmentation``
+    gives them."""
+    from tracker.fit.evaluation import evaluate_segmentation
+    from tracker.fit.segmentation import HandSegmenter
+
+    segmenter = segmenter or HandSegmenter()
+    out = {}
+    for suite in suites:
+        opts = {"suite": suite, "split": split}
+        if sequences:
+            opts["sequences"] = sequences
+        frames = (fr for fr in HeldoutSource(**opts) if fr.meta["sequence_frame"] % every == 0)
+        figures = evaluate_segmentation(frames, segmenter, LABEL_NAMES, LABEL_HAND)
+        out[suite] = {"source": "heldout:" + ",".join(f"{k}={v}" for k, v in opts.items()), "every": every, **figures}
     return out
