@@ -295,11 +295,16 @@ def test_the_segmentation_is_judged_by_the_renderers_labels():
     names = {1: "hand", 2: "arm", 4: "head"}
     palm = palm_centre(KP)
     off = palm + np.array([0.1, 0.0, 0.0])  # 100 mm off the palm
+    mixed = np.zeros((H, W), bool)
+    mixed[0:10, 0:5] = mixed[20:40, 0:2] = mixed[0:10, 10:12] = True  # hand 50 px, head 40, arm 20: none holds half
     script = [("hand", hand, palm), ("hand", hand | arm, off), ("hand", head, palm),
-              ("none", np.zeros((H, W), bool), None), ("hand", hand, palm), ("none", np.zeros((H, W), bool), None)]
-    frames = [Frame(i, np.zeros((H, W), np.float32), KINECT_V1, t_ns=i,
-                    groundtruth=GroundTruth(None, KP.copy(), visible=i < 4), meta={"label": label})
-              for i in range(6)]
+              ("none", np.zeros((H, W), bool), None), ("hand", hand, palm), ("none", np.zeros((H, W), bool), None),
+              ("hand", hand, palm)]
+    no_hand = np.full((H, W), 4, np.int16)  # the frames without the hand: a head only
+    depth = np.ones((H, W), np.float32)
+    depth[0:10, 5:10] = 0.0  # half of the hand has no depth: no segmentation can cover it
+    frames = [Frame(i, depth, KINECT_V1, t_ns=i, groundtruth=GroundTruth(None, KP.copy(), visible=i < 4),
+                    meta={"label": label if i < 4 or i == 6 else no_hand}) for i in range(7)]
     calls = []
 
     def segmenter(fr, far=False):
@@ -308,16 +313,34 @@ def test_the_segmentation_is_judged_by_the_renderers_labels():
         return SimpleNamespace(status=status, mask=mask, palm_center=centre)
 
     out = evaluate_segmentation(frames, segmenter, names, hand_label=1)
-    assert calls == [True] * 6  # as the search for a lost hand calls it
+    assert calls == [True] * 7  # as the search for a lost hand calls it
     assert out["frames_with_hand"] == 4 and out["hand_given"] == 0.75
     assert out["hand_found"] == 0.5  # the head's region covers none of the hand
     assert out["mostly"]["hand"] == 0.25 and out["mostly"]["arm"] == 0.25 and out["mostly"]["head"] == 0.25
+    assert out["mostly"]["mixed"] == 0.0
+    # of the frames given a hand; the hand's 50 pixels without depth are not asked for
     assert out["hand_pixels_covered"]["mean"] == round(2 / 3, 3)
     assert out["palm_centre_error_mm"]["median"] == 0.0
-    assert out["palm_centre_over_80mm"] == round(1 / 3, 4)
+    assert out["palm_centre_far_mm"] == 80.0 and out["palm_centre_far"] == round(1 / 3, 4)
+    # frame 4 shows a head only and is given a hand: false; frame 6 shows part of the hand
     assert out["no_hand_frames"] == 2 and out["no_hand_frames_given_a_hand"] == 1
-    frames[2] = Frame(2, frames[2].depth, KINECT_V1, t_ns=2, groundtruth=frames[2].groundtruth, meta={})
-    with pytest.raises(ValueError, match="frame 2"):
+    assert out["partial_hand_frames"] == 1 and out["partial_hand_frames_given_a_hand"] == 1
+
+    script[1] = ("hand", mixed, palm)
+    out = evaluate_segmentation(frames, segmenter, names, hand_label=1)
+    assert out["mostly"]["mixed"] == 0.25 and out["mostly"]["arm"] == 0.0
+    assert out["hand_pixels_covered"]["mean"] == round((1 + 1 + 0) / 3, 3)  # its 50 hand pixels are those with depth
+
+    from tracker.errors import InputError
+    script[1] = ("hand", np.zeros((H, W), bool), palm)
+    with pytest.raises(InputError, match="frame 1: the segmenter's hand"):
+        evaluate_segmentation(frames, segmenter, names, hand_label=1)
+    script[1] = ("hand", hand, palm)
+    frames[2] = Frame(2, depth, KINECT_V1, t_ns=2, groundtruth=frames[2].groundtruth, meta={})
+    with pytest.raises(InputError, match="frame 2: no per-pixel labels"):
+        evaluate_segmentation(frames, segmenter, names, hand_label=1)
+    frames[2] = Frame(2, depth, KINECT_V1, t_ns=2, meta={"label": label})
+    with pytest.raises(InputError, match="frame 2: no ground truth"):
         evaluate_segmentation(frames, segmenter, names, hand_label=1)
 
 
@@ -326,5 +349,6 @@ def test_the_held_out_suites_segmentation_finds_the_hand():
     from tracker.sim.heldout import segmentation_suites
 
     out = segmentation_suites("dev", sequences=1, every=6, suites=("motion",))["motion"]
-    assert out["frames_with_hand"] > 0 and out["hand_found"] > 0.5
-    assert out["mostly"]["head"] == 0.0 and out["palm_centre_error_mm"]["median"] < 80
+    assert out["frames_with_hand"] > 0 and out["hand_found"] >= 0.9
+    assert out["mostly"]["head"] == 0.0 and out["palm_centre_error_mm"]["median"] < 50
+    assert out["no_hand_frames_given_a_hand"] == 0

@@ -284,43 +284,61 @@ def evaluate_segmentation(frames: Iterable[Frame], segmenter: Callable, label_na
                           hand_label: int, far_palm_mm: float = 80.0) -> dict:
     """The hand's segmentation alone, apart from the fit: what the search of a lost hand starts
     from (``segmenter(frame, far=True)``, as ``HandTracker`` calls it then). Frames need a
-    renderer's per-pixel labels in ``meta["label"]`` (``label_names``: label -> name;
-    ``hand_label``: the tracked hand's) and the true keypoints (camera frame, metres).
+    renderer's per-pixel labels in ``meta["label"]`` (an (H, W) image like the depth's;
+    ``label_names``: label -> name; ``hand_label``: the tracked hand's) and their ground truth
+    (the true keypoints, camera frame, metres; ``visible``: the frame counts as showing the hand).
 
-    Figures: of the frames with the hand, the share given a hand; the share whose region covers
-    at least half of the hand's own visible pixels (``hand_found``); the share whose region is
-    mostly (over half its pixels) each label's (``mostly``: "head" is the face taken for the hand;
-    "arm" a region that holds the hand but more of its forearm, or the forearm alone); the share of
-    the hand's own pixels the region covers; how far the
-    region's palm centre, where the search places its hypotheses, lies from the true palm centre
-    (mm; beyond ``far_palm_mm`` it is off the palm: on the forearm or elsewhere); the frames
-    without a hand given one; the segmentation's milliseconds."""
-    with_hand = given = found = nohand = nohand_given = 0
+    Figures over the frames with the hand: the share given a hand (``hand_given``); the share whose
+    region covers at least half of the hand's pixels that have depth (``hand_found``); the share
+    whose region is mostly (over half its pixels) each label's (``mostly``; "head" is the face
+    taken for the hand, "arm" a region that holds the hand but more of its forearm, or the forearm
+    alone; "mixed" a region no label holds half of; the shares sum to ``hand_given``). Over the
+    frames given a hand: the share of the hand's pixels with depth that the region covers, and how
+    far the region's palm centre, where the search places its hypotheses, lies from the true one
+    (mm; beyond ``far_palm_mm`` it is off the palm: on the forearm or elsewhere). Frames not
+    counted as showing the hand: those with no pixel of it given a hand (a false hand), and apart,
+    those with part of it in view (entering or leaving: a region there is no error). The
+    segmentation's milliseconds. A frame without labels or ground truth, or a segmenter's hand
+    without a mask like the labels' or a palm centre, is an ``InputError`` naming the frame."""
+    from tracker.errors import InputError
+
+    with_hand = given = found = 0
+    nohand = nohand_given = partial = partial_given = 0
     mostly: dict[str, int] = dict.fromkeys(label_names.values(), 0)
-    mostly["none"] = 0  # no label holds half the region
+    mostly["mixed"] = 0
     covered, palm_mm, ms = [], [], []
     for fr in frames:
-        label = fr.meta.get("label")
+        label, gt = fr.meta.get("label"), fr.groundtruth
         if label is None:
-            raise ValueError(f"frame {fr.index}: no per-pixel labels (meta['label']) to judge a segmentation by")
+            raise InputError(f"frame {fr.index}: no per-pixel labels (meta['label']) to judge a segmentation by")
+        if gt is None:
+            raise InputError(f"frame {fr.index}: no ground truth to judge a segmentation by")
         t = time.perf_counter()
         seg = segmenter(fr, far=True)
         ms.append((time.perf_counter() - t) * 1000)
-        gt = fr.groundtruth
-        if gt is None or not gt.visible:
-            nohand += 1
-            nohand_given += seg.status == "hand"
+        hand_px = (label == hand_label) & (fr.depth > 0)  # a pixel without depth cannot be segmented
+        is_hand = seg.status == "hand"
+        if is_hand and (seg.mask is None or np.shape(seg.mask) != np.shape(label) or not np.any(seg.mask)
+                        or seg.palm_center is None):
+            raise InputError(f"frame {fr.index}: the segmenter's hand needs a non-empty mask of the labels' "
+                             f"shape {np.shape(label)} and a palm centre")
+        if not gt.visible:
+            if hand_px.any():
+                partial += 1
+                partial_given += is_hand
+            else:
+                nohand += 1
+                nohand_given += is_hand
             continue
         with_hand += 1
-        if seg.status != "hand":
+        if not is_hand:
             continue
         given += 1
         inside = label[seg.mask]
         codes, counts = np.unique(inside, return_counts=True)
         top = int(np.argmax(counts))
         name = label_names.get(int(codes[top]))
-        mostly[name if name is not None and counts[top] > 0.5 * len(inside) else "none"] += 1
-        hand_px = label == hand_label
+        mostly[name if name is not None and counts[top] > 0.5 * len(inside) else "mixed"] += 1
         covered.append(float((hand_px & seg.mask).sum()) / max(int(hand_px.sum()), 1))
         found += covered[-1] >= 0.5
         palm_mm.append(float(np.linalg.norm(seg.palm_center - palm_centre(gt.keypoints_m))) * 1000)
@@ -330,13 +348,14 @@ def evaluate_segmentation(frames: Iterable[Frame], segmenter: Callable, label_na
         "hand_given": round(given / max(with_hand, 1), 4),
         "hand_found": round(found / max(with_hand, 1), 4),
         "mostly": {k: round(v / max(with_hand, 1), 4) for k, v in mostly.items()},
-        "hand_pixels_covered": summary(covered, ("mean", "p5")),
+        "hand_pixels_covered": summary(covered, ("mean", "p5")),  # of the frames given a hand
         "palm_centre_error_mm": summary(palm_mm, ("median", "p95")),
-        f"palm_centre_over_{far_palm_mm:.0f}mm": round(float(np.mean(palm > far_palm_mm)), 4) if len(palm) else None,
+        "palm_centre_far_mm": far_palm_mm,
+        "palm_centre_far": round(float(np.mean(palm > far_palm_mm)), 4) if len(palm) else None,
         "no_hand_frames": nohand, "no_hand_frames_given_a_hand": nohand_given,
+        "partial_hand_frames": partial, "partial_hand_frames_given_a_hand": partial_given,
         "segment_ms": summary(ms, ("median", "p95")),
     }
-
 
 def _sequences(frames: Iterable[Frame]):
     """The frames in runs of one ``meta["sequence"]`` each (None: all one sequence), one run at a

@@ -833,11 +833,13 @@ def evaluate_suites(make_tracker, split: str = "dev", sequences: int | None = No
 
 
 def segmentation_suites(split: str = "dev", sequences: int | None = None, every: int = 1,
-                        suites: tuple = ("motion", "gestures", "scenes"), segmenter=None) -> dict:
-    """Every held-out suite's frames of ``split`` (every ``every``-th of each sequence) through a
-    segmentation alone (``segmenter``; None: the tracker's default ``HandSegmenter``), judged by
-    the renderer's labels: {suite: figures} as ``tracker.fit.evaluation.evaluate_segmentation``
-    gives them."""
+                        suites: tuple = ("motion", "gestures", "scenes"), segmenter=None,
+                        side: str = "right") -> dict:
+    """Every held-out suite's frames of ``split`` (every ``every``-th of each sequence, the others
+    not rendered) through a segmentation alone (``segmenter``; None: the tracker's default
+    ``HandSegmenter``), judged by the renderer's labels: {suite: figures} as
+    ``tracker.fit.evaluation.evaluate_segmentation`` gives them. ``side`` left: the suites
+    mirrored."""
     from tracker.fit.evaluation import evaluate_segmentation
     from tracker.fit.segmentation import HandSegmenter
 
@@ -847,7 +849,10 @@ def segmentation_suites(split: str = "dev", sequences: int | None = None, every:
         opts = {"suite": suite, "split": split}
         if sequences:
             opts["sequences"] = sequences
-        frames = (fr for fr in HeldoutSource(**opts) if fr.meta["sequence_frame"] % every == 0)
+        if side != "right":
+            opts["side"] = side
+        src = HeldoutSource(**opts)
+        frames = (src.frame(i) for i in range(len(src)) if i % src.frames % every == 0)
         figures = evaluate_segmentation(frames, segmenter, LABEL_NAMES, LABEL_HAND)
         out[suite] = {"source": "heldout:" + ",".join(f"{k}={v}" for k, v in opts.items()), "every": every, **figures}
     return out
