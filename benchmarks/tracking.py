@@ -264,16 +264,36 @@ def bench_surface_ends(split: str = "test", every: int = 4) -> None:
                                                     "with": stats_summary(on_ms, ("median", "p95"))}}))
 
 
-def bench_segmentation(splits=("dev", "test"), every: int = 2) -> None:
+def bench_segmentation(out_dir: Path, splits=("dev", "test"), every: int = 2, worst: int = 6) -> None:
     """The hand's segmentation alone, apart from the fit (``evaluate_segmentation``), on the
     held-out suites' frames (every ``every``-th): whether it finds the hand (the renderer's
     labels), what else its region holds, and how far its palm centre, where the search places its
-    hypotheses, lies from the true palm; one line per suite and split."""
+    hypotheses, lies from the true palm; one line per suite and split, and a PNG per suite and
+    split in ``out_dir`` of the ``worst`` frames by that distance (``segmentation_preview``)."""
+    import heapq
+
+    from tracker.preview import save_png, segmentation_preview, tile
     from tracker.sim.heldout import segmentation_suites
 
     for split in splits:
-        for suite, figures in segmentation_suites(split, every=every).items():
-            print(json.dumps({"bench": "tracking.segmentation", "suite": suite, "split": split, **figures}))
+        kept: dict[str, list] = {}
+
+        def keep(suite, fr, seg, mm) -> None:
+            # the picture now (the frame is not kept): a heap of the largest distances
+            heap = kept.setdefault(suite, [])
+            item = (mm, fr.index)
+            if len(heap) < worst or item > heap[0][:2]:
+                img = segmentation_preview(fr, seg, fr.groundtruth.keypoints_m, seg.palm_center)
+                (heapq.heappush if len(heap) < worst else heapq.heappushpop)(heap, (mm, fr.index, img))
+
+        for suite, figures in segmentation_suites(split, every=every, on_frame=keep).items():
+            line = {"bench": "tracking.segmentation", "suite": suite, "split": split, **figures}
+            heap = sorted(kept.get(suite, []), reverse=True)
+            if heap:
+                path = save_png(out_dir / f"segmentation_{split}_{suite}.png", tile([im for _, _, im in heap], 3))
+                line["worst_palm_centres_png"] = str(path)
+                line["worst_palm_centre_mm"] = [round(mm, 1) for mm, _, _ in heap]
+            print(json.dumps(line))
 
 
 def main() -> None:
@@ -302,7 +322,7 @@ def main() -> None:
         # same code gave other figures on another machine): three times as many, the test split
         bench_heldout(("test",), "24 sequences a suite", sequences=24)
         bench_from_truth()
-        bench_segmentation()
+        bench_segmentation(Path(args.out) / "segmentation")
         bench_far_look()
         bench_surface_ends()
         bench_sr305(Path(args.out) / "sr305")

@@ -312,8 +312,11 @@ def test_the_segmentation_is_judged_by_the_renderers_labels():
         status, mask, centre = script[fr.index]
         return SimpleNamespace(status=status, mask=mask, palm_center=centre)
 
-    out = evaluate_segmentation(frames, segmenter, names, hand_label=1)
+    seen = []
+    out = evaluate_segmentation(frames, segmenter, names, hand_label=1,
+                                on_frame=lambda fr, seg, mm: seen.append((fr.index, round(mm, 6))))
     assert calls == [True] * 7  # as the search for a lost hand calls it
+    assert seen == [(0, 0.0), (1, 100.0), (2, 0.0)]  # the frames with the hand given one
     assert out["frames_with_hand"] == 4 and out["hand_given"] == 0.75
     assert out["hand_found"] == 0.5  # the head's region covers none of the hand
     assert out["mostly"]["hand"] == 0.25 and out["mostly"]["arm"] == 0.25 and out["mostly"]["head"] == 0.25
@@ -352,3 +355,25 @@ def test_the_held_out_suites_segmentation_finds_the_hand():
     assert out["frames_with_hand"] > 0 and out["hand_found"] >= 0.9
     assert out["mostly"]["head"] == 0.0 and out["palm_centre_error_mm"]["median"] < 50
     assert out["no_hand_frames_given_a_hand"] == 0
+
+
+def test_a_segmentation_preview_shows_the_region_the_keypoints_and_the_palm_centre():
+    from types import SimpleNamespace
+
+    from tracker.preview import segmentation_preview, tile
+
+    depth = np.full((480, 640), 1.5, np.float32)
+    depth[200:280, 300:380] = 0.7
+    fr = Frame(0, depth, KINECT_V1, t_ns=0)
+    mask = depth < 1.0
+    palm = np.array([0.0, 0.0, 0.7])  # on the optical axis: the image's centre
+    img = segmentation_preview(fr, SimpleNamespace(status="hand", mask=mask), KP, palm)
+    plain = segmentation_preview(fr, SimpleNamespace(status="none", mask=mask))
+    assert img.shape == (480, 640, 3) and img.dtype == np.uint8
+    u, v = (int(round(x)) for x in KINECT_V1.project(palm[None])[0])
+    assert tuple(img[v, u]) == (255, 0, 255)  # the palm centre's disc
+    assert not np.array_equal(img[250, 310], plain[250, 310])  # the region tinted
+    assert np.array_equal(img[10, 10], plain[10, 10])  # elsewhere untouched
+    grid = tile([img, plain, img], 2)
+    assert grid.shape == (960, 1280, 3) and not grid[480:, 640:].any()  # the last row padded black
+    assert np.array_equal(grid[:480, 640:], plain)

@@ -53,6 +53,36 @@ def save_png(path: str | Path, rgb: np.ndarray) -> Path:
     return path
 
 
+def segmentation_preview(frame, segmentation, keypoints_m=None, palm_m=None) -> np.ndarray:
+    """The frame's depth (colour-mapped) with a segmentation's region tinted white, the true
+    keypoints (camera frame, metres) in white and the region's palm centre as a magenta disc (the
+    point the search places its hypotheses at), for a person to see where it went."""
+    img = depth_to_rgb(frame.depth)
+    if segmentation is not None and segmentation.status == "hand":
+        img = overlay_mask(img, segmentation.mask, (255, 255, 255), 0.45)
+    if keypoints_m is not None:
+        img = draw_keypoints(img, keypoints_m, frame.intrinsics, (255, 255, 255), radius=2)
+    if palm_m is not None:
+        im = Image.fromarray(img)
+        u, v = frame.intrinsics.project(np.asarray(palm_m, dtype=float)[None])[0]
+        ImageDraw.Draw(im).ellipse([u - 7, v - 7, u + 7, v + 7], fill=(255, 0, 255), outline=(0, 0, 0))
+        img = np.asarray(im)
+    return img
+
+
+def tile(images: list, columns: int) -> np.ndarray:
+    """Equal-sized RGB images in a grid, ``columns`` wide, row by row (the last row padded black)."""
+    if not images:
+        raise ValueError("tile: no images")
+    h, w, _ = images[0].shape
+    rows = -(-len(images) // columns)
+    out = np.zeros((rows * h, columns * w, 3), np.uint8)
+    for k, im in enumerate(images):
+        r, c = divmod(k, columns)
+        out[r * h:(r + 1) * h, c * w:(c + 1) * w] = im
+    return out
+
+
 def frame_preview(frame, segmentation=None, keypoints_m=None) -> np.ndarray:
     """Side by side: depth (with the hand mask) | colour (or depth again) with keypoints."""
     left = depth_to_rgb(frame.depth)

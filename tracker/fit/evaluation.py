@@ -281,7 +281,7 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
 
 
 def evaluate_segmentation(frames: Iterable[Frame], segmenter: Callable, label_names: dict[int, str],
-                          hand_label: int, far_palm_mm: float = 80.0) -> dict:
+                          hand_label: int, far_palm_mm: float = 80.0, on_frame: Callable | None = None) -> dict:
     """The hand's segmentation alone, apart from the fit: what the search of a lost hand starts
     from (``segmenter(frame, far=True)``, as ``HandTracker`` calls it then). Frames need a
     renderer's per-pixel labels in ``meta["label"]`` (an (H, W) image like the depth's;
@@ -299,7 +299,9 @@ def evaluate_segmentation(frames: Iterable[Frame], segmenter: Callable, label_na
     counted as showing the hand: those with no pixel of it given a hand (a false hand), and apart,
     those with part of it in view (entering or leaving: a region there is no error). The
     segmentation's milliseconds. A frame without labels or ground truth, or a segmenter's hand
-    without a mask like the labels' or a palm centre, is an ``InputError`` naming the frame."""
+    without a mask like the labels' or a palm centre, is an ``InputError`` naming the frame.
+    ``on_frame(frame, segmentation, palm_mm)``: called for each frame with the hand given one (to
+    keep the worst for a picture)."""
     from tracker.errors import InputError
 
     with_hand = given = found = 0
@@ -342,6 +344,8 @@ def evaluate_segmentation(frames: Iterable[Frame], segmenter: Callable, label_na
         covered.append(float((hand_px & seg.mask).sum()) / max(int(hand_px.sum()), 1))
         found += covered[-1] >= 0.5
         palm_mm.append(float(np.linalg.norm(seg.palm_center - palm_centre(gt.keypoints_m))) * 1000)
+        if on_frame is not None:
+            on_frame(fr, seg, palm_mm[-1])
     palm = np.asarray(palm_mm)
     return {
         "frames_with_hand": with_hand,

@@ -834,12 +834,12 @@ def evaluate_suites(make_tracker, split: str = "dev", sequences: int | None = No
 
 def segmentation_suites(split: str = "dev", sequences: int | None = None, every: int = 1,
                         suites: tuple = ("motion", "gestures", "scenes"), segmenter=None,
-                        side: str = "right") -> dict:
+                        side: str = "right", on_frame=None) -> dict:
     """Every held-out suite's frames of ``split`` (every ``every``-th of each sequence, the others
     not rendered) through a segmentation alone (``segmenter``; None: the tracker's default
     ``HandSegmenter``), judged by the renderer's labels: {suite: figures} as
     ``tracker.fit.evaluation.evaluate_segmentation`` gives them. ``side`` left: the suites
-    mirrored."""
+    mirrored. ``on_frame(suite, frame, segmentation, palm_mm)``: as ``evaluate_segmentation``'s."""
     from tracker.fit.evaluation import evaluate_segmentation
     from tracker.fit.segmentation import HandSegmenter
 
@@ -853,6 +853,7 @@ def segmentation_suites(split: str = "dev", sequences: int | None = None, every:
             opts["side"] = side
         src = HeldoutSource(**opts)
         frames = (src.frame(i) for i in range(len(src)) if i % src.frames % every == 0)
-        figures = evaluate_segmentation(frames, segmenter, LABEL_NAMES, LABEL_HAND)
+        each = None if on_frame is None else (lambda fr, seg, mm, suite=suite: on_frame(suite, fr, seg, mm))
+        figures = evaluate_segmentation(frames, segmenter, LABEL_NAMES, LABEL_HAND, on_frame=each)
         out[suite] = {"source": "heldout:" + ",".join(f"{k}={v}" for k, v in opts.items()), "every": every, **figures}
     return out
