@@ -355,6 +355,10 @@ def test_the_held_out_suites_segmentation_finds_the_hand():
     assert out["frames_with_hand"] > 0 and out["hand_found"] >= 0.9
     assert out["mostly"]["head"] == 0.0 and out["palm_centre_error_mm"]["median"] < 50
     assert out["no_hand_frames_given_a_hand"] == 0
+    from tracker.errors import InputError
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(InputError, match="every must be"):
+            segmentation_suites("dev", sequences=1, every=bad, suites=("motion",))
 
 
 def test_a_segmentation_preview_shows_the_region_the_keypoints_and_the_palm_centre():

@@ -843,6 +843,8 @@ def segmentation_suites(split: str = "dev", sequences: int | None = None, every:
     from tracker.fit.evaluation import evaluate_segmentation
     from tracker.fit.segmentation import HandSegmenter
 
+    if not isinstance(every, int) or isinstance(every, bool) or every < 1:
+        raise InputError(f"segmentation_suites: every must be a whole number of frames, 1 or more, got {every!r}")
     segmenter = segmenter or HandSegmenter()
     out = {}
     for suite in suites:
