@@ -85,9 +85,7 @@ def tile(images: list, columns: int) -> np.ndarray:
 
 def frame_preview(frame, segmentation=None, keypoints_m=None) -> np.ndarray:
     """Side by side: depth (with the hand mask) | colour (or depth again) with keypoints."""
-    left = depth_to_rgb(frame.depth)
-    if segmentation is not None and segmentation.status == "hand":
-        left = overlay_mask(left, segmentation.mask, (255, 255, 255), 0.45)
+    left = segmentation_preview(frame, segmentation)
     right = frame.color if frame.color is not None else depth_to_rgb(frame.depth)
     if keypoints_m is not None:
         right = draw_keypoints(right, keypoints_m, frame.intrinsics)

@@ -279,7 +279,6 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
     return out, records
 
 
-
 def evaluate_segmentation(frames: Iterable[Frame], segmenter: Callable, label_names: dict[int, str],
                           hand_label: int, far_palm_mm: float = 80.0, on_frame: Callable | None = None) -> dict:
     """The hand's segmentation alone, apart from the fit: what the search of a lost hand starts
@@ -360,6 +359,7 @@ def evaluate_segmentation(frames: Iterable[Frame], segmenter: Callable, label_na
         "partial_hand_frames": partial, "partial_hand_frames_given_a_hand": partial_given,
         "segment_ms": summary(ms, ("median", "p95")),
     }
+
 
 def _sequences(frames: Iterable[Frame]):
     """The frames in runs of one ``meta["sequence"]`` each (None: all one sequence), one run at a
