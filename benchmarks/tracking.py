@@ -264,14 +264,21 @@ def bench_surface_ends(split: str = "test", every: int = 4) -> None:
                                                     "with": stats_summary(on_ms, ("median", "p95"))}}))
 
 
+#: segmentation settings measured beside the default (``tracking.segmentation``'s ``variant``):
+#: the hand at an end of the arm's axis, off by default (``SegmentationConfig.axis_length``)
+SEGMENTATION_VARIANTS = {"axis_ends": {"axis_length": 0.28}}
+
+
 def bench_segmentation(out_dir: Path, splits=("dev", "test"), every: int = 2, worst: int = 6) -> None:
     """The hand's segmentation alone, apart from the fit (``evaluate_segmentation``), on the
     held-out suites' frames (every ``every``-th): whether it finds the hand (the renderer's
     labels), what else its region holds, and how far its palm centre, where the search places its
     hypotheses, lies from the true palm; one line per suite and split, and a PNG per suite and
-    split in ``out_dir`` of the ``worst`` frames by that distance (``segmentation_preview``)."""
+    split in ``out_dir`` of the ``worst`` frames by that distance (``segmentation_preview``); then
+    the same per ``SEGMENTATION_VARIANTS`` setting (lines with its ``variant``, no PNG)."""
     import heapq
 
+    from tracker.fit.segmentation import HandSegmenter, SegmentationConfig
     from tracker.preview import save_png, segmentation_preview, tile
     from tracker.sim.heldout import segmentation_suites
 
@@ -294,6 +301,12 @@ def bench_segmentation(out_dir: Path, splits=("dev", "test"), every: int = 2, wo
                 line["worst_palm_centres_png"] = str(path)
                 line["worst_palm_centre_mm"] = [round(mm, 1) for mm, _, _ in heap]
             print(json.dumps(line))
+    for name, settings in SEGMENTATION_VARIANTS.items():
+        segmenter = HandSegmenter(SegmentationConfig(**settings))
+        for split in splits:
+            for suite, figures in segmentation_suites(split, every=every, segmenter=segmenter).items():
+                print(json.dumps({"bench": "tracking.segmentation", "suite": suite, "split": split, "variant": name,
+                                  "settings": settings, **figures}))
 
 
 def main() -> None:

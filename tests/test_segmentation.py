@@ -168,3 +168,74 @@ def test_a_rejected_region_keeps_its_centre_after_a_rejection_without_one(monkey
     seg = HandSegmenter(S.SegmentationConfig(max_candidates=2))(Frame(0, depth, KINECT_V1))
     assert seg.status == "no_hand" and seg.reason == "hand candidate too small"
     assert seg.palm_center is not None and np.array_equal(seg.palm_center, head)
+
+
+def test_the_hand_at_an_end_of_the_arm_axis_when_the_elbow_is_nearer():
+    """Held-out frames (a renderer the tracker was not built on) whose forearm's elbow end lies
+    5 cm or more nearer to the camera than the palm: the default palm centre, deepest inside the
+    silhouette near the component's nearest point, lies on the forearm in most; with the arm's
+    axis (``axis_length``) it lies on the hand in more than half of them."""
+    from tracker.fit.segmentation import SegmentationConfig
+    from tracker.model.hand_model import palm_centre
+    from tracker.sim.keypoint_render import forearm_end
+    from tracker.sources import open_source
+
+    default, axis = HandSegmenter(), HandSegmenter(SegmentationConfig(axis_length=0.28))
+    off, on = [], []
+    for fr in open_source("heldout:suite=gestures,split=dev,sequences=12,frames=30"):
+        if not fr.groundtruth.visible or fr.meta.get("hand_pixels", 0) < 1500:
+            continue
+        kp = fr.groundtruth.keypoints_m
+        palm = palm_centre(kp)
+        if forearm_end(kp)[2] > palm[2] - 0.05:
+            continue
+        for seg, out in ((default(fr), off), (axis(fr), on)):
+            out.append(np.linalg.norm(seg.palm_center - palm) if seg.status == "hand" else np.inf)
+    off, on = np.array(off), np.array(on)
+    assert len(off) >= 20
+    assert np.mean(off > 0.08) > 0.7, np.round(off * 1000)
+    assert np.mean(on < 0.06) > 0.5 and np.mean(on > 0.08) < 0.5, np.round(on * 1000)
+    # the axis's end is no help where the view does not show the forearm beyond a hand's length
+    assert np.all(on <= off + 1e-9), (np.round(off * 1000), np.round(on * 1000))
+
+
+def test_the_hand_at_the_end_of_the_arm_the_image_edge_does_not_cut():
+    """A forearm (a convex slab, nearer to the camera towards the image's lower edge, which cuts
+    it) with a hand of an adult's size at its upper end (a palm 9 x 10 cm and four fingers 2 cm
+    wide, 6-8 cm long, 0.72 m away): with ``axis_length`` the palm centre lies on the hand, at the
+    end the image's edge does not cut; by default the hand is not found."""
+    from tracker.fit.segmentation import SegmentationConfig
+
+    intr = KINECT_V1
+    px = intr.fx / 0.72  # pixels per metre at the hand's depth
+    vs, us = np.mgrid[0:intr.height, 0:intr.width]
+    depth = np.full((intr.height, intr.width), 1.6, dtype=np.float32)
+    top = 260  # the wrist's row
+    arm = (np.abs(us - 320) <= 0.03 * px) & (vs >= top)
+    depth[arm] = (0.72 - 0.15 * (vs[arm] - top) / (intr.height - top)).astype(np.float32)
+    palm = (np.abs(us - 320) <= 0.045 * px) & (vs < top) & (vs >= top - 0.10 * px)
+    hand = palm.copy()
+    for u0, length in ((-0.034, 0.06), (-0.011, 0.075), (0.011, 0.08), (0.034, 0.065)):
+        hand |= (np.abs(us - (320 + u0 * px)) <= 0.01 * px) & (vs < top - 0.10 * px) & (vs >= top - (0.10 + length) * px)
+    depth[hand] = 0.72
+    frame = Frame(0, depth, intr)
+    by_axis = HandSegmenter(SegmentationConfig(axis_length=0.28))(frame)
+    assert by_axis.status == "hand", by_axis.reason
+    u, v = np.rint(intr.project(by_axis.palm_center[None])[0]).astype(int)
+    assert hand[v, u], (u, v)
+    # by default the search starts at the forearm's nearer end, a convex slab: no hand, its
+    # rejected centre on the forearm
+    default = HandSegmenter()(frame)
+    assert default.status == "no_hand" and default.palm_center is not None
+    u, v = np.rint(intr.project(default.palm_center[None])[0]).astype(int)
+    assert arm[v, u], (u, v)
+
+
+@pytest.mark.parametrize("field, value", [("axis_length", -0.1), ("axis_cut_length", float("nan")),
+                                          ("axis_end_length", 0.0)])
+def test_the_arm_axis_settings_are_checked(field, value):
+    from tracker.errors import InputError
+    from tracker.fit.segmentation import SegmentationConfig
+
+    with pytest.raises(InputError, match=field):
+        SegmentationConfig(**{"axis_length": 0.28, field: value})

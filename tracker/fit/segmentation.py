@@ -70,6 +70,22 @@ class SegmentationConfig:
     # end wins when its solidity is lower by this much (the held-out dev split: hands 0.56-0.84,
     # forearm ends that the near-end rule took 0.86-0.92)
     end_solidity_margin: float = 0.08
+    # The hand at an end of the component's principal axis (off by default: 0). A component
+    # longer than ``axis_length`` (metres) along that axis is a hand with its forearm: its hand is
+    # the end whose end region (the last ``axis_end_length`` along the axis) is less convex by
+    # ``axis_end_margin`` (a forearm ends in a rounded cap or a cut), else the nearer end; one
+    # longer than ``axis_cut_length`` with exactly one end region cut by the image's edge has its
+    # hand at the other end. The palm centre is then the point deepest inside that end region.
+    # Held-out dev split, 40 sequences a suite, every third frame, 0.28 / 0.12 / 0.12 / 0.20: palm
+    # centres more than 80 mm off 24.9 -> 7.1% (gestures), 12.8 -> 2.8% (motion), 19.0 -> 17.2%
+    # (scenes), the hand found in 95.0 -> 98.4%, 97.2 -> 96.6%, 85.8 -> 85.2% of the frames. Not on
+    # by default: the fits do not follow (the tracked frames more than 25 mm off, of the frames
+    # with the hand, 5.3 -> 10.6% gestures, 5.7 -> 6.2% motion, and fewer within 25 mm), nor do
+    # they from the true palm centre (docs/architecture.md, "Where the wrong initialisations come from").
+    axis_length: float = 0.0
+    axis_end_length: float = 0.12
+    axis_end_margin: float = 0.12
+    axis_cut_length: float = 0.20
     # A surface larger than a hand (a hand joined to the body by its arm, raised beside the head or
     # held in front of the chest) is also tried at its ends along the surface (``tracker.fit.geodesic``:
     # the points farthest from the middle of the torso: fingertips, the top of the head, the other
@@ -93,6 +109,11 @@ class SegmentationConfig:
             raise InputError(f"SegmentationConfig.z_min ({self.z_min!r}) must be less than z_max ({self.z_max!r})")
         if not is_count(self.surface_ends) or self.surface_ends < 0:
             raise InputError(f"SegmentationConfig.surface_ends must be a count >= 0 (0: off), got {self.surface_ends!r}")
+        for name in ("axis_length", "axis_end_length", "axis_cut_length"):
+            if not is_length(getattr(self, name)):
+                raise InputError(f"SegmentationConfig.{name} must be a length in metres (0: off), got {getattr(self, name)!r}")
+        if self.axis_length > 0 and not self.axis_end_length > 0:
+            raise InputError(f"SegmentationConfig.axis_end_length must be > 0 with axis_length on, got {self.axis_end_length!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
 
@@ -343,6 +364,15 @@ class HandSegmenter:
         rx = rx[r0:r1, c0:c1]
         ry = ry[r0:r1, c0:c1]
         color = frame.color[r0:r1, c0:c1] if frame.color is not None else None
+        border = None
+        if cfg.axis_length > 0 and cfg.axis_cut_length > 0:
+            # the window's pixels within END_EDGE_PX of the image's edge, where the view cuts a surface
+            e = END_EDGE_PX
+            border = np.zeros(d.shape, dtype=bool)
+            border[:max(e - r0, 0), :] = True
+            border[d.shape[0] - max(e - (H - r1), 0):, :] = True
+            border[:, :max(e - c0, 0)] = True
+            border[:, d.shape[1] - max(e - (W - c1), 0):] = True
         if cfg.x_range is not None:
             x = rx * d
             mask &= (x >= cfg.x_range[0]) & (x <= cfg.x_range[1])
@@ -371,13 +401,13 @@ class HandSegmenter:
                 if tried >= cfg.max_candidates:
                     break
                 tried += 1
-                cand = self._candidate(d, mask, labels == b, rx, ry, frame.intrinsics.fx)
+                cand = self._candidate(d, mask, labels == b, rx, ry, frame.intrinsics.fx, border)
                 why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
                 if not why:
                     return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
                 first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
         for comp in large[:1]:  # the nearest of them (one try: a body is never a hand)
-            cand = self._candidate(d, mask, comp, rx, ry, frame.intrinsics.fx)
+            cand = self._candidate(d, mask, comp, rx, ry, frame.intrinsics.fx, axis=False)
             if cfg.surface_ends > 0:
                 ends = self._end_candidates(d, comp, rx, ry, frame.intrinsics.fx, (H, W), (r0, c0))
                 cand = _nearest_hand([cand] + ends, cfg)
@@ -400,12 +430,21 @@ class HandSegmenter:
         full[r0:r1, c0:c1] = mask
         return Segmentation("hand", full, points, cand.center, "", cand.arm_direction)
 
-    def _candidate(self, d, mask, comp, rx, ry, fx):
-        """The hand candidate of one component (a ``_Candidate``, or the reason there is none): at
-        the end nearest to the camera (a hand reaching towards it), or, when the component runs on
-        beyond a hand's reach (an arm) and that end is not a hand's outline (the rounded end of a
-        forearm that points at the camera, the hand raised behind it), at its other end."""
+    def _candidate(self, d, mask, comp, rx, ry, fx, border=None, axis=True):
+        """The hand candidate of one hand-sized component (a ``_Candidate``, or the reason there is
+        none): with ``axis_length`` on, at the hand's end of its principal axis (``_axis_end``),
+        where that end gives a hand's outline; else at the end nearest to the camera (a hand
+        reaching towards it), or, when the component runs on beyond a hand's reach (an arm) and
+        that end is not a hand's outline (the rounded end of a forearm that points at the camera,
+        the hand raised behind it), at its other end. ``border``: the window's pixels at the
+        image's edge (or None); ``axis``: False for a surface larger than a hand (a body is no
+        hand with its forearm)."""
         cfg = self.config
+        end = self._axis_end(d, comp, rx, ry, border) if axis and cfg.axis_length > 0 else None
+        if end is not None:
+            cand = self._hand_near(d, mask, end, comp, float(np.percentile(d[end], 2)), rx, ry, fx, centre_in=end)
+            if isinstance(cand, _Candidate) and cand.radius <= cfg.wide_radius and not cand.not_a_hand(cfg):
+                return cand
         z_near = float(np.percentile(d[comp], 2))
         cand = self._hand_near(d, mask, comp, comp, z_near, rx, ry, fx)
         far = self._far_end(d, comp, cand.center, rx, ry) if isinstance(cand, _Candidate) else None
@@ -451,6 +490,36 @@ class HandSegmenter:
             out.append(cand)
         return out
 
+    def _axis_end(self, d, comp, rx, ry, border=None) -> np.ndarray | None:
+        """The hand's end region of a component along its principal axis (3-D, camera frame): the
+        pixels within ``axis_end_length`` of the axis's end that is the only one cut by the image's
+        edge (``border``; a component longer than ``axis_cut_length``), else, for one longer than
+        ``axis_length``, of the end whose region is less convex by ``axis_end_margin``, else of the
+        nearer end (5th-percentile depth); None for a shorter component."""
+        cfg = self.config
+        ys, xs = np.nonzero(comp)
+        zz = d[ys, xs]
+        P = np.stack([rx[ys, xs] * zz, ry[ys, xs] * zz, zz], axis=1)
+        Q = P - P.mean(axis=0)
+        _, V = np.linalg.eigh(Q.T @ Q)  # the 3x3 scatter's (cheaper than an SVD of every point)
+        t = Q @ V[:, -1]
+        length = float(t.max() - t.min())
+        cut_rule = border is not None and cfg.axis_cut_length > 0 and length > cfg.axis_cut_length
+        if length <= cfg.axis_length and not cut_rule:
+            return None
+        ends = []
+        for sel in (t >= t.max() - cfg.axis_end_length, t <= t.min() + cfg.axis_end_length):
+            m = np.zeros(comp.shape, dtype=bool)
+            m[ys[sel], xs[sel]] = True
+            cut = border is not None and bool(border[ys[sel], xs[sel]].any())
+            ends.append((float(np.percentile(zz[sel], 5)), m, cut))
+        if cut_rule and ends[0][2] != ends[1][2]:
+            return ends[1][1] if ends[0][2] else ends[0][1]
+        if length <= cfg.axis_length:
+            return None
+        near, other = sorted(ends, key=lambda e: e[0])
+        return other[1] if solidity(other[1]) < solidity(near[1]) - cfg.axis_end_margin else near[1]
+
     def _far_end(self, d, comp, center, rx, ry) -> np.ndarray | None:
         """The pixels of ``comp`` within ``palm_search_radius`` of its point furthest (in 3-D)
         from ``center``, when that point lies beyond ``hand_radius`` (the component is a hand
@@ -468,9 +537,10 @@ class HandSegmenter:
         out[ys[near], xs[near]] = True
         return out
 
-    def _hand_near(self, d, mask, seed, comp_full, z_near, rx, ry, fx):
+    def _hand_near(self, d, mask, seed, comp_full, z_near, rx, ry, fx, centre_in=None):
         """The hand around the palm centre found within ``palm_search_radius`` of ``seed``'s
-        nearest point: a ``_Candidate``, or the reason there is none (str)."""
+        nearest point (given ``centre_in``, a mask: the point deepest inside that region): a
+        ``_Candidate``, or the reason there is none (str)."""
         cfg = self.config
         in_band = mask & (d <= z_near + cfg.depth_band)
         comp = seed & in_band
@@ -488,11 +558,18 @@ class HandSegmenter:
         y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
         # the distance to the border of the whole component in the band (a seed is part of it)
         band = comp_full & in_band
+        if centre_in is not None:
+            # deepest inside the region itself: a forearm thicker than a hand seen edge-on would
+            # otherwise draw the centre to where the region meets it
+            band = band & centre_in
         by, bx = np.nonzero(band)
         Y0, Y1, X0, X1 = min(y0, by.min()), max(y1, by.max() + 1), min(x0, bx.min()), max(x1, bx.max() + 1)
         dist = ndimage.distance_transform_edt(np.pad(band[Y0:Y1, X0:X1], 1))[1:-1, 1:-1]
         radius = dist[ys - Y0, xs - X0] * zz / fx
-        radius[np.sum((P - near_pt) ** 2, axis=1) > cfg.palm_search_radius ** 2] = -1.0
+        if centre_in is None:
+            radius[np.sum((P - near_pt) ** 2, axis=1) > cfg.palm_search_radius ** 2] = -1.0
+        else:
+            radius[~centre_in[ys, xs]] = -1.0
         k = int(np.argmax(radius))
         palm_radius = float(radius[k])
         cy, cx = int(ys[k]), int(xs[k])
