@@ -275,7 +275,8 @@ def bench_segmentation(out_dir: Path, splits=("dev", "test"), every: int = 2, wo
     labels), what else its region holds, and how far its palm centre, where the search places its
     hypotheses, lies from the true palm; one line per suite and split, and a PNG per suite and
     split in ``out_dir`` of the ``worst`` frames by that distance (``segmentation_preview``); then
-    the same per ``SEGMENTATION_VARIANTS`` setting (lines with its ``variant``, no PNG)."""
+    the same per ``SEGMENTATION_VARIANTS`` setting (lines with its ``variant`` and ``settings``, no
+    PNG; the default's ``variant`` is ``default``)."""
     import heapq
 
     from tracker.fit.segmentation import HandSegmenter, SegmentationConfig
@@ -294,7 +295,7 @@ def bench_segmentation(out_dir: Path, splits=("dev", "test"), every: int = 2, wo
                 (heapq.heappush if len(heap) < worst else heapq.heappushpop)(heap, (mm, fr.index, img))
 
         for suite, figures in segmentation_suites(split, every=every, on_frame=keep).items():
-            line = {"bench": "tracking.segmentation", "suite": suite, "split": split, **figures}
+            line = {"bench": "tracking.segmentation", "suite": suite, "split": split, "variant": "default", **figures}
             heap = sorted(kept.get(suite, []), reverse=True)
             if heap:
                 path = save_png(out_dir / f"segmentation_{split}_{suite}.png", tile([im for _, _, im in heap], 3))

@@ -170,6 +170,7 @@ def test_a_rejected_region_keeps_its_centre_after_a_rejection_without_one(monkey
     assert seg.palm_center is not None and np.array_equal(seg.palm_center, head)
 
 
+@pytest.mark.slow
 def test_the_hand_at_an_end_of_the_arm_axis_when_the_elbow_is_nearer():
     """Held-out frames (a renderer the tracker was not built on) whose forearm's elbow end lies
     5 cm or more nearer to the camera than the palm: the default palm centre, deepest inside the
@@ -195,8 +196,20 @@ def test_the_hand_at_an_end_of_the_arm_axis_when_the_elbow_is_nearer():
     assert len(off) >= 20
     assert np.mean(off > 0.08) > 0.7, np.round(off * 1000)
     assert np.mean(on < 0.06) > 0.5 and np.mean(on > 0.08) < 0.5, np.round(on * 1000)
-    # the axis's end is no help where the view does not show the forearm beyond a hand's length
+    # and on none of these frames farther off than the default (where the axis rule does not
+    # apply, a component no longer than a hand with a short forearm, it is the default's centre)
     assert np.all(on <= off + 1e-9), (np.round(off * 1000), np.round(on * 1000))
+
+
+def _palm_and_fingers(us, vs, px, top, fingers, half_width):
+    """An upright hand's pixels above the wrist's row ``top``: a palm 9 x 10 cm and four fingers
+    ((offset across, length) in metres, ``half_width`` metres wide each side); ``px``: pixels per
+    metre at its depth."""
+    hand = (np.abs(us - 320) <= 0.045 * px) & (vs < top) & (vs >= top - 0.10 * px)
+    for u0, length in fingers:
+        hand |= ((np.abs(us - (320 + u0 * px)) <= half_width * px) & (vs < top - 0.10 * px)
+                 & (vs >= top - (0.10 + length) * px))
+    return hand
 
 
 def test_the_hand_at_the_end_of_the_arm_the_image_edge_does_not_cut():
@@ -213,10 +226,7 @@ def test_the_hand_at_the_end_of_the_arm_the_image_edge_does_not_cut():
     top = 260  # the wrist's row
     arm = (np.abs(us - 320) <= 0.03 * px) & (vs >= top)
     depth[arm] = (0.72 - 0.15 * (vs[arm] - top) / (intr.height - top)).astype(np.float32)
-    palm = (np.abs(us - 320) <= 0.045 * px) & (vs < top) & (vs >= top - 0.10 * px)
-    hand = palm.copy()
-    for u0, length in ((-0.034, 0.06), (-0.011, 0.075), (0.011, 0.08), (0.034, 0.065)):
-        hand |= (np.abs(us - (320 + u0 * px)) <= 0.01 * px) & (vs < top - 0.10 * px) & (vs >= top - (0.10 + length) * px)
+    hand = _palm_and_fingers(us, vs, px, top, ((-0.034, 0.06), (-0.011, 0.075), (0.011, 0.08), (0.034, 0.065)), 0.01)
     depth[hand] = 0.72
     frame = Frame(0, depth, intr)
     by_axis = HandSegmenter(SegmentationConfig(axis_length=0.28))(frame)
@@ -229,6 +239,42 @@ def test_the_hand_at_the_end_of_the_arm_the_image_edge_does_not_cut():
     assert default.status == "no_hand" and default.palm_center is not None
     u, v = np.rint(intr.project(default.palm_center[None])[0]).astype(int)
     assert arm[v, u], (u, v)
+
+
+def test_the_hand_at_the_less_convex_end_of_the_arm_axis():
+    """The whole arm in view (nothing cut by the image's edge): a forearm whose rounded elbow end
+    is nearer to the camera (0.57 m) than the hand at its other end (0.72 m; a palm 9 x 10 cm, four
+    fingers 1.6 cm wide with gaps between them). With ``axis_length`` the hand's end of the axis is
+    the less convex one (on a lead of ``axis_end_margin``; without the lead the nearer, elbow end)
+    and the palm centre lies on the hand; the default finds it too (the elbow's rounded end is a
+    convex blob, so it tries the far end)."""
+    from tracker.fit.segmentation import SegmentationConfig
+
+    intr = KINECT_V1
+    px = intr.fx / 0.72
+    vs, us = np.mgrid[0:intr.height, 0:intr.width]
+    depth = np.full((intr.height, intr.width), 1.6, dtype=np.float32)
+    top, elbow, half = 250, 430, 0.03 * px  # the wrist's and the elbow's rows; the forearm's half-width
+    arm = (np.abs(us - 320) <= half) & (vs >= top) & (vs <= elbow)
+    arm |= (us - 320) ** 2 + (vs - elbow) ** 2 <= half ** 2  # the rounded elbow end
+    assert not arm[intr.height - 5:].any()
+    depth[arm] = (0.72 - 0.15 * np.clip(vs[arm] - top, 0, None) / (elbow + half - top)).astype(np.float32)
+    hand = _palm_and_fingers(us, vs, px, top, ((-0.0345, 0.06), (-0.0115, 0.075), (0.0115, 0.08), (0.0345, 0.065)), 0.008)
+    depth[hand] = 0.72
+    frame = Frame(0, depth, intr)
+    rx, ry = intr.ray_grid()
+    comp = depth < 1.0
+    for margin, where in ((0.12, hand), (1.0, arm)):
+        end = HandSegmenter(SegmentationConfig(axis_length=0.28, axis_end_margin=margin))._axis_end(depth, comp, rx, ry)
+        assert end is not None and end.sum() > 250 and np.all(where[end]), margin
+    by_axis = HandSegmenter(SegmentationConfig(axis_length=0.28, axis_cut_length=0.0))(frame)
+    assert by_axis.status == "hand", by_axis.reason
+    u, v = np.rint(intr.project(by_axis.palm_center[None])[0]).astype(int)
+    assert hand[v, u], (u, v)
+    default = HandSegmenter()(frame)
+    assert default.status == "hand", default.reason
+    u, v = np.rint(intr.project(default.palm_center[None])[0]).astype(int)
+    assert hand[v, u], (u, v)
 
 
 @pytest.mark.parametrize("field, value", [("axis_length", -0.1), ("axis_cut_length", float("nan")),

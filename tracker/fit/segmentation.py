@@ -111,7 +111,7 @@ class SegmentationConfig:
             raise InputError(f"SegmentationConfig.surface_ends must be a count >= 0 (0: off), got {self.surface_ends!r}")
         for name in ("axis_length", "axis_end_length", "axis_cut_length"):
             if not is_length(getattr(self, name)):
-                raise InputError(f"SegmentationConfig.{name} must be a length in metres (0: off), got {getattr(self, name)!r}")
+                raise InputError(f"SegmentationConfig.{name} must be a length in metres, got {getattr(self, name)!r}")
         if self.axis_length > 0 and not self.axis_end_length > 0:
             raise InputError(f"SegmentationConfig.axis_end_length must be > 0 with axis_length on, got {self.axis_end_length!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
@@ -368,11 +368,8 @@ class HandSegmenter:
         if cfg.axis_length > 0 and cfg.axis_cut_length > 0:
             # the window's pixels within END_EDGE_PX of the image's edge, where the view cuts a surface
             e = END_EDGE_PX
-            border = np.zeros(d.shape, dtype=bool)
-            border[:max(e - r0, 0), :] = True
-            border[d.shape[0] - max(e - (H - r1), 0):, :] = True
-            border[:, :max(e - c0, 0)] = True
-            border[:, d.shape[1] - max(e - (W - c1), 0):] = True
+            rows, cols = np.arange(r0, r1), np.arange(c0, c1)
+            border = ((rows < e) | (rows >= H - e))[:, None] | ((cols < e) | (cols >= W - e))[None, :]
         if cfg.x_range is not None:
             x = rx * d
             mask &= (x >= cfg.x_range[0]) & (x <= cfg.x_range[1])
@@ -558,13 +555,12 @@ class HandSegmenter:
         y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
         # the distance to the border of the whole component in the band (a seed is part of it)
         band = comp_full & in_band
-        if centre_in is not None:
-            # deepest inside the region itself: a forearm thicker than a hand seen edge-on would
-            # otherwise draw the centre to where the region meets it
-            band = band & centre_in
-        by, bx = np.nonzero(band)
+        # given centre_in, deepest inside that region itself: a forearm thicker than a hand seen
+        # edge-on would otherwise draw the centre to where the region meets it
+        dt_band = band if centre_in is None else band & centre_in
+        by, bx = np.nonzero(dt_band)
         Y0, Y1, X0, X1 = min(y0, by.min()), max(y1, by.max() + 1), min(x0, bx.min()), max(x1, bx.max() + 1)
-        dist = ndimage.distance_transform_edt(np.pad(band[Y0:Y1, X0:X1], 1))[1:-1, 1:-1]
+        dist = ndimage.distance_transform_edt(np.pad(dt_band[Y0:Y1, X0:X1], 1))[1:-1, 1:-1]
         radius = dist[ys - Y0, xs - X0] * zz / fx
         if centre_in is None:
             radius[np.sum((P - near_pt) ** 2, axis=1) > cfg.palm_search_radius ** 2] = -1.0
