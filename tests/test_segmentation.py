@@ -278,7 +278,7 @@ def test_the_hand_at_the_less_convex_end_of_the_arm_axis():
 
 
 @pytest.mark.parametrize("field, value", [("axis_length", -0.1), ("axis_cut_length", float("nan")),
-                                          ("axis_end_length", 0.0)])
+                                          ("axis_end_length", 0.0), ("axis_end_margin", float("nan"))])
 def test_the_arm_axis_settings_are_checked(field, value):
     from tracker.errors import InputError
     from tracker.fit.segmentation import SegmentationConfig

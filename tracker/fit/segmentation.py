@@ -9,6 +9,7 @@ gives status "no_hand", never an exception.
 """
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -78,7 +79,9 @@ class SegmentationConfig:
     # hand at the other end. The palm centre is then the point deepest inside that end region.
     # Held-out dev split, 40 sequences a suite, every third frame, 0.28 / 0.12 / 0.12 / 0.20: palm
     # centres more than 80 mm off 24.9 -> 7.1% (gestures), 12.8 -> 2.8% (motion), 19.0 -> 17.2%
-    # (scenes), the hand found in 95.0 -> 98.4%, 97.2 -> 96.6%, 85.8 -> 85.2% of the frames. Not on
+    # (scenes), the hand found in 95.0 -> 98.4%, 97.2 -> 96.6%, 85.8 -> 85.2% of the frames; the
+    # test split (not tuned on; the benchmark's sequences, every second frame): 22.4 -> 0.0%,
+    # 1.6 -> 1.6%, 18.4 -> 6.1%, found 99.0 -> 99.5%, 91.1 -> 91.1%, 90.4 -> 90.4%. Not on
     # by default: the fits do not follow (the tracked frames more than 25 mm off, of the frames
     # with the hand, 5.3 -> 10.6% gestures, 5.7 -> 6.2% motion, and fewer within 25 mm), nor do
     # they from the true palm centre (docs/architecture.md, "Where the wrong initialisations come from").
@@ -112,6 +115,8 @@ class SegmentationConfig:
         for name in ("axis_length", "axis_end_length", "axis_cut_length"):
             if not is_length(getattr(self, name)):
                 raise InputError(f"SegmentationConfig.{name} must be a length in metres, got {getattr(self, name)!r}")
+        if not (isinstance(self.axis_end_margin, numbers.Real) and np.isfinite(self.axis_end_margin)):
+            raise InputError(f"SegmentationConfig.axis_end_margin must be a finite number, got {self.axis_end_margin!r}")
         if self.axis_length > 0 and not self.axis_end_length > 0:
             raise InputError(f"SegmentationConfig.axis_end_length must be > 0 with axis_length on, got {self.axis_end_length!r}")
         if not 0.0 <= self.max_beyond <= 1.0:

@@ -811,6 +811,24 @@ def open_heldout(spec: str, **overrides) -> HeldoutSource:
     return HeldoutSource(**opts)
 
 
+def _suite_options(suite: str, split: str, sequences: int | None = None, frames: int | None = None,
+                   side: str = "right") -> dict:
+    """``HeldoutSource``'s options for one suite (only those set), in the order its name lists them."""
+    opts = {"suite": suite, "split": split}
+    if sequences:
+        opts["sequences"] = sequences
+    if frames:
+        opts["frames"] = frames
+    if side != "right":
+        opts["side"] = side
+    return opts
+
+
+def _source_name(opts: dict) -> str:
+    """The source spec (``open_heldout``'s form) that the options make."""
+    return "heldout:" + ",".join(f"{k}={v}" for k, v in opts.items())
+
+
 def evaluate_suites(make_tracker, split: str = "dev", sequences: int | None = None, frames: int | None = None,
                     suites: tuple = ("motion", "gestures", "scenes"), progress=None, side: str = "right") -> dict:
     """Every held-out suite of ``split`` through ``make_tracker()`` (a fresh tracker per sequence;
@@ -820,15 +838,9 @@ def evaluate_suites(make_tracker, split: str = "dev", sequences: int | None = No
 
     out = {}
     for suite in suites:
-        opts = {"suite": suite, "split": split}
-        if sequences:
-            opts["sequences"] = sequences
-        if frames:
-            opts["frames"] = frames
-        if side != "right":
-            opts["side"] = side
+        opts = _suite_options(suite, split, sequences, frames, side)
         figures, _ = evaluate_sequences(HeldoutSource(**opts), make_tracker, progress)
-        out[suite] = {"source": "heldout:" + ",".join(f"{k}={v}" for k, v in opts.items()), **figures}
+        out[suite] = {"source": _source_name(opts), **figures}
     return out
 
 
@@ -848,14 +860,10 @@ def segmentation_suites(split: str = "dev", sequences: int | None = None, every:
     segmenter = segmenter or HandSegmenter()
     out = {}
     for suite in suites:
-        opts = {"suite": suite, "split": split}
-        if sequences:
-            opts["sequences"] = sequences
-        if side != "right":
-            opts["side"] = side
+        opts = _suite_options(suite, split, sequences, side=side)
         src = HeldoutSource(**opts)
         frames = (src.frame(i) for i in range(len(src)) if i % src.frames % every == 0)
         each = None if on_frame is None else (lambda fr, seg, mm, suite=suite: on_frame(suite, fr, seg, mm))
         figures = evaluate_segmentation(frames, segmenter, LABEL_NAMES, LABEL_HAND, on_frame=each)
-        out[suite] = {"source": "heldout:" + ",".join(f"{k}={v}" for k, v in opts.items()), "every": every, **figures}
+        out[suite] = {"source": _source_name(opts), "every": every, **figures}
     return out
