@@ -89,6 +89,12 @@ class SegmentationConfig:
     axis_end_length: float = 0.12
     axis_end_margin: float = 0.12
     axis_cut_length: float = 0.20
+    # With ``axis_length`` off, a component longer than this (metres; 0: never) still gets the
+    # palm centre by the arm-axis rule above, as a second opinion (``Segmentation.axis_center``):
+    # the tracker does not track on from a fresh fit whose palm lies far from it
+    # (``TrackerConfig.init_axis_offset``), a fit on the forearm's far end (the elbow) where the
+    # default centre lay there too. The palm centre itself stays the default rule's.
+    check_axis_length: float = 0.28
     # A surface larger than a hand (a hand joined to the body by its arm, raised beside the head or
     # held in front of the chest) is also tried at its ends along the surface (``tracker.fit.geodesic``:
     # the points farthest from the middle of the torso: fingertips, the top of the head, the other
@@ -112,13 +118,14 @@ class SegmentationConfig:
             raise InputError(f"SegmentationConfig.z_min ({self.z_min!r}) must be less than z_max ({self.z_max!r})")
         if not is_count(self.surface_ends) or self.surface_ends < 0:
             raise InputError(f"SegmentationConfig.surface_ends must be a count >= 0 (0: off), got {self.surface_ends!r}")
-        for name in ("axis_length", "axis_end_length", "axis_cut_length"):
+        for name in ("axis_length", "axis_end_length", "axis_cut_length", "check_axis_length"):
             if not is_length(getattr(self, name)):
                 raise InputError(f"SegmentationConfig.{name} must be a length in metres, got {getattr(self, name)!r}")
         if not (isinstance(self.axis_end_margin, numbers.Real) and np.isfinite(self.axis_end_margin)):
             raise InputError(f"SegmentationConfig.axis_end_margin must be a finite number, got {self.axis_end_margin!r}")
-        if self.axis_length > 0 and not self.axis_end_length > 0:
-            raise InputError(f"SegmentationConfig.axis_end_length must be > 0 with axis_length on, got {self.axis_end_length!r}")
+        if (self.axis_length > 0 or self.check_axis_length > 0) and not self.axis_end_length > 0:
+            raise InputError("SegmentationConfig.axis_end_length must be > 0 with axis_length or check_axis_length on, "
+                             f"got {self.axis_end_length!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
 
@@ -131,6 +138,10 @@ class Segmentation(NamedTuple):
     reason: str  # why there is no hand, or ""
     arm_direction: np.ndarray | None = None  # (3,) unit vector from the forearm towards the palm, if seen
     far: bool = False  # found (or rejected) by the farther look, beyond z_max (``HandSegmenter(frame, far=True)``)
+    # (3,) camera frame, metres: the palm centre by the arm-axis rule (``SegmentationConfig.
+    # check_axis_length``) where it found one at the other end from ``palm_center``; else
+    # ``palm_center`` (with "hand"); None with "no_hand"
+    axis_center: np.ndarray | None = None
 
     @property
     def pixel_count(self) -> int:
@@ -241,6 +252,7 @@ class _Candidate(NamedTuple):
     arm_direction: np.ndarray | None
     radius: float  # metres: the largest inscribed circle's, at the palm centre
     beyond: float = 0.0  # share of its outline where its surface runs on beyond the far limit z_max
+    axis_center: np.ndarray | None = None  # the arm-axis rule's palm centre (``Segmentation.axis_center``), if other
 
     def not_a_hand(self, cfg: "SegmentationConfig") -> str:
         """Why the candidate's outline is not a hand's, or ""."""
@@ -370,7 +382,7 @@ class HandSegmenter:
         ry = ry[r0:r1, c0:c1]
         color = frame.color[r0:r1, c0:c1] if frame.color is not None else None
         border = None
-        if cfg.axis_length > 0 and cfg.axis_cut_length > 0:
+        if (cfg.axis_length > 0 or cfg.check_axis_length > 0) and cfg.axis_cut_length > 0:
             # the window's pixels within END_EDGE_PX of the image's edge, where the view cuts a surface
             e = END_EDGE_PX
             rows, cols = np.arange(r0, r1), np.arange(c0, c1)
@@ -430,7 +442,8 @@ class HandSegmenter:
                 mask, points = mask & skin, points[on_skin]
         full = np.zeros(shape, dtype=bool)
         full[r0:r1, c0:c1] = mask
-        return Segmentation("hand", full, points, cand.center, "", cand.arm_direction)
+        axis_center = cand.axis_center if cand.axis_center is not None else cand.center
+        return Segmentation("hand", full, points, cand.center, "", cand.arm_direction, axis_center=axis_center)
 
     def _candidate(self, d, mask, comp, rx, ry, fx, border=None, axis=True):
         """The hand candidate of one hand-sized component (a ``_Candidate``, or the reason there is
@@ -444,8 +457,8 @@ class HandSegmenter:
         cfg = self.config
         end = self._axis_end(d, comp, rx, ry, border) if axis and cfg.axis_length > 0 else None
         if end is not None:
-            cand = self._hand_near(d, mask, end, comp, float(np.percentile(d[end], 2)), rx, ry, fx, centre_in=end)
-            if isinstance(cand, _Candidate) and cand.radius <= cfg.wide_radius and not cand.not_a_hand(cfg):
+            cand = self._axis_candidate(d, mask, end, comp, rx, ry, fx)
+            if cand is not None:
                 return cand
         z_near = float(np.percentile(d[comp], 2))
         cand = self._hand_near(d, mask, comp, comp, z_near, rx, ry, fx)
@@ -456,7 +469,30 @@ class HandSegmenter:
             if isinstance(other, _Candidate) and not other.not_a_hand(cfg) and (
                     cand.not_a_hand(cfg) or other.solidity < cand.solidity - cfg.end_solidity_margin):
                 cand = other
+        if axis and cfg.axis_length <= 0 < cfg.check_axis_length and isinstance(cand, _Candidate):
+            # the second opinion: the arm-axis rule's centre, where it lies away from this one's
+            end = self._axis_end(d, comp, rx, ry, border, cfg.check_axis_length)
+            if end is not None and not end[self._pixel(cand.center, rx, ry, d)]:
+                other = self._axis_candidate(d, mask, end, comp, rx, ry, fx)
+                if other is not None:
+                    cand = cand._replace(axis_center=other.center)
         return cand
+
+    def _axis_candidate(self, d, mask, end, comp, rx, ry, fx) -> "_Candidate | None":
+        """The hand candidate centred in a component's end region (``_axis_end``), or None where
+        that end is no hand's outline or is wider than a palm."""
+        cfg = self.config
+        cand = self._hand_near(d, mask, end, comp, float(np.percentile(d[end], 2)), rx, ry, fx, centre_in=end)
+        if isinstance(cand, _Candidate) and cand.radius <= cfg.wide_radius and not cand.not_a_hand(cfg):
+            return cand
+        return None
+
+    @staticmethod
+    def _pixel(point: np.ndarray, rx, ry, d) -> tuple[int, int]:
+        """The window's pixel (row, column) whose ray passes nearest a camera-frame point (the
+        rays' x/z vary along the columns only, y/z along the rows only)."""
+        return (int(np.argmin(np.abs(ry[:, 0] - point[1] / point[2]))),
+                int(np.argmin(np.abs(rx[0, :] - point[0] / point[2]))))
 
     def _end_candidates(self, d, comp, rx, ry, fx, shape, origin) -> list:
         """Hand candidates at the ends of a large surface (``geodesic.SurfaceEnds``), each from the
@@ -492,13 +528,15 @@ class HandSegmenter:
             out.append(cand)
         return out
 
-    def _axis_end(self, d, comp, rx, ry, border=None) -> np.ndarray | None:
+    def _axis_end(self, d, comp, rx, ry, border=None, min_length: float | None = None) -> np.ndarray | None:
         """The hand's end region of a component along its principal axis (3-D, camera frame): the
         pixels within ``axis_end_length`` of the axis's end that is the only one cut by the image's
         edge (``border``; a component longer than ``axis_cut_length``), else, for one longer than
         ``axis_length``, of the end whose region is less convex by ``axis_end_margin``, else of the
-        nearer end (5th-percentile depth); None for a shorter component."""
+        nearer end (5th-percentile depth); None for a shorter component. ``min_length``: instead
+        of ``axis_length``."""
         cfg = self.config
+        min_length = cfg.axis_length if min_length is None else min_length
         ys, xs = np.nonzero(comp)
         zz = d[ys, xs]
         P = np.stack([rx[ys, xs] * zz, ry[ys, xs] * zz, zz], axis=1)
@@ -507,7 +545,7 @@ class HandSegmenter:
         t = Q @ V[:, -1]
         length = float(t.max() - t.min())
         cut_rule = border is not None and cfg.axis_cut_length > 0 and length > cfg.axis_cut_length
-        if length <= cfg.axis_length and not cut_rule:
+        if length <= min_length and not cut_rule:
             return None
         ends = []
         for sel in (t >= t.max() - cfg.axis_end_length, t <= t.min() + cfg.axis_end_length):
@@ -517,7 +555,7 @@ class HandSegmenter:
             ends.append((float(np.percentile(zz[sel], 5)), m, cut))
         if cut_rule and ends[0][2] != ends[1][2]:
             return ends[1][1] if ends[0][2] else ends[0][1]
-        if length <= cfg.axis_length:
+        if length <= min_length:
             return None
         near, other = sorted(ends, key=lambda e: e[0])
         return other[1] if solidity(other[1]) < solidity(near[1]) - cfg.axis_end_margin else near[1]

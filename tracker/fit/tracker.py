@@ -152,6 +152,14 @@ class TrackerConfig:
     # entering the view, only partly seen) is reported but not tracked on: the next frame
     # initialises again. 0: off.
     init_border_px: int = 5
+    # A fresh fit whose palm lies more than this (metres) from the segmentation's arm-axis palm
+    # centre (``Segmentation.axis_center``: the hand's end of a long component by its outline,
+    # ``SegmentationConfig.check_axis_length``, else the segmented palm centre) is reported but
+    # not tracked on: the next frame initialises again. It catches fits on the forearm's far
+    # end, the elbow, where the default palm centre lay too (held-out dev gestures, 40
+    # sequences: mean keypoint error 16.1 -> 15.5 mm, tracked frames more than 80 mm off 1.9 ->
+    # 1.6%; motion and scenes the same; docs/architecture.md). 0: off.
+    init_axis_offset: float = 0.10
     min_points: int = 60
     silhouette_weight: float = 0.5  # the 2-D model-to-data term, relative to the data term
     collision_weight: float = 0.05  # fingers must not interpenetrate (energy per m² of penetration)
@@ -211,8 +219,9 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
     for f in ("predict_gain", "predict_max_m", "predict_max_rad"):
         if not getattr(cfg, f) >= 0:
             bad(f, ">= 0")
-    if not is_length(cfg.init_end_shift):
-        bad("init_end_shift", "a finite length in metres >= 0 (0: off)")
+    for f in ("init_end_shift", "init_axis_offset"):
+        if not is_length(getattr(cfg, f)):
+            bad(f, "a finite length in metres >= 0 (0: off)")
     L = cfg.init_forearm_length
     if not (is_length(L) and (L == 0 or L >= shape.forearm_length)):
         bad("init_forearm_length", f"0 (the model's stub) or a length in metres at least the stub's ({shape.forearm_length})")
@@ -816,7 +825,19 @@ class HandTracker:
             # next frame initialises again rather than tracking on from a partial view's fit.
             self.tracking = False
             state.reason = "the fit reaches the image's edge: not tracked on, the next frame initialises again"
+        elif self.tracking and self._off_the_arm_end(state.keypoints_m, seg):
+            self.tracking = False
+            state.reason = ("the fit's palm lies away from the hand's end of the arm: not tracked on, the next "
+                            "frame initialises again")
         return state
+
+    def _off_the_arm_end(self, keypoints: np.ndarray, seg) -> bool:
+        """Whether a fresh fit's palm (its keypoints, camera frame) lies more than
+        ``init_axis_offset`` from the segmentation's arm-axis palm centre (``Segmentation.axis_center``)."""
+        limit = self.config.init_axis_offset
+        if limit <= 0 or seg.axis_center is None:
+            return False
+        return bool(np.linalg.norm(palm_centre(keypoints) - seg.axis_center) > limit)
 
     def _cut_by_border(self, keypoints: np.ndarray, frame: Frame) -> bool:
         """Whether a fit's hand keypoints (not the wrist: a hand reaching in from the image's edge
