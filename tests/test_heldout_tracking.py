@@ -405,6 +405,31 @@ def test_a_fresh_fit_cut_by_the_image_edge_is_not_tracked_on():
             assert followed >= 1  # without the rule, a partial view's fit is tracked on
 
 
+def test_a_fresh_fit_away_from_the_arms_hand_end_is_not_tracked_on():
+    """A fresh fit whose palm lies more than ``init_axis_offset`` from the segmentation's
+    arm-axis palm centre (``Segmentation.axis_center``) is reported ``init`` with the reason, and
+    the next frame initialises again; one near it is tracked on; 0 turns the check off."""
+    src = H.HeldoutSource(suite="gestures", split="dev", seed=0, sequences=1)
+
+    def tracked_on(fr):  # a frame whose fresh fit is tracked on with the check off
+        seg = HandSegmenter()(fr, far=True)
+        tr = HandTracker(config=TrackerConfig(init_axis_offset=0.0))
+        return seg.status == "hand" and (tr._initialise(fr, seg, {}), tr.tracking)[1]
+
+    fr = next(f for f in (src.frame(j) for j in range(40)) if f.groundtruth.visible and tracked_on(f))
+    seg = HandSegmenter()(fr, far=True)
+    assert seg.axis_center is not None
+    away = seg._replace(axis_center=seg.palm_center + np.array([0.0, 0.25, 0.0]))
+    for offset, s, tracked in ((0.10, seg, True), (0.10, away, False), (0.0, away, True)):
+        tr = HandTracker(config=TrackerConfig(init_axis_offset=offset))
+        st = tr._initialise(fr, s, {})
+        assert st.status == "init", st.reason
+        assert tr.tracking == tracked, (offset, st.reason)
+        assert ("away from the hand's end of the arm" in st.reason) == (not tracked)
+        if not tracked:
+            assert tr.step(fr).status in ("init", "lost")  # the next frame initialises again
+
+
 def test_a_hand_in_front_of_a_body_just_beyond_the_far_limit_is_still_a_hand():
     """The far-limit rule looks for a surface that runs on out of the working volume: a hand at
     0.7 m with everything behind it at 1.17 m (a body just beyond z_max) meets it across a jump,

@@ -182,7 +182,8 @@ def test_the_hand_at_an_end_of_the_arm_axis_when_the_elbow_is_nearer():
     from tracker.sources import open_source
 
     default, axis = HandSegmenter(), HandSegmenter(SegmentationConfig(axis_length=0.28))
-    off, on = [], []
+    unchecked = HandSegmenter(SegmentationConfig(check_axis_length=0.0))
+    off, on, second = [], [], []
     for fr in open_source("heldout:suite=gestures,split=dev,sequences=12,frames=30"):
         if not fr.groundtruth.visible or fr.meta.get("hand_pixels", 0) < 1500:
             continue
@@ -190,15 +191,25 @@ def test_the_hand_at_an_end_of_the_arm_axis_when_the_elbow_is_nearer():
         palm = palm_centre(kp)
         if forearm_end(kp)[2] > palm[2] - 0.05:
             continue
-        for seg, out in ((default(fr), off), (axis(fr), on)):
+        by_default = default(fr)
+        for seg, out in ((by_default, off), (axis(fr), on)):
             out.append(np.linalg.norm(seg.palm_center - palm) if seg.status == "hand" else np.inf)
-    off, on = np.array(off), np.array(on)
+        # the default's second opinion (check_axis_length): the arm-axis rule's centre, while its
+        # palm centre stays the one without it
+        plain = unchecked(fr)
+        assert plain.status == by_default.status
+        if plain.status == "hand":
+            np.testing.assert_array_equal(plain.palm_center, by_default.palm_center)
+            assert plain.axis_center is plain.palm_center or np.array_equal(plain.axis_center, plain.palm_center)
+        second.append(np.linalg.norm(by_default.axis_center - palm) if by_default.status == "hand" else np.inf)
+    off, on, second = np.array(off), np.array(on), np.array(second)
     assert len(off) >= 20
     assert np.mean(off > 0.08) > 0.7, np.round(off * 1000)
-    assert np.mean(on < 0.06) > 0.5 and np.mean(on > 0.08) < 0.5, np.round(on * 1000)
-    # and on none of these frames farther off than the default (where the axis rule does not
-    # apply, a component no longer than a hand with a short forearm, it is the default's centre)
-    assert np.all(on <= off + 1e-9), (np.round(off * 1000), np.round(on * 1000))
+    for near in (on, second):
+        assert np.mean(near < 0.06) > 0.5 and np.mean(near > 0.08) < 0.5, np.round(near * 1000)
+        # and on none of these frames farther off than the default (where the axis rule does not
+        # apply, a component no longer than a hand with a short forearm, it is the default's centre)
+        assert np.all(near <= off + 1e-9), (np.round(off * 1000), np.round(near * 1000))
 
 
 def _palm_and_fingers(us, vs, px, top, fingers, half_width):
@@ -275,10 +286,50 @@ def test_the_hand_at_the_less_convex_end_of_the_arm_axis():
     assert default.status == "hand", default.reason
     u, v = np.rint(intr.project(default.palm_center[None])[0]).astype(int)
     assert hand[v, u], (u, v)
+    # the arm-axis rule's second opinion agrees: the default's own centre
+    assert np.array_equal(default.axis_center, default.palm_center)
+
+
+def test_the_second_opinion_lies_at_the_hand_where_the_default_took_the_elbow():
+    """The whole arm in view, its elbow end nearer to the camera and not convex enough to be
+    rejected (a frayed cuff: the forearm's end cut square, with four notches 8 mm wide and 4 cm
+    deep), a hand with thin fingers (8 mm) at the far end: the default takes the near end, while
+    the arm-axis rule's second opinion (``check_axis_length``), whose end regions are the last 12
+    cm along the axis, is the hand, as is the palm centre with ``axis_length`` on."""
+    from tracker.fit.segmentation import SegmentationConfig
+
+    intr = KINECT_V1
+    px = intr.fx / 0.72
+    vs, us = np.mgrid[0:intr.height, 0:intr.width]
+    depth = np.full((intr.height, intr.width), 1.6, dtype=np.float32)
+    top, elbow, half = 250, 440, 0.03 * px
+    arm = (np.abs(us - 320) <= half) & (vs >= top) & (vs <= elbow)
+    for du in np.linspace(-0.018, 0.018, 4):  # the cuff's notches
+        arm &= ~((np.abs(us - (320 + du * px)) <= 0.004 * px) & (vs >= elbow - 0.04 * px))
+    assert not arm[intr.height - 5:].any()
+    depth[arm] = (0.72 - 0.15 * (vs[arm] - top) / (elbow - top)).astype(np.float32)
+    hand = _palm_and_fingers(us, vs, px, top, ((-0.0345, 0.06), (-0.0115, 0.075), (0.0115, 0.08), (0.0345, 0.065)), 0.004)
+    depth[hand] = 0.72
+    frame = Frame(0, depth, intr)
+
+    def on(point, where):
+        u, v = np.rint(intr.project(point[None])[0]).astype(int)
+        return bool(where[v, u])
+
+    default = HandSegmenter()(frame)
+    assert default.status == "hand", default.reason
+    assert on(default.palm_center, arm)
+    assert on(default.axis_center, hand)
+    off = HandSegmenter(SegmentationConfig(check_axis_length=0.0))(frame)
+    np.testing.assert_array_equal(off.palm_center, default.palm_center)
+    assert np.array_equal(off.axis_center, off.palm_center)
+    by_axis = HandSegmenter(SegmentationConfig(axis_length=0.28))(frame)
+    assert on(by_axis.palm_center, hand)
 
 
 @pytest.mark.parametrize("field, value", [("axis_length", -0.1), ("axis_cut_length", float("nan")),
-                                          ("axis_end_length", 0.0), ("axis_end_margin", float("nan"))])
+                                          ("axis_end_length", 0.0), ("axis_end_margin", float("nan")),
+                                          ("check_axis_length", -0.2), ("check_axis_length", float("inf"))])
 def test_the_arm_axis_settings_are_checked(field, value):
     from tracker.errors import InputError
     from tracker.fit.segmentation import SegmentationConfig

@@ -331,7 +331,8 @@ def test_size_calibration_does_not_creep_over_re_initialisations():
                                           ("init_forearm_length", -0.2), ("init_forearm_length", 0.03),
                                           ("init_forearm_length", float("inf")), ("init_forearm_length", True),
                                           ("init_end_shift", -0.01), ("init_end_shift", float("inf")),
-                                          ("init_end_shift", True)])
+                                          ("init_end_shift", True), ("init_axis_offset", -0.1),
+                                          ("init_axis_offset", float("nan"))])
 def test_a_setting_the_tracker_cannot_work_with_is_refused_by_name(field, value):
     from tracker.fit.tracker import TrackerConfig
 
