@@ -426,8 +426,39 @@ def test_a_fresh_fit_away_from_the_arms_hand_end_is_not_tracked_on():
         assert st.status == "init", st.reason
         assert tr.tracking == tracked, (offset, st.reason)
         assert ("away from the hand's end of the arm" in st.reason) == (not tracked)
-        if not tracked:
-            assert tr.step(fr).status in ("init", "lost")  # the next frame initialises again
+        # a fit held back is no evidence for the motion's prediction or the hand's size
+        assert (tr._last_fit is not None) == tracked and tr._scale_steps == int(tracked)
+
+
+def test_the_search_again_does_not_switch_to_a_winner_away_from_the_arms_hand_end(monkeypatch):
+    """While tracking, the search again's winner replaces the estimate only where it passes the
+    fresh fit's check (``init_axis_offset``): a winner 30 cm from the segmented hand is not taken
+    even when it explains the frame better; with the check off, it is."""
+    from tracker.fit.solver import SolveResult
+
+    src = H.HeldoutSource(suite="motion", split="dev", seed=0, sequences=1)
+    fr = next(f for f in (src.frame(j) for j in range(40)) if f.groundtruth.visible and f.meta.get("hand_pixels", 0) > 3000)
+    for offset, switched in ((0.10, False), (0.0, True)):
+        tr = HandTracker(config=TrackerConfig(init_axis_offset=offset))
+        seg = tr.segmenter(fr)
+        assert seg.status == "hand", seg.reason
+        estimate = tr._search(fr, seg)[0].theta
+        tr.theta, tr.tracking, tr._latest_frame = estimate.copy(), True, fr
+        far = estimate.copy()
+        far[0] += 0.30
+        winner = SolveResult(far, 0.0, 1, 0, [0.0])
+
+        def search(frame, seg, winner=winner):
+            yield
+            return winner, None, []
+
+        monkeypatch.setattr(tr, "_search_steps", search)
+        monkeypatch.setattr(tr, "_continue", lambda theta, terms, iterations: SolveResult(theta, 1.0, 1, 0, [1.0]))
+        monkeypatch.setattr(tr, "_beats", lambda res, cur, frame, margin: True)
+        for _ in tr._rerace_steps(fr, estimate.copy()):
+            pass
+        assert tr.rerace_switches == int(switched)
+        np.testing.assert_array_equal(tr.theta, far if switched else estimate)
 
 
 def test_a_hand_in_front_of_a_body_just_beyond_the_far_limit_is_still_a_hand():

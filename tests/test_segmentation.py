@@ -336,3 +336,7 @@ def test_the_arm_axis_settings_are_checked(field, value):
 
     with pytest.raises(InputError, match=field):
         SegmentationConfig(**{"axis_length": 0.28, field: value})
+    # the second opinion needs an end region too, with the option itself off
+    with pytest.raises(InputError, match="axis_end_length"):
+        SegmentationConfig(axis_end_length=0.0)
+    SegmentationConfig(axis_end_length=0.0, check_axis_length=0.0)  # both off: nothing needs it

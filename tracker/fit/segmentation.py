@@ -89,8 +89,9 @@ class SegmentationConfig:
     axis_end_length: float = 0.12
     axis_end_margin: float = 0.12
     axis_cut_length: float = 0.20
-    # With ``axis_length`` off, a component longer than this (metres; 0: never) still gets the
-    # palm centre by the arm-axis rule above, as a second opinion (``Segmentation.axis_center``):
+    # With ``axis_length`` off, a component longer than this (metres; 0: never), or longer than
+    # ``axis_cut_length`` with exactly one end cut by the image's edge, still gets the palm centre
+    # by the arm-axis rule above, as a second opinion (``Segmentation.axis_center``):
     # the tracker does not track on from a fresh fit whose palm lies far from it
     # (``TrackerConfig.init_axis_offset``), a fit on the forearm's far end (the elbow) where the
     # default centre lay there too. The palm centre itself stays the default rule's.
@@ -139,8 +140,8 @@ class Segmentation(NamedTuple):
     arm_direction: np.ndarray | None = None  # (3,) unit vector from the forearm towards the palm, if seen
     far: bool = False  # found (or rejected) by the farther look, beyond z_max (``HandSegmenter(frame, far=True)``)
     # (3,) camera frame, metres: the palm centre by the arm-axis rule (``SegmentationConfig.
-    # check_axis_length``) where it found one at the other end from ``palm_center``; else
-    # ``palm_center`` (with "hand"); None with "no_hand"
+    # check_axis_length``) where the end region that rule picks does not hold ``palm_center``
+    # (mostly the arm's other end); else ``palm_center`` (with "hand"); None with "no_hand"
     axis_center: np.ndarray | None = None
 
     @property
@@ -469,10 +470,11 @@ class HandSegmenter:
             if isinstance(other, _Candidate) and not other.not_a_hand(cfg) and (
                     cand.not_a_hand(cfg) or other.solidity < cand.solidity - cfg.end_solidity_margin):
                 cand = other
-        if axis and cfg.axis_length <= 0 < cfg.check_axis_length and isinstance(cand, _Candidate):
+        if axis and cfg.axis_length <= 0 < cfg.check_axis_length and isinstance(cand, _Candidate) \
+                and not cand.not_a_hand(cfg):  # (a rejected candidate's second opinion is never read)
             # the second opinion: the arm-axis rule's centre, where it lies away from this one's
             end = self._axis_end(d, comp, rx, ry, border, cfg.check_axis_length)
-            if end is not None and not end[self._pixel(cand.center, rx, ry, d)]:
+            if end is not None and not end[self._pixel(cand.center, rx, ry)]:
                 other = self._axis_candidate(d, mask, end, comp, rx, ry, fx)
                 if other is not None:
                     cand = cand._replace(axis_center=other.center)
@@ -488,7 +490,7 @@ class HandSegmenter:
         return None
 
     @staticmethod
-    def _pixel(point: np.ndarray, rx, ry, d) -> tuple[int, int]:
+    def _pixel(point: np.ndarray, rx, ry) -> tuple[int, int]:
         """The window's pixel (row, column) whose ray passes nearest a camera-frame point (the
         rays' x/z vary along the columns only, y/z along the rows only)."""
         return (int(np.argmin(np.abs(ry[:, 0] - point[1] / point[2]))),

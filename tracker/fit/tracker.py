@@ -155,10 +155,11 @@ class TrackerConfig:
     # A fresh fit whose palm lies more than this (metres) from the segmentation's arm-axis palm
     # centre (``Segmentation.axis_center``: the hand's end of a long component by its outline,
     # ``SegmentationConfig.check_axis_length``, else the segmented palm centre) is reported but
-    # not tracked on: the next frame initialises again. It catches fits on the forearm's far
-    # end, the elbow, where the default palm centre lay too (held-out dev gestures, 40
-    # sequences: mean keypoint error 16.1 -> 15.5 mm, tracked frames more than 80 mm off 1.9 ->
-    # 1.6%; motion and scenes the same; docs/architecture.md). 0: off.
+    # not tracked on (nor taken as evidence for the velocity or the size): the next frame
+    # initialises again. It catches fits on the forearm's far end, the elbow, where the default
+    # palm centre lay too. The fits it holds back are mostly wrong (held-out dev: 21 of 25 more
+    # than 80 mm off; test: 16 of 25); the suites' totals move both ways (dev gestures 16.1 ->
+    # 15.4 mm, scenes 18.75 -> 18.37; test scenes 52.3 -> 53.6 mm; docs/architecture.md). 0: off.
     init_axis_offset: float = 0.10
     min_points: int = 60
     silhouette_weight: float = 0.5  # the 2-D model-to-data term, relative to the data term
@@ -408,6 +409,8 @@ class HandTracker:
             cur = self._continue(self.theta, terms, self.config.init_iterations)
             if not self._beats(res, cur, latest, 0.0):
                 return
+        if self._off_the_arm_end(self.model.keypoints(res.theta), seg):
+            return  # a winner away from the arm's hand end is no fresh fit's evidence either (_initialise)
         log.debug("frame %d: the search again found a better fit (energy %.3g vs %.3g)", latest.index,
                   res.energy, cur.energy)
         self.theta = res.theta.copy()
@@ -636,7 +639,11 @@ class HandTracker:
         return self.solver.solve(theta, terms + [self._prior], iterations=iterations)
 
     def _finish(self, frame: Frame, theta: np.ndarray, data: DataTerm, iterations: int, ms: dict,
-                status: str, check: np.ndarray | None = None) -> HandState:
+                status: str, check: np.ndarray | None = None, held_back: bool = False) -> HandState:
+        """The frame's state from a solve's θ: the monitor's verdict (residual, unexplained points,
+        fingers in free space), the size calibration's step and the fit remembered for the motion's
+        prediction. ``held_back``: a fresh fit found wrong by a check of its own (``_initialise``):
+        it neither calibrates the size nor is remembered."""
         cfg = self.config
         t = time.perf_counter()
         pose = self.model.forward(theta)
@@ -650,8 +657,8 @@ class HandTracker:
             # were culled to those near the model, so they cannot tell that the hand moved away).
             dc = self.capsules.distances(pose, check)
             outliers = max(outliers, float(np.mean(dc > cfg.outlier_mm / 1000)))
-        if cfg.calibrate_scale and self._scale_steps < cfg.scale_frames and (self._rerace_job is None
-                                                                           or status != "tracking"):
+        if cfg.calibrate_scale and not held_back and self._scale_steps < cfg.scale_frames and (
+                self._rerace_job is None or status != "tracking"):
             self._calibrate_scale(theta, data)
             self._scale_steps += 1
         lost = residual > cfg.lost_residual_mm or outliers > cfg.lost_outlier_fraction
@@ -666,7 +673,7 @@ class HandTracker:
         if not (lost and status == "tracking"):
             # a lost tracked step is followed at once by an initialisation, which counts from the
             # fit before (a fresh one or not: only two fresh fits give a velocity)
-            self._remember_fit(frame, None if lost else theta, status)
+            self._remember_fit(frame, None if lost or held_back else theta, status)
         if lost and status == "tracking":
             self.tracking = False
             ms["total"] = sum(ms.values())
@@ -819,21 +826,24 @@ class HandTracker:
         t = time.perf_counter()
         res, data, _ = self._search(frame, seg)
         ms["init"] = (time.perf_counter() - t) * 1000
-        state = self._finish(frame, res.theta, data, res.iterations, ms, "init")
+        # a fit on the forearm's far end is not a velocity's or the size's evidence either
+        off_end = self._off_the_arm_end(self.model.keypoints(res.theta), seg)
+        state = self._finish(frame, res.theta, data, res.iterations, ms, "init", held_back=off_end)
         if self.config.init_border_px > 0 and self.tracking and self._cut_by_border(state.keypoints_m, frame):
             # A hand cut by the image's edge (entering the view) is only part of the evidence: the
             # next frame initialises again rather than tracking on from a partial view's fit.
             self.tracking = False
             state.reason = "the fit reaches the image's edge: not tracked on, the next frame initialises again"
-        elif self.tracking and self._off_the_arm_end(state.keypoints_m, seg):
+        elif self.tracking and off_end:
             self.tracking = False
             state.reason = ("the fit's palm lies away from the hand's end of the arm: not tracked on, the next "
                             "frame initialises again")
         return state
 
     def _off_the_arm_end(self, keypoints: np.ndarray, seg) -> bool:
-        """Whether a fresh fit's palm (its keypoints, camera frame) lies more than
-        ``init_axis_offset`` from the segmentation's arm-axis palm centre (``Segmentation.axis_center``)."""
+        """Whether a fit's palm (its keypoints, camera frame) lies more than ``init_axis_offset``
+        from the segmentation's arm-axis palm centre (``Segmentation.axis_center``; where the
+        segmentation gave no second opinion, its palm centre)."""
         limit = self.config.init_axis_offset
         if limit <= 0 or seg.axis_center is None:
             return False
