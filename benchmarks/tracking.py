@@ -335,6 +335,10 @@ def main() -> None:
         # the default suites' 6-8 sequences let one sequence move a figure by millimetres (and the
         # same code gave other figures on another machine): three times as many, the test split
         bench_heldout(("test",), "24 sequences a suite", sequences=24)
+        # the same 24 without the check that holds back fresh fits away from the arm's hand end
+        # (TrackerConfig.init_axis_offset): what it changes on sequences it was not tuned on
+        bench_heldout(("test",), "24 sequences a suite, arm's-end check off", TrackerConfig(init_axis_offset=0.0),
+                      sequences=24)
         bench_from_truth()
         bench_segmentation(Path(args.out) / "segmentation")
         bench_far_look()

@@ -110,6 +110,12 @@ class SegmentationConfig:
     # this share of its outline, a candidate is such a slice. 1.0: off.
     max_beyond: float = 0.4
 
+    @property
+    def axis_rule_used(self) -> bool:
+        """Whether the arm-axis rule runs at all: as the palm centre (``axis_length``) or as the
+        second opinion (``check_axis_length``)."""
+        return self.axis_length > 0 or self.check_axis_length > 0
+
     def __post_init__(self) -> None:
         for name, want in (("z_min", "a depth in metres"), ("z_max", "a depth in metres"),
                            ("z_max_far", "0 (off) or a depth in metres")):
@@ -124,7 +130,7 @@ class SegmentationConfig:
                 raise InputError(f"SegmentationConfig.{name} must be a length in metres, got {getattr(self, name)!r}")
         if not (isinstance(self.axis_end_margin, numbers.Real) and np.isfinite(self.axis_end_margin)):
             raise InputError(f"SegmentationConfig.axis_end_margin must be a finite number, got {self.axis_end_margin!r}")
-        if (self.axis_length > 0 or self.check_axis_length > 0) and not self.axis_end_length > 0:
+        if self.axis_rule_used and not self.axis_end_length > 0:
             raise InputError("SegmentationConfig.axis_end_length must be > 0 with axis_length or check_axis_length on, "
                              f"got {self.axis_end_length!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
@@ -383,7 +389,7 @@ class HandSegmenter:
         ry = ry[r0:r1, c0:c1]
         color = frame.color[r0:r1, c0:c1] if frame.color is not None else None
         border = None
-        if (cfg.axis_length > 0 or cfg.check_axis_length > 0) and cfg.axis_cut_length > 0:
+        if cfg.axis_rule_used and cfg.axis_cut_length > 0:
             # the window's pixels within END_EDGE_PX of the image's edge, where the view cuts a surface
             e = END_EDGE_PX
             rows, cols = np.arange(r0, r1), np.arange(c0, c1)
