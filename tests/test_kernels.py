@@ -29,6 +29,50 @@ def test_closest_points_carry_their_bone_frame_coordinates(side, rng):
                                        atol=1e-12)
 
 
+def _closest_in_order(P, A, B, r0, r1, front_only):
+    """The plain pass: every cone in index order, a later one only where it matches strictly
+    better (no bounding spheres, no cone tried first)."""
+    from tracker.fit.correspondences import _on_cone, cone_terms
+
+    U, Ls, slope, dr, _, _ = cone_terms(A, B, r0, r1)
+    o = np.zeros(3)
+    out = []
+    for p in P:
+        best, bj, rest = np.inf, -1, (0.0,) * 6
+        for j in range(len(A)):
+            ok, d, *surface = _on_cone(j, p[0], p[1], p[2], A, U, Ls, slope, dr, r0, o, front_only, best, True)
+            if ok:
+                best, bj, rest = d, j, tuple(surface)
+        out.append((best, bj) + rest)
+    return out
+
+
+@pytest.mark.parametrize("front_only", [True, False])
+def test_pruned_closest_cone_is_the_plain_pass_for_any_first_cone(front_only, rng):
+    """``closest_on_cones`` skips cones by their bounding spheres and tries a neighbour's cone
+    first: the same match, bit for bit, as the plain pass over the cones in order, whichever cone
+    it tries first; of two identical cones (an exact tie) the lower index wins."""
+    from tracker.fit.correspondences import closest_on_cones, cone_terms
+
+    m = HandModel()
+    cs = CapsuleSet(m)
+    for _ in range(3):
+        pose = m.forward(random_theta(m, rng))
+        A, B = (np.array(x) for x in cs.posed(pose))
+        r0, r1 = cs.r0.copy(), cs.r1.copy()
+        # an exact copy of cone 7 at the end: every point nearest to it ties
+        A, B, r0, r1 = (np.concatenate([x, x[7:8]]) for x in (A, B, r0, r1))
+        P = np.concatenate([pose.t + rng.normal(0, 0.05, (150, 3)), pose.t + rng.normal(0, 0.3, (50, 3))])
+        U, Ls, slope, dr, mid, reach = cone_terms(A, B, r0, r1)
+        want = _closest_in_order(P, A, B, r0, r1, front_only)
+        assert any(w[1] == 7 for w in want) and not any(w[1] == len(A) - 1 for w in want)
+        o = np.zeros(3)
+        for p, w in zip(P, want):
+            for first in (-1, 0, 7, len(A) - 1, int(rng.integers(len(A)))):
+                got = closest_on_cones(p[0], p[1], p[2], A, U, Ls, slope, dr, mid, reach, r0, o, front_only, first)
+                assert got == w, (first, got, w)
+
+
 def test_posed_end_points_are_shared_per_pose_and_read_only(rng):
     m = HandModel()
     cs = CapsuleSet(m)

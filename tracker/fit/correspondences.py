@@ -21,12 +21,16 @@ from tracker.model.hand_model import HandModel, HandPose
 @njit(cache=True)
 def cone_terms(A, B, r0, r1):
     """Per round cone, once per pose: unit axis U (C, 3), length L (C,), the slope term that moves
-    the touching envelope sphere back along the axis, and the radius' rate along the axis."""
+    the touching envelope sphere back along the axis, the radius' rate along the axis, and a
+    bounding sphere (centre ``mid`` (C, 3), radius ``reach`` (C,): half the length plus the larger
+    radius)."""
     C = A.shape[0]
     U = np.empty((C, 3))
     Ls = np.empty(C)
     slope = np.empty(C)
     dr = np.empty(C)
+    mid = np.empty((C, 3))
+    reach = np.empty(C)
     for j in range(C):
         ux, uy, uz = B[j, 0] - A[j, 0], B[j, 1] - A[j, 1], B[j, 2] - A[j, 2]
         L = np.sqrt(ux * ux + uy * uy + uz * uz)
@@ -35,74 +39,108 @@ def cone_terms(A, B, r0, r1):
         k = (r0[j] - r1[j]) / L
         slope[j] = k / np.sqrt(max(1.0 - k * k, 1e-12))
         dr[j] = (r1[j] - r0[j]) / L
-    return U, Ls, slope, dr
+        mid[j, 0], mid[j, 1], mid[j, 2] = 0.5 * (A[j, 0] + B[j, 0]), 0.5 * (A[j, 1] + B[j, 1]), 0.5 * (A[j, 2] + B[j, 2])
+        reach[j] = 0.5 * L + max(r0[j], r1[j])
+    return U, Ls, slope, dr, mid, reach
 
 
-@njit(cache=True, fastmath=True)
-def closest_on_cones(px, py, pz, A, U, Ls, slope, dr, r0, o, front_only):
+@njit(cache=True, fastmath=True, inline="always")
+def _on_cone(j, px, py, pz, A, U, Ls, slope, dr, r0, o, front_only, best, strict):
+    """Cone j's match of the point (px, py, pz), if it beats ``best`` (``strict``: by less; else
+    a tie beats it too): (whether it does, signed distance, surface point x, y, z, unit normal
+    x, y, z)."""
+    ux, uy, uz = U[j, 0], U[j, 1], U[j, 2]
+    L = Ls[j]
+    qx, qy, qz = px - A[j, 0], py - A[j, 1], pz - A[j, 2]
+    x = qx * ux + qy * uy + qz * uz
+    rx, ry, rz = qx - x * ux, qy - x * uy, qz - x * uz
+    y = np.sqrt(rx * rx + ry * ry + rz * rz)
+    # the envelope sphere touching the closest point: its centre moves back along the axis
+    t = min(max(x - y * slope[j], 0.0), L)
+    r = r0[j] + dr[j] * t
+    dx, dy, dz = qx - t * ux, qy - t * uy, qz - t * uz
+    dn = np.sqrt(dx * dx + dy * dy + dz * dz)
+    d = dn - r
+    if d > best or (strict and d == best):
+        return False, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if dn < 1e-12:  # on the axis: any direction perpendicular to it
+        dx, dy, dz = uy, -ux, 0.0
+        if abs(dx) + abs(dy) < 1e-9:
+            dx, dy, dz = 0.0, uz, -uy
+        dn = np.sqrt(dx * dx + dy * dy + dz * dz)
+    nx, ny, nz = dx / dn, dy / dn, dz / dn
+    sx = A[j, 0] + t * ux + r * nx
+    sy = A[j, 1] + t * uy + r * ny
+    sz = A[j, 2] + t * uz + r * nz
+    if front_only and nx * (sx - o[0]) + ny * (sy - o[1]) + nz * (sz - o[2]) >= 0.0:
+        # The closest point faces away from the camera, which cannot have seen it: take the
+        # nearest point of the front-facing part instead, on the rim (normal ⟂ view ray),
+        # and let the residual point straight at the target (point-to-point).
+        cx, cy, cz = A[j, 0] + t * ux, A[j, 1] + t * uy, A[j, 2] + t * uz
+        vx, vy, vz = cx - o[0], cy - o[1], cz - o[2]
+        vn = np.sqrt(vx * vx + vy * vy + vz * vz)
+        vx, vy, vz = vx / vn, vy / vn, vz / vn
+        dot = nx * vx + ny * vy + nz * vz
+        mx, my, mz = nx - dot * vx, ny - dot * vy, nz - dot * vz
+        mn = np.sqrt(mx * mx + my * my + mz * mz)
+        if mn < 1e-9:
+            return False, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        sx, sy, sz = cx + r * mx / mn, cy + r * my / mn, cz + r * mz / mn
+        ex, ey, ez = px - sx, py - sy, pz - sz
+        d = np.sqrt(ex * ex + ey * ey + ez * ez)
+        if d > best or (strict and d == best) or d < 1e-12:
+            return False, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        nx, ny, nz = ex / d, ey / d, ez / d
+    return True, d, sx, sy, sz, nx, ny, nz
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def closest_on_cones(px, py, pz, A, U, Ls, slope, dr, mid, reach, r0, o, front_only, first=-1):
     """The closest point of one target point (px, py, pz) on the union of round cones (end points
     A, terms from ``cone_terms``): (signed distance, cone index or -1 when no front-facing match,
-    the surface point's x, y, z, its unit normal's x, y, z)."""
+    the surface point's x, y, z, its unit normal's x, y, z). Of cones that match equally well the
+    first in index order wins. ``first``: a cone to try before the others (a neighbouring point's
+    match), which only saves time: the answer is the same for any ``first``."""
     best = np.inf
     bj = -1
     bsx = bsy = bsz = 0.0
     bnx = bny = bnz = 0.0
+    if first >= 0:
+        ok, d, sx, sy, sz, nx, ny, nz = _on_cone(first, px, py, pz, A, U, Ls, slope, dr, r0, o, front_only,
+                                                 best, True)
+        if ok:
+            best, bj = d, first
+            bsx, bsy, bsz, bnx, bny, bnz = sx, sy, sz, nx, ny, nz
     for j in range(A.shape[0]):
-        ux, uy, uz = U[j, 0], U[j, 1], U[j, 2]
-        L = Ls[j]
-        qx, qy, qz = px - A[j, 0], py - A[j, 1], pz - A[j, 2]
-        x = qx * ux + qy * uy + qz * uz
-        rx, ry, rz = qx - x * ux, qy - x * uy, qz - x * uz
-        y = np.sqrt(rx * rx + ry * ry + rz * rz)
-        # the envelope sphere touching the closest point: its centre moves back along the axis
-        t = min(max(x - y * slope[j], 0.0), L)
-        r = r0[j] + dr[j] * t
-        dx, dy, dz = qx - t * ux, qy - t * uy, qz - t * uz
-        dn = np.sqrt(dx * dx + dy * dy + dz * dz)
-        d = dn - r
-        if d >= best:
+        if j == first:
             continue
-        if dn < 1e-12:  # on the axis: any direction perpendicular to it
-            dx, dy, dz = uy, -ux, 0.0
-            if abs(dx) + abs(dy) < 1e-9:
-                dx, dy, dz = 0.0, uz, -uy
-            dn = np.sqrt(dx * dx + dy * dy + dz * dz)
-        nx, ny, nz = dx / dn, dy / dn, dz / dn
-        sx = A[j, 0] + t * ux + r * nx
-        sy = A[j, 1] + t * uy + r * ny
-        sz = A[j, 2] + t * uz + r * nz
-        if front_only and nx * (sx - o[0]) + ny * (sy - o[1]) + nz * (sz - o[2]) >= 0.0:
-            # The closest point faces away from the camera, which cannot have seen it: take the
-            # nearest point of the front-facing part instead, on the rim (normal ⟂ view ray),
-            # and let the residual point straight at the target (point-to-point).
-            cx, cy, cz = A[j, 0] + t * ux, A[j, 1] + t * uy, A[j, 2] + t * uz
-            vx, vy, vz = cx - o[0], cy - o[1], cz - o[2]
-            vn = np.sqrt(vx * vx + vy * vy + vz * vz)
-            vx, vy, vz = vx / vn, vy / vn, vz / vn
-            dot = nx * vx + ny * vy + nz * vz
-            mx, my, mz = nx - dot * vx, ny - dot * vy, nz - dot * vz
-            mn = np.sqrt(mx * mx + my * my + mz * mz)
-            if mn < 1e-9:
+        # A cone whose bounding sphere lies farther than the best match so far cannot win: its
+        # signed distance, and the rim's (a point on its surface), are at least the distance to the
+        # sphere. The margin keeps float rounding from skipping a tie that the full test would take.
+        lim = best + reach[j] + 1e-9
+        if lim > 0.0:
+            mx0, my0, mz0 = px - mid[j, 0], py - mid[j, 1], pz - mid[j, 2]
+            if mx0 * mx0 + my0 * my0 + mz0 * mz0 >= lim * lim:
                 continue
-            sx, sy, sz = cx + r * mx / mn, cy + r * my / mn, cz + r * mz / mn
-            ex, ey, ez = px - sx, py - sy, pz - sz
-            d = np.sqrt(ex * ex + ey * ey + ez * ez)
-            if d >= best or d < 1e-12:
-                continue
-            nx, ny, nz = ex / d, ey / d, ez / d
-        best = d
-        bj = j
-        bsx, bsy, bsz, bnx, bny, bnz = sx, sy, sz, nx, ny, nz
+        # a tie goes to the lower index, as in a plain pass over the cones in order
+        ok, d, sx, sy, sz, nx, ny, nz = _on_cone(j, px, py, pz, A, U, Ls, slope, dr, r0, o, front_only,
+                                                 best, j > bj)
+        if ok:
+            best, bj = d, j
+            bsx, bsy, bsz, bnx, bny, bnz = sx, sy, sz, nx, ny, nz
     return best, bj, bsx, bsy, bsz, bnx, bny, bnz
 
 
 @njit(cache=True, fastmath=True)
 def _closest_round_cones(P, A, B, r0, r1, o, front_only, surf, nrm, dist, idx,
                          capbone, root, M, t0, local):
-    U, Ls, slope, dr = cone_terms(A, B, r0, r1)
+    U, Ls, slope, dr, mid, reach = cone_terms(A, B, r0, r1)
+    prev = -1  # the last point's cone: the points come in image order, a neighbour's is often theirs
     for i in range(P.shape[0]):
         best, bj, sx, sy, sz, nx, ny, nz = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr,
-                                                            r0, o, front_only)
+                                                            mid, reach, r0, o, front_only, prev)
+        if bj >= 0:
+            prev = bj
         dist[i] = best
         idx[i] = bj
         if bj < 0:

@@ -44,11 +44,15 @@ def _match(P, A0h, B0h, R, t, r0, r1, huber, A, B, S, w):
         for a in range(3):
             A[j, a] = R[a, 0] * A0h[j, 0] + R[a, 1] * A0h[j, 1] + R[a, 2] * A0h[j, 2] + t[a]
             B[j, a] = R[a, 0] * B0h[j, 0] + R[a, 1] * B0h[j, 1] + R[a, 2] * B0h[j, 2] + t[a]
-    U, Ls, slope, dr = cone_terms(A, B, r0, r1)
+    U, Ls, slope, dr, mid, reach = cone_terms(A, B, r0, r1)
     matched = 0
     loss = 0.0
+    prev = -1  # the last point's cone, tried first (the same answer, sooner)
     for i in range(P.shape[0]):
-        d, bj, sx, sy, sz, _, _, _ = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr, r0, o, True)
+        d, bj, sx, sy, sz, _, _, _ = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr, mid, reach, r0, o,
+                                                     True, prev)
+        if bj >= 0:
+            prev = bj
         if bj < 0:
             w[i] = 0.0
             S[i, 0], S[i, 1], S[i, 2] = P[i, 0], P[i, 1], P[i, 2]
