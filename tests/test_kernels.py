@@ -73,6 +73,23 @@ def test_pruned_closest_cone_is_the_plain_pass_for_any_first_cone(front_only, rn
                 assert got == w, (first, got, w)
 
 
+def test_closest_with_each_points_last_cone_first_is_the_same_match(rng):
+    """``CapsuleSet.closest(cones=...)``: a cone per point tried first (the data term passes each
+    point's last match) gives the same correspondences, and hands back each point's cone."""
+    m = HandModel()
+    cs = CapsuleSet(m)
+    pose = m.forward(random_theta(m, rng))
+    P = pose.t + rng.normal(0, 0.06, (300, 3))
+    plain = cs.closest(pose, P)
+    for cones in (np.full(len(P), -1, dtype=np.int64), rng.integers(-1, len(cs.r0) + 3, len(P)).astype(np.int64)):
+        got = cs.closest(pose, P, cones=cones)
+        for a, b in zip(got, plain):
+            assert np.array_equal(a, b)
+        assert np.array_equal(cs.bone[cones[got.valid]], got.bones[got.valid]) and np.all(cones[~got.valid] == -1)
+    with pytest.raises(ValueError, match="cones"):
+        cs.closest(pose, P, cones=np.zeros(len(P), dtype=np.int32))
+
+
 def test_posed_end_points_are_shared_per_pose_and_read_only(rng):
     m = HandModel()
     cs = CapsuleSet(m)

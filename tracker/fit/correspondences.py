@@ -105,6 +105,8 @@ def closest_on_cones(px, py, pz, A, U, Ls, slope, dr, mid, reach, r0, o, front_o
     bj = -1
     bsx = bsy = bsz = 0.0
     bnx = bny = bnz = 0.0
+    if first >= A.shape[0]:
+        first = -1
     if first >= 0:
         ok, d, sx, sy, sz, nx, ny, nz = _on_cone(first, px, py, pz, A, U, Ls, slope, dr, r0, o, front_only,
                                                  best, True)
@@ -133,12 +135,16 @@ def closest_on_cones(px, py, pz, A, U, Ls, slope, dr, mid, reach, r0, o, front_o
 
 @njit(cache=True, fastmath=True)
 def _closest_round_cones(P, A, B, r0, r1, o, front_only, surf, nrm, dist, idx,
-                         capbone, root, M, t0, local):
+                         capbone, root, M, t0, local, hint):
+    """``hint`` (N,): a cone per point to try first (-1: the last point's; the points come in
+    image order, and a neighbour's cone is often theirs), e.g. the last match's: it saves time
+    only, the matches are the same."""
     U, Ls, slope, dr, mid, reach = cone_terms(A, B, r0, r1)
-    prev = -1  # the last point's cone: the points come in image order, a neighbour's is often theirs
+    prev = -1
     for i in range(P.shape[0]):
+        first = hint[i] if hint[i] >= 0 else prev
         best, bj, sx, sy, sz, nx, ny, nz = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr,
-                                                            mid, reach, r0, o, front_only, prev)
+                                                            mid, reach, r0, o, front_only, first)
         if bj >= 0:
             prev = bj
         dist[i] = best
@@ -220,12 +226,14 @@ class CapsuleSet:
         return a, b
 
     def closest(self, pose: HandPose, points: np.ndarray, front_only: bool = True,
-                view_origin: np.ndarray | None = None) -> Correspondences:
+                view_origin: np.ndarray | None = None, cones: np.ndarray | None = None) -> Correspondences:
         """Closest points on the round cones' surfaces for camera-frame ``points`` (N, 3).
 
         Each point takes the round cone of least signed distance (the union's distance field),
         among those whose closest point faces ``view_origin`` (the camera, at the origin) when
-        ``front_only``.
+        ``front_only``. ``cones`` (N,) int64, read and written: on entry, a cone per point to try
+        first (-1: none), e.g. the last match's, which only saves time; on return, each point's
+        matched cone (-1: none).
         """
         P = np.ascontiguousarray(points, dtype=np.float64)
         A, B = self.posed(pose)
@@ -236,8 +244,16 @@ class CapsuleSet:
         dist = np.empty(n)
         idx = np.empty(n, dtype=np.int64)
         local = np.empty((n, 3))
+        if cones is None:
+            hint = np.full(n, -1, dtype=np.int64)
+        elif cones.shape != (n,) or cones.dtype != np.int64:
+            raise ValueError(f"closest: cones must be an int64 array of shape ({n},), got {cones.dtype} {cones.shape}")
+        else:
+            hint = cones
         _closest_round_cones(P, A, B, self.r0, self.r1, o, bool(front_only), surf, nrm, dist, idx,
-                             self.bone, pose.root_frames, pose.M, pose.t, local)
+                             self.bone, pose.root_frames, pose.M, pose.t, local, hint)
+        if cones is not None:
+            cones[:] = idx
         valid = idx >= 0
         bones = self.bone[np.maximum(idx, 0)]
         return Correspondences(surf, nrm, bones, local, dist, valid)

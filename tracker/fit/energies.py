@@ -92,10 +92,12 @@ class DataTerm:
         self.corr: Correspondences | None = None
         self._w = np.zeros(0)
         self._loss = 0.0
+        # each point's last matched cone, tried first at the next match (the same matches, sooner)
+        self._cones = np.full(len(self.points), -1, dtype=np.int64)
 
     def update(self, pose: HandPose) -> Correspondences:
         """Match the points at ``pose``; their Huber weights and loss come with the match."""
-        self.corr = self.capsules.closest(pose, self.points)
+        self.corr = self.capsules.closest(pose, self.points, cones=self._cones)
         self._w = np.empty(len(self.points))
         self._loss = _huber(self.corr.distance, self.corr.valid, self.huber, self._w)
         return self.corr
