@@ -390,8 +390,9 @@ def test_terms_marked_posture_only_do_not_change_under_rigid_motion(rng):
 
 
 def test_rigid_hypotheses_are_ranked_by_the_solvers_energy():
-    """The initialisation ranks its rigidly aligned hypotheses from the alignment's own last match
-    and each posture's posture-only terms computed once: the same energies as the solver's."""
+    """The initialisation ranks its rigidly aligned hypotheses from the alignment's own last match,
+    each posture's posture-only terms computed once and the silhouette's energies of all of a
+    posture's hypotheses in one pass: the same energies as the solver's."""
     from tracker.fit.energies import DataTerm
     from tracker.fit.tracker import HandTracker
 
@@ -409,6 +410,8 @@ def test_rigid_hypotheses_are_ranked_by_the_solvers_energy():
     sil = Silhouette(seg.mask[ys.min():ys.max() + 1, xs.min():xs.max() + 1], xs.min(), ys.min())
     terms = tr._terms(sparse, sil, fr.intrinsics, None)
     assert any(getattr(t, "posture_only", False) for t in terms[1:])
+    # and the silhouette, in one pass per posture as rigid motions of the posture
+    assert any(hasattr(t, "rigid_energies") for t in terms[1:])
     ranked = tr._rigid_ranked(tr._hypotheses(pts, seg.palm_center, seg.arm_direction), sparse, terms)
     assert len(ranked) > 10 and all(a[0] <= b[0] for a, b in zip(ranked, ranked[1:]))
     for energy, th in ranked:

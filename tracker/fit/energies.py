@@ -196,6 +196,26 @@ def _silhouette_residuals(p, fx, fy, cx, cy, mask, u0, v0, pix, z, eu, ev, out):
         ev[i] = (pix[bk, 1] - v) * zi / fy
 
 
+@njit(cache=True)
+def _silhouette_rigid_energies(p0, Rs, ts, fx, fy, cx, cy, mask, u0, v0, pix, out):
+    """For each rigid motion (Rs (H, 3, 3), ts (H, 3)) of the camera-frame points p0 (N, 3), the
+    silhouette residuals' Σ (eu² + ev²) (``_silhouette_residuals``'s) into ``out`` (H,)."""
+    n = p0.shape[0]
+    p = np.empty((n, 3))
+    z, eu, ev = np.empty(n), np.empty(n), np.empty(n)
+    off = np.empty(n, dtype=np.bool_)
+    for h in range(Rs.shape[0]):
+        R, t = Rs[h], ts[h]
+        for i in range(n):
+            for a in range(3):
+                p[i, a] = R[a, 0] * p0[i, 0] + R[a, 1] * p0[i, 1] + R[a, 2] * p0[i, 2] + t[a]
+        _silhouette_residuals(p, fx, fy, cx, cy, mask, u0, v0, pix, z, eu, ev, off)
+        e = 0.0
+        for i in range(n):
+            e += eu[i] * eu[i] + ev[i] * ev[i]
+        out[h] = e
+
+
 class Silhouette:
     """The hand's silhouette: a mask inside an image window at pixel offset ``u0, v0``, and its
     boundary pixels (the nearest silhouette pixel of a point outside always lies on them)."""
@@ -241,6 +261,20 @@ class SilhouetteTerm:
         self._lin = self._residuals(model, pose)
         _, _, eu, ev, _ = self._lin
         return float(self.weight * np.sum(eu * eu + ev * ev))
+
+    def rigid_energies(self, model: HandModel, pose: HandPose, rotations: np.ndarray,
+                       translations: np.ndarray) -> np.ndarray:
+        """The term's energy (H,) at each pose that moves ``pose``'s points rigidly, x -> R x + t
+        (``rotations`` (H, 3, 3), ``translations`` (H, 3), camera frame, metres): many rigid
+        hypotheses of one posture in one compiled pass. Does not linearise the term."""
+        p0 = model.points(pose, self.bones, self.local)
+        out = np.empty(len(rotations))
+        sil, intr = self.sil, self.intr
+        _silhouette_rigid_energies(p0, np.ascontiguousarray(rotations, dtype=np.float64),
+                                   np.ascontiguousarray(translations, dtype=np.float64), float(intr.fx),
+                                   float(intr.fy), float(intr.cx), float(intr.cy), sil.mask, sil.u0, sil.v0,
+                                   sil.pix, out)
+        return self.weight * out
 
     def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
         p, z, eu, ev, out = self._lin if self._lin is not None else self._residuals(model, pose)

@@ -1005,20 +1005,33 @@ class HandTracker:
         assert terms[0] is data
         others = terms[1:]
         # a term that depends on the posture alone (``posture_only``) is the same for every
-        # rigidly aligned hypothesis of a posture: computed once per posture
-        once: dict = {}
-        ranked = []
-        for th, loss in zip(aligned.thetas, aligned.loss):
-            pose = self.model.forward(th)
-            key = th[N_POSE:].tobytes()
-            energy = 0.0 + data.weight * float(loss)  # summed in the solver's order: the data term first
+        # rigidly aligned hypothesis of a posture: computed once per posture; one that offers
+        # ``rigid_energies`` (the silhouette) takes all of a posture's hypotheses in one pass,
+        # as rigid motions of the posture at the identity root (camera-frame points R S p + t)
+        groups: dict = {}
+        for h, th in enumerate(aligned.thetas):
+            groups.setdefault(th[N_POSE:].tobytes(), []).append(h)
+        per_term = np.zeros((len(others), len(aligned.thetas)))
+        for members in groups.values():
+            th0 = aligned.thetas[members[0]]
+            canonical = np.concatenate([np.zeros(N_POSE), th0[N_POSE:]])
+            pose0 = self.model.forward(canonical)
             for k, t in enumerate(others):
                 if getattr(t, "posture_only", False):
-                    if (key, k) not in once:
-                        once[(key, k)] = t.energy(self.model, pose, th)
-                    energy += once[(key, k)]
+                    per_term[k, members] = t.energy(self.model, pose0, canonical)
+                elif hasattr(t, "rigid_energies"):
+                    Rs = np.array([exp_so3(aligned.thetas[h][3:6]) for h in members])
+                    ts = np.array([aligned.thetas[h][0:3] for h in members])
+                    per_term[k, members] = t.rigid_energies(self.model, pose0, Rs, ts)
                 else:
-                    energy += t.energy(self.model, pose, th)
+                    for h in members:
+                        th = aligned.thetas[h]
+                        per_term[k, h] = t.energy(self.model, self.model.forward(th), th)
+        ranked = []
+        for h, (th, loss) in enumerate(zip(aligned.thetas, aligned.loss)):
+            energy = 0.0 + data.weight * float(loss)  # summed in the solver's order: the data term first
+            for k in range(len(others)):
+                energy += float(per_term[k, h])
             ranked.append((energy, th))
         ranked.sort(key=lambda x: x[0])
         return ranked
