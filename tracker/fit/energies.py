@@ -216,6 +216,35 @@ def _silhouette_rigid_energies(p0, Rs, ts, fx, fy, cx, cy, mask, u0, v0, pix, ou
         out[h] = e
 
 
+@njit(cache=True)
+def _silhouette_rows(off, bones, local, p, z, eu, ev):
+    """The rows of the points off the silhouette (``off``): their u rows, then their v rows, as
+    (bones (2k,), bone-frame points (2k, 3), camera-frame directions (2k, 3), residuals (2k,)):
+    d(u)·z/f = (1, 0, -x/z)·dp and d(v)·z/f = (0, 1, -y/z)·dp."""
+    k = 0
+    for i in range(off.shape[0]):
+        k += off[i]
+    b2 = np.empty(2 * k, dtype=np.int64)
+    l2 = np.empty((2 * k, 3))
+    d = np.zeros((2 * k, 3))
+    e = np.empty(2 * k)
+    j = 0
+    for i in range(off.shape[0]):
+        if not off[i]:
+            continue
+        for r in (j, j + k):
+            b2[r] = bones[i]
+            l2[r, 0], l2[r, 1], l2[r, 2] = local[i, 0], local[i, 1], local[i, 2]
+        d[j, 0] = 1.0
+        d[j, 2] = -p[i, 0] / z[i]
+        d[j + k, 1] = 1.0
+        d[j + k, 2] = -p[i, 1] / z[i]
+        e[j] = eu[i]
+        e[j + k] = ev[i]
+        j += 1
+    return b2, l2, d, e
+
+
 class Silhouette:
     """The hand's silhouette: a mask inside an image window at pixel offset ``u0, v0``, and its
     boundary pixels (the nearest silhouette pixel of a point outside always lies on them)."""
@@ -280,16 +309,9 @@ class SilhouetteTerm:
         p, z, eu, ev, out = self._lin if self._lin is not None else self._residuals(model, pose)
         if not out.any():
             return
-        b, loc, pp, zz = self.bones[out], self.local[out], p[out], z[out]
-        k = len(b)
-        # d(u)·z/f = (1, 0, -x/z)·dp and d(v)·z/f = (0, 1, -y/z)·dp
-        d = np.zeros((2 * k, 3))
-        d[:k, 0] = 1.0
-        d[k:, 1] = 1.0
-        d[:k, 2] = -pp[:, 0] / zz
-        d[k:, 2] = -pp[:, 1] / zz
-        J = model.jacobian_along(pose, np.concatenate([b, b]), np.concatenate([loc, loc]), d)
-        ne.add(J, np.concatenate([eu[out], ev[out]]), self.weight)
+        bones, local, d, e = _silhouette_rows(out, self.bones, self.local, p, z, eu, ev)
+        J = model.jacobian_along(pose, bones, local, d)
+        ne.add(J, e, self.weight)
 
 
 @njit(cache=True, fastmath=True)
