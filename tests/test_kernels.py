@@ -147,6 +147,8 @@ def test_silhouette_residuals_match_a_kd_tree_over_the_boundary(rng):
         z = rng.uniform(0.4, 1.0, n)
         u = rng.uniform(u0 - 20, u0 + mask.shape[1] + 20, n)
         v = rng.uniform(v0 - 20, v0 + mask.shape[0] + 20, n)
+        # and some at whole and half pixels, where two boundary pixels can be exactly as near
+        u[:60], v[:60] = np.round(u[:60] * 2) / 2, np.round(v[:60] * 2) / 2
         intr = KINECT_V1
         p = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], axis=1)
         m = HandModel()
@@ -165,6 +167,14 @@ def test_silhouette_residuals_match_a_kd_tree_over_the_boundary(rng):
         dist, _ = cKDTree(ref).query(np.stack([uu, vv], axis=1))
         np.testing.assert_allclose(np.hypot(eu * intr.fx / zz, ev * intr.fy / zz)[out], dist[out], atol=1e-9)
         assert np.all(eu[~out] == 0) and np.all(ev[~out] == 0)
+        # the search out from the query's row picks the same pixel as a pass over all of them,
+        # of equals the first: the same offsets bit for bit
+        pu, pv = sil.pix[:, 0], sil.pix[:, 1]
+        for i in np.nonzero(out)[0]:
+            qu = intr.fx * p[i, 0] / zz[i] + intr.cx
+            qv = intr.fy * p[i, 1] / zz[i] + intr.cy
+            k = int(np.argmin((pu - qu) * (pu - qu) + (pv - qv) * (pv - qv)))
+            assert eu[i] == (pu[k] - qu) * zz[i] / intr.fx and ev[i] == (pv[k] - qv) * zz[i] / intr.fy
 
 
 def test_window_candidates_match_the_numpy_cut(rng):

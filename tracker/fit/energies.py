@@ -170,8 +170,8 @@ def _boundary_pixels(mask, u0, v0):
 @njit(cache=True)
 def _silhouette_residuals(p, fx, fy, cx, cy, mask, u0, v0, pix, z, eu, ev, out):
     """Project camera-frame points p (N, 3); one that falls off the mask gets the offset to its
-    nearest boundary pixel (a brute-force search: tens of queries against hundreds of pixels cost
-    less than building a k-d tree), scaled to metres at its depth."""
+    nearest boundary pixel (``pix`` in image order, as ``_boundary_pixels`` gives them: a search
+    out from the query's row costs less than building a k-d tree), scaled to metres at its depth."""
     h, w = mask.shape
     for i in range(p.shape[0]):
         zi = max(p[i, 2], 1e-3)
@@ -186,11 +186,33 @@ def _silhouette_residuals(p, fx, fy, cx, cy, mask, u0, v0, pix, z, eu, ev, out):
         if pix.shape[0] == 0 or (0 <= ui < w and 0 <= vi < h and mask[vi, ui]):
             continue
         out[i] = True
+        # the nearest boundary pixel (of equals, the first): the pixels come in image order (rows
+        # ascending), so the search runs out from the query's row both ways and stops at a row
+        # farther than the best so far (a pixel there is farther still); the same pixel as a pass
+        # over all of them
         best, bk = np.inf, 0
-        for k in range(pix.shape[0]):
-            du, dv = pix[k, 0] - u, pix[k, 1] - v
+        lo, hi = 0, pix.shape[0]
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if pix[mid, 1] < v:
+                lo = mid + 1
+            else:
+                hi = mid
+        for k in range(lo, pix.shape[0]):
+            dv = pix[k, 1] - v
+            if dv * dv > best:
+                break
+            du = pix[k, 0] - u
             d2 = du * du + dv * dv
-            if d2 < best:
+            if d2 < best or (d2 == best and k < bk):
+                best, bk = d2, k
+        for k in range(lo - 1, -1, -1):
+            dv = pix[k, 1] - v
+            if dv * dv > best:
+                break
+            du = pix[k, 0] - u
+            d2 = du * du + dv * dv
+            if d2 < best or (d2 == best and k < bk):
                 best, bk = d2, k
         eu[i] = (pix[bk, 0] - u) * zi / fx
         ev[i] = (pix[bk, 1] - v) * zi / fy
