@@ -67,6 +67,12 @@ def test_pruned_closest_cone_is_the_plain_pass_for_any_first_cone(front_only, rn
         want = _closest_in_order(P, A, B, r0, r1, front_only)
         assert any(w[1] == 7 for w in want) and not any(w[1] == len(A) - 1 for w in want)
         o = np.zeros(3)
+        # and the compiled pass over the points (the search inlined there) at the real cones
+        real = _closest_in_order(P, A[:-1], B[:-1], r0[:-1], r1[:-1], front_only)
+        c = cs.closest(pose, P, front_only=front_only)
+        assert np.array_equal(c.distance, [w[0] for w in real])
+        assert np.array_equal(np.where(c.valid, c.bones, -1), [cs.bone[w[1]] if w[1] >= 0 else -1 for w in real])
+        assert np.array_equal(c.model_points, [w[2:5] if w[1] >= 0 else p for w, p in zip(real, P)])
         for p, w in zip(P, want):
             for first in (-1, 0, 7, len(A) - 1, int(rng.integers(len(A)))):
                 got = closest_on_cones(p[0], p[1], p[2], A, U, Ls, slope, dr, mid, reach, r0, o, front_only, first)

@@ -168,6 +168,22 @@ def _boundary_pixels(mask, u0, v0):
 
 
 @njit(cache=True)
+def _nearest_in_rows(pix, u, v, start, stop, step, best, bk):
+    """The pixels ``pix[start:stop:step]`` (rows ascending) from the query's row outwards: the
+    nearest to (u, v) beside the best so far (squared distance, index; of equals the first), up
+    to the first row farther than it."""
+    for k in range(start, stop, step):
+        dv = pix[k, 1] - v
+        if dv * dv > best:
+            break
+        du = pix[k, 0] - u
+        d2 = du * du + dv * dv
+        if d2 < best or (d2 == best and k < bk):
+            best, bk = d2, k
+    return best, bk
+
+
+@njit(cache=True)
 def _silhouette_residuals(p, fx, fy, cx, cy, mask, u0, v0, pix, z, eu, ev, out):
     """Project camera-frame points p (N, 3); one that falls off the mask gets the offset to its
     nearest boundary pixel (``pix`` in image order, as ``_boundary_pixels`` gives them: a search
@@ -198,22 +214,8 @@ def _silhouette_residuals(p, fx, fy, cx, cy, mask, u0, v0, pix, z, eu, ev, out):
                 lo = mid + 1
             else:
                 hi = mid
-        for k in range(lo, pix.shape[0]):
-            dv = pix[k, 1] - v
-            if dv * dv > best:
-                break
-            du = pix[k, 0] - u
-            d2 = du * du + dv * dv
-            if d2 < best or (d2 == best and k < bk):
-                best, bk = d2, k
-        for k in range(lo - 1, -1, -1):
-            dv = pix[k, 1] - v
-            if dv * dv > best:
-                break
-            du = pix[k, 0] - u
-            d2 = du * du + dv * dv
-            if d2 < best or (d2 == best and k < bk):
-                best, bk = d2, k
+        best, bk = _nearest_in_rows(pix, u, v, lo, pix.shape[0], 1, best, bk)
+        best, bk = _nearest_in_rows(pix, u, v, lo - 1, -1, -1, best, bk)
         eu[i] = (pix[bk, 0] - u) * zi / fx
         ev[i] = (pix[bk, 1] - v) * zi / fy
 
