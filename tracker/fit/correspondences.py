@@ -100,7 +100,9 @@ def closest_on_cones(px, py, pz, A, U, Ls, slope, dr, mid, reach, r0, o, front_o
     A, terms from ``cone_terms``): (signed distance, cone index or -1 when no front-facing match,
     the surface point's x, y, z, its unit normal's x, y, z). Of cones that match equally well the
     first in index order wins. ``first``: a cone to try before the others (a neighbouring point's
-    match), which only saves time: the answer is the same for any ``first``."""
+    match), which only saves time: the answer is the same for any ``first`` (bit for bit as long as
+    the compiler gives both calls of ``_on_cone`` the same arithmetic under fastmath, as this
+    build's does: tests/test_kernels.py checks it; a restructured loop can move the last bits)."""
     best = np.inf
     bj = -1
     bsx = bsy = bsz = 0.0

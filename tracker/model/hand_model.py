@@ -567,7 +567,8 @@ class HandModel:
 
     def clamp(self, theta: np.ndarray) -> np.ndarray:
         """θ with the posture angles clipped into the anatomical joint limits."""
-        return np.clip(theta, self.lower, self.upper)
+        # np.clip's own dispatch costs twice this on a 28-vector (the solver clamps every step)
+        return np.minimum(np.maximum(theta, self.lower), self.upper)
 
     def within_limits(self, theta: np.ndarray, tol: float = 1e-9) -> bool:
         return bool(np.all(theta >= self.lower - tol) and np.all(theta <= self.upper + tol))
