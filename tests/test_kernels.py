@@ -449,3 +449,24 @@ def test_kernel_wrappers_refuse_arrays_that_do_not_match(rng):
         bad = dict(ok, **{name: ok[name][:9]})
         with pytest.raises(ValueError, match=name):
             m.normal_equations(pose, bones, **bad)
+
+
+def test_posture_term_reduced_to_a_basis_is_cached_per_basis(rng):
+    """In PC space a posture term adds Mᵀ diag(w) M, the same at every iteration of a solve: its
+    cached form equals the product, for each basis apart, and its weights cannot change under it."""
+    from tracker.fit.energies import NormalEquations, PostureTerm, posture_weights
+
+    m = HandModel()
+    term = PostureTerm(rng.normal(0, 0.2, 28), posture_weights(1e-3))
+    pose = m.forward(np.zeros(28))
+    for basis in (rng.normal(size=(28, 9)), rng.normal(size=(28, 5))):
+        for _ in range(2):  # the second time from the cache
+            theta = rng.normal(0, 0.2, 28)
+            ne = NormalEquations(basis)
+            term.accumulate(m, pose, theta, ne)
+            we = term.weights * (term.reference - theta)
+            np.testing.assert_array_equal(ne.A, (basis.T * term.weights) @ basis)
+            np.testing.assert_array_equal(ne.b, basis.T @ we)
+    assert len(term._reduced) == 2
+    with pytest.raises(ValueError):
+        term.weights[7] = 1.0

@@ -36,14 +36,21 @@ class NormalEquations:
         self.b += Jw.T @ e
         self.energy += float(np.sum(w * e * e))
 
-    def add_diagonal(self, w: np.ndarray, g: np.ndarray, energy: float) -> None:
-        """``add_quadratic`` for a diagonal P = diag(w) (28,), without forming it."""
+    def add_diagonal(self, w: np.ndarray, g: np.ndarray, energy: float, reduced: dict | None = None) -> None:
+        """``add_quadratic`` for a diagonal P = diag(w) (28,), without forming it. ``reduced``: a
+        term's own cache of Mᵀ diag(w) M per basis, for a ``w`` that never changes (a solve's
+        iterations share the basis)."""
         if self.basis is None:
             k = np.arange(len(self.A))
             self.A[k, k] += w  # the diagonal, in place
             self.b += g
         else:
-            self.A += (self.basis.T * w) @ self.basis
+            hit = None if reduced is None else reduced.get(id(self.basis))
+            if hit is None or hit[0] is not self.basis:
+                hit = (self.basis, (self.basis.T * w) @ self.basis)
+                if reduced is not None:
+                    reduced[id(self.basis)] = hit
+            self.A += hit[1]
             self.b += self.basis.T @ g
         self.energy += energy
 
@@ -129,7 +136,9 @@ class PostureTerm:
 
     def __init__(self, reference: np.ndarray, weights: np.ndarray) -> None:
         self.reference = np.asarray(reference, dtype=float)
-        self.weights = np.asarray(weights, dtype=float)
+        self.weights = np.array(weights, dtype=float)  # a copy, read-only: its reduced form is cached
+        self.weights.setflags(write=False)
+        self._reduced: dict = {}
         # no weight on the global pose: the same energy wherever the hand is moved rigidly
         self.posture_only = not np.any(self.weights[:N_POSE])
 
@@ -140,7 +149,7 @@ class PostureTerm:
     def accumulate(self, model: HandModel, pose: HandPose, theta: np.ndarray, ne: NormalEquations) -> None:
         e = self.reference - theta
         we = self.weights * e
-        ne.add_diagonal(self.weights, we, float(we @ e))
+        ne.add_diagonal(self.weights, we, float(we @ e), self._reduced)
 
 
 def posture_weights(weight: float, pose_weight: float = 0.0) -> np.ndarray:
