@@ -340,3 +340,43 @@ def test_the_arm_axis_settings_are_checked(field, value):
     with pytest.raises(InputError, match="axis_end_length"):
         SegmentationConfig(axis_end_length=0.0)
     SegmentationConfig(axis_end_length=0.0, check_axis_length=0.0)  # both off: nothing needs it
+
+
+def test_the_hand_found_within_its_reach_window_is_the_whole_windows(monkeypatch):
+    """``_hand_near`` works inside the rows and columns a hand's radius can reach from the
+    component (``_reach_window``): on held-out frames with a body, a face and a forearm, the same
+    segmentation bit for bit as on the whole working window, and the windows are smaller."""
+    from tracker.fit.segmentation import solidity
+    from tracker.sim.heldout import HeldoutSource
+
+    # the dev scenes' third sequence (seed 0): a hand well inside the body's working window
+    frames = [fr for fr in HeldoutSource(suite="scenes", split="dev", sequences=3, seed=0)
+              if fr.meta["sequence"] == 2 and fr.meta["sequence_frame"] % 5 == 4]
+    frames += [fr for fr in HeldoutSource(suite="gestures", split="dev", sequences=1, frames=24, seed=5)
+               if fr.meta["sequence_frame"] % 4 == 3]
+    seg = HandSegmenter()
+    sizes = []
+    reach = HandSegmenter._reach_window
+
+    def recorded(self, d, comp, rx, ry):
+        win = reach(self, d, comp, rx, ry)
+        sizes.append((win[0].stop - win[0].start) * (win[1].stop - win[1].start) / comp.size)
+        return win
+
+    monkeypatch.setattr(HandSegmenter, "_reach_window", recorded)
+    cropped = [seg(fr, far=True) for fr in frames]
+    monkeypatch.setattr(HandSegmenter, "_reach_window", lambda self, d, comp, rx, ry: (slice(0, d.shape[0]), slice(0, d.shape[1])))
+    whole = [seg(fr, far=True) for fr in frames]
+    assert sum(s.status == "hand" for s in whole) >= len(frames) // 2
+    for a, b in zip(cropped, whole):
+        assert (a.status, a.reason, a.far) == (b.status, b.reason, b.far)
+        assert np.array_equal(a.mask, b.mask) and np.array_equal(a.points, b.points)
+        for x, y in ((a.palm_center, b.palm_center), (a.arm_direction, b.arm_direction), (a.axis_center, b.axis_center)):
+            assert (x is None) == (y is None) and (x is None or np.array_equal(x, y))
+    assert min(sizes) < 0.5
+    # the outline's solidity of a crop, at its origin, is the whole mask's
+    m = next(s.mask for s in whole if s.status == "hand")
+    ys, xs = np.nonzero(m)
+    y0, x0 = max(ys.min() - 3, 0), max(xs.min() - 3, 0)
+    crop = m[y0:ys.max() + 4, x0:xs.max() + 4]
+    assert solidity(crop, (y0, x0)) == solidity(m)

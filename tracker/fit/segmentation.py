@@ -209,15 +209,18 @@ def window_candidates(frame: Frame, v0: int, v1: int, u0: int, u1: int, z_lo: fl
     return mask, vs[:n], us[:n]
 
 
-def solidity(mask: np.ndarray) -> float:
+def solidity(mask: np.ndarray, origin: tuple[int, int] = (0, 0)) -> float:
     """The fraction of its convex hull that a mask fills (1: convex). The hull of the boundary
-    pixels' corners, so that a one-pixel-wide part counts as area."""
+    pixels' corners, so that a one-pixel-wide part counts as area. ``origin``: the (row, column)
+    of the mask's first pixel in a larger image, whose coordinates the hull is computed in (a crop
+    gives the same figure, bit for bit, as the image it was cut from)."""
     from scipy.spatial import ConvexHull, QhullError
 
     edge = mask & ~ndimage.binary_erosion(mask)
     ys, xs = np.nonzero(edge)
     if len(ys) < 3:
         return 1.0
+    ys, xs = ys + origin[0], xs + origin[1]
     corners = np.concatenate([np.stack([xs + dx, ys + dy], axis=1) for dx in (0, 1) for dy in (0, 1)]).astype(float)
     try:
         hull = ConvexHull(corners).volume  # 2-D: the area
@@ -468,11 +471,12 @@ class HandSegmenter:
             if cand is not None:
                 return cand
         z_near = float(np.percentile(d[comp], 2))
-        cand = self._hand_near(d, mask, comp, comp, z_near, rx, ry, fx)
+        win = self._reach_window(d, comp, rx, ry)
+        cand = self._hand_near_in(win, d, mask, comp, comp, z_near, rx, ry, fx)
         far = self._far_end(d, comp, cand.center, rx, ry) if isinstance(cand, _Candidate) else None
         if far is not None:
             z_far = float(np.percentile(d[far], 2))
-            other = self._hand_near(d, mask, comp & far, comp, z_far, rx, ry, fx)
+            other = self._hand_near_in(win, d, mask, comp & far, comp, z_far, rx, ry, fx)
             if isinstance(other, _Candidate) and not other.not_a_hand(cfg) and (
                     cand.not_a_hand(cfg) or other.solidity < cand.solidity - cfg.end_solidity_margin):
                 cand = other
@@ -490,7 +494,8 @@ class HandSegmenter:
         """The hand candidate centred in a component's end region (``_axis_end``), or None where
         that end is no hand's outline or is wider than a palm."""
         cfg = self.config
-        cand = self._hand_near(d, mask, end, comp, float(np.percentile(d[end], 2)), rx, ry, fx, centre_in=end)
+        cand = self._hand_near_in(self._reach_window(d, comp, rx, ry), d, mask, end, comp,
+                                  float(np.percentile(d[end], 2)), rx, ry, fx, centre_in=end)
         if isinstance(cand, _Candidate) and cand.radius <= cfg.wide_radius and not cand.not_a_hand(cfg):
             return cand
         return None
@@ -585,10 +590,44 @@ class HandSegmenter:
         out[ys[near], xs[near]] = True
         return out
 
-    def _hand_near(self, d, mask, seed, comp_full, z_near, rx, ry, fx, centre_in=None):
+    def _reach_window(self, d, comp, rx, ry) -> tuple[slice, slice]:
+        """The window's rows and columns that can hold a pixel within ``hand_radius`` (3-D) of a
+        pixel of ``comp``, with a margin of 2 (the box of ``comp``'s points widened by the radius,
+        its depth no nearer than ``z_min``, projected through its corners: x/z and y/z take their
+        extremes there; the rays' x/z vary along the columns only, y/z along the rows only)."""
+        cfg = self.config
+        ys, xs = np.nonzero(comp)
+        zz = d[ys, xs]
+        R = cfg.hand_radius
+        z_lo, z_hi = max(float(zz.min()) - R, cfg.z_min, 1e-3), float(zz.max()) + R
+        out = []
+        for axis, ray, idx in ((0, ry[:, 0], ys), (1, rx[0, :], xs)):
+            w = ray[idx] * zz
+            lo, hi = float(w.min()) - R, float(w.max()) + R
+            ends = [lo / z_lo, lo / z_hi, hi / z_lo, hi / z_hi]
+            first = int(np.searchsorted(ray, min(ends), "left")) - 2
+            last = int(np.searchsorted(ray, max(ends), "right")) + 2
+            out.append(slice(max(min(first, int(idx.min())), 0), min(max(last, int(idx.max()) + 1), comp.shape[axis])))
+        return out[0], out[1]
+
+    def _hand_near_in(self, win, d, mask, seed, comp_full, z_near, rx, ry, fx, centre_in=None):
+        """``_hand_near`` inside ``win`` (``_reach_window`` of ``comp_full``, which holds ``seed``
+        and ``centre_in``): the same candidate, bit for bit, its mask in the whole window, at the
+        cost of the window (a scene's working volume holds the body too)."""
+        r0, c0 = win[0].start, win[1].start
+        cand = self._hand_near(d[win], mask[win], seed[win], comp_full[win], z_near, rx[win], ry[win], fx,
+                               None if centre_in is None else centre_in[win], origin=(r0, c0))
+        if isinstance(cand, _Candidate):
+            full = np.zeros(comp_full.shape, dtype=bool)
+            full[win] = cand.mask
+            cand = cand._replace(mask=full)
+        return cand
+
+    def _hand_near(self, d, mask, seed, comp_full, z_near, rx, ry, fx, centre_in=None, origin=(0, 0)):
         """The hand around the palm centre found within ``palm_search_radius`` of ``seed``'s
         nearest point (given ``centre_in``, a mask: the point deepest inside that region): a
-        ``_Candidate``, or the reason there is none (str)."""
+        ``_Candidate``, or the reason there is none (str). ``origin``: the arrays' first row and
+        column in the working window (``_hand_near_in``), where the outline's solidity is taken."""
         cfg = self.config
         in_band = mask & (d <= z_near + cfg.depth_band)
         comp = seed & in_band
@@ -670,7 +709,7 @@ class HandSegmenter:
                     cy, cx = int(fy[k]), int(fx_[k])
                     zc = float(d[cy, cx])
                     center = np.array([rx[cy, cx] * zc, ry[cy, cx] * zc, zc])
-        sol = solidity(final) if min(cfg.max_solidity, cfg.wide_max_solidity) < 1.0 else 0.0
+        sol = solidity(final, origin) if min(cfg.max_solidity, cfg.wide_max_solidity) < 1.0 else 0.0
         cand = _Candidate(final, P[keep], center, sol, arm_dir, palm_radius)
         if cfg.max_beyond < 1.0 and not cand.not_a_hand(cfg):  # (no cost where the outline already rejects it)
             cand = cand._replace(beyond=beyond_far_limit(final, d, cfg.z_max, cfg.depth_edge))
