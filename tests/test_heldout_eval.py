@@ -27,7 +27,7 @@ def _frames():
 
 
 class Scripted:
-    """Answers from a script keyed by frame index: (status, error in mm along x)."""
+    """Answers from a script keyed by frame index: (status, error in mm along x[, reason])."""
     made = 0
 
     def __init__(self, script):
@@ -35,10 +35,10 @@ class Scripted:
         self.script = script
 
     def step(self, fr):
-        status, err = self.script[fr.index]
+        status, err, *reason = self.script[fr.index]
         kp = None if err is None else KP + np.array([err / 1000, 0, 0])
         return HandState(fr.index, fr.t_ns, status, kp, None if kp is None else np.zeros(28),
-                         ms={"init": 10.0} if status == "init" else {})
+                         ms={"init": 10.0} if status == "init" else {}, reason=reason[0] if reason else "")
 
 
 def test_status_honesty_entry_and_no_hand_frames_are_counted():
@@ -61,6 +61,21 @@ def test_status_honesty_entry_and_no_hand_frames_are_counted():
     assert out["init_ms"]["median"] == 10.0
     # sequence 0's tracked frames with the hand (5, 30, 100 mm); sequence 1 never tracked: left out
     assert out["keypoint_error_mm_by_sequence"] == [45.0]
+    assert out["init_held_back"] == {"image_edge": {"fits": 0, "over_25mm": 0}, "arm_end": {"fits": 0, "over_25mm": 0}}
+
+
+def test_fresh_fits_held_back_are_counted_by_their_check():
+    """``init_held_back``: the fresh fits the tracker reports ``init`` with the reason of the image
+    edge's or the arm's-end check (``HELD_AT_IMAGE_EDGE``, ``HELD_OFF_ARM_END``), and how many of
+    them were more than 25 mm off; other ``init`` frames are not counted."""
+    from tracker.fit.tracker import HELD_AT_IMAGE_EDGE, HELD_OFF_ARM_END
+
+    script = {0: ("lost", None), 1: ("lost", None), 2: ("init", 60.0, HELD_AT_IMAGE_EDGE),
+              3: ("init", 10.0, HELD_AT_IMAGE_EDGE), 4: ("init", 200.0, HELD_OFF_ARM_END), 5: ("tracking", 5.0),
+              6: ("lost", None), 7: ("lost", None), 8: ("init", 30.0), 9: ("init", 12.0, HELD_OFF_ARM_END),
+              10: ("init", 90.0, "something else"), 11: ("tracking", 5.0)}
+    out, _ = evaluate_sequences(_frames(), lambda: Scripted(script))
+    assert out["init_held_back"] == {"image_edge": {"fits": 2, "over_25mm": 1}, "arm_end": {"fits": 2, "over_25mm": 1}}
 
 
 def test_teleop_eval_reports_each_held_out_suite_apart(capsys):

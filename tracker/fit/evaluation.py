@@ -13,7 +13,7 @@ from tracker.model.hand_model import FINGERTIP_KEYPOINTS, N_POSE, palm_centre
 from tracker.hand_state import HandState
 from tracker.fit import BENCHMARK_SPEC  # noqa: F401 - re-exported
 from tracker.stats import summary
-from tracker.fit.tracker import HandTracker
+from tracker.fit.tracker import HELD_AT_IMAGE_EDGE, HELD_OFF_ARM_END, HandTracker
 
 log = logging.getLogger(__name__)
 
@@ -219,6 +219,8 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
     tracker, current, entered, tracked_once = None, object(), None, False
     nohand_tracking = nohand_frames = with_hand = 0
     by_seq: dict = {}  # sequence -> mean keypoint errors (mm) of its frames reported tracking
+    # fresh fits held back by a check of their own, and how many of them were more than 25 mm off
+    held = {name: {"fits": 0, "over_25mm": 0} for name in ("image_edge", "arm_end")}
     for fr in frames:
         seq = fr.meta.get("sequence")
         if tracker is None or seq != current:
@@ -234,6 +236,10 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
             kerr = np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1) * 1000
         if "init" in st.ms:
             init_ms.append(st.ms["init"])
+        kind = {HELD_AT_IMAGE_EDGE: "image_edge", HELD_OFF_ARM_END: "arm_end"}.get(st.reason)
+        if st.status == "init" and kind is not None:
+            held[kind]["fits"] += 1
+            held[kind]["over_25mm"] += int(kerr is not None and kerr.mean() > 25)
         if not vis:
             nohand_frames += 1
             nohand_tracking += st.status == "tracking"
@@ -271,6 +277,8 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
         "frames_to_tracking_after_entry": summary(entry, ("n", "median", "max")),
         "within_3_frames": round(float(np.mean(np.asarray(entry) <= 3)), 4) if entry else None,
         "init_ms": summary(init_ms, ("median", "p95")),
+        # fresh fits not tracked on: cut by the image's edge, or away from the arm's hand end
+        "init_held_back": held,
         "ms_per_frame": summary([r.ms for r in tracking], ("median", "p95")),
         # each sequence's mean over its tracked frames, in the source's order (sequences never
         # tracked left out): how much one sequence moves the suite's figure

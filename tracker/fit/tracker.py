@@ -34,6 +34,12 @@ from tracker.fit.solver import DampedLeastSquares, SolverConfig
 
 log = logging.getLogger(__name__)
 
+#: the reasons of a fresh fit that fitted but is not tracked on (status ``init``; the next frame
+#: initialises again): cut by the image's edge, or its palm away from the hand's end of the arm
+HELD_AT_IMAGE_EDGE = "the fit reaches the image's edge: not tracked on, the next frame initialises again"
+HELD_OFF_ARM_END = ("the fit's palm lies away from the hand's end of the arm: not tracked on, the next frame "
+                    "initialises again")
+
 FOREARM_BONE = 0  # the model's bone 0 is the forearm stub (tracker.model.hand_model)
 #: metres behind an estimate's deepest cone end (an axis) that its hand's surface may lie: a
 #: finger's radius and the depth noise
@@ -833,11 +839,10 @@ class HandTracker:
             # A hand cut by the image's edge (entering the view) is only part of the evidence: the
             # next frame initialises again rather than tracking on from a partial view's fit.
             self.tracking = False
-            state.reason = "the fit reaches the image's edge: not tracked on, the next frame initialises again"
+            state.reason = HELD_AT_IMAGE_EDGE
         elif self.tracking and off_end:
             self.tracking = False
-            state.reason = ("the fit's palm lies away from the hand's end of the arm: not tracked on, the next "
-                            "frame initialises again")
+            state.reason = HELD_OFF_ARM_END
         return state
 
     def _off_the_arm_end(self, keypoints: np.ndarray, seg) -> bool:
