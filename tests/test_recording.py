@@ -281,6 +281,15 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _cmdline(pid: int) -> str:
+    """A process's command line, or "" where it has exited since it was listed."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().decode(errors="replace")
+    except OSError:
+        return ""
+
+
 def test_a_killed_demo_leaves_no_bridge_or_camera_process(tmp_path):
     demo = subprocess.Popen([sys.executable, "-m", "teleop.cli", "demo", "--seconds", "0", "--record",
                              str(tmp_path / "k.mcap")], cwd=str(REPO_ROOT), stdout=subprocess.DEVNULL,
@@ -288,7 +297,7 @@ def test_a_killed_demo_leaves_no_bridge_or_camera_process(tmp_path):
     deadline = time.monotonic() + 60
     kids: list[int] = []
     while time.monotonic() < deadline:
-        kids = [k for k in _children(demo.pid) if "python" in open(f"/proc/{k}/cmdline", "rb").read().decode(errors="replace")]
+        kids = [k for k in _children(demo.pid) if "python" in _cmdline(k)]
         if len(kids) >= 2 and (tmp_path / "k.mcap").exists() and (tmp_path / "k.mcap").stat().st_size > 2_000_000:
             break
         time.sleep(0.2)
