@@ -19,6 +19,10 @@ def _blas_threads(env_extra: dict, code: str = CODE) -> list:
 
 
 def test_numpy_imported_first_still_gets_one_blas_thread():
+    if (os.cpu_count() or 1) < 2:
+        import pytest
+
+        pytest.skip("one core: OpenBLAS never starts a second thread, so the test could not fail")
     threads = _blas_threads({})
     assert threads and all(n == 1 for n in threads)
     # and with tracker first, as teleop imports it
@@ -32,3 +36,5 @@ def test_a_users_own_blas_setting_is_left_alone():
 
         pytest.skip("one core: OpenBLAS never starts a second thread")
     assert all(n == 2 for n in _blas_threads({"OPENBLAS_NUM_THREADS": "2"}))
+    # another library's variable counts as the user's setting too
+    assert all(n == 2 for n in _blas_threads({"MKL_NUM_THREADS": "1"}))

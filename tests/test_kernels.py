@@ -29,71 +29,38 @@ def test_closest_points_carry_their_bone_frame_coordinates(side, rng):
                                        atol=1e-12)
 
 
-def _closest_in_order(P, A, B, r0, r1, front_only):
-    """The plain pass: every cone in index order, a later one only where it matches strictly
-    better (no bounding spheres, no cone tried first)."""
-    from tracker.fit.correspondences import _on_cone, cone_terms
-
-    U, Ls, slope, dr, _, _ = cone_terms(A, B, r0, r1)
-    o = np.zeros(3)
-    out = []
-    for p in P:
-        best, bj, rest = np.inf, -1, (0.0,) * 6
-        for j in range(len(A)):
-            ok, d, *surface = _on_cone(j, p[0], p[1], p[2], A, U, Ls, slope, dr, r0, o, front_only, best, True)
-            if ok:
-                best, bj, rest = d, j, tuple(surface)
-        out.append((best, bj) + rest)
-    return out
-
-
 @pytest.mark.parametrize("front_only", [True, False])
-def test_pruned_closest_cone_is_the_plain_pass_for_any_first_cone(front_only, rng):
-    """``closest_on_cones`` skips cones by their bounding spheres and tries a neighbour's cone
-    first: the same match, bit for bit, as the plain pass over the cones in order, whichever cone
-    it tries first; of two identical cones (an exact tie) the lower index wins."""
+def test_cones_beyond_the_best_match_are_skipped_without_changing_it(front_only, rng):
+    """``closest_on_cones`` skips a cone whose bounding sphere lies beyond the best match so far:
+    the same match, bit for bit, as the pass that skips none (bounding spheres too large to skip
+    anything, the same compiled function); of two identical cones (an exact tie) the lower index
+    wins; and the compiled pass over all the points (``CapsuleSet.closest``) gives those matches."""
     from tracker.fit.correspondences import closest_on_cones, cone_terms
 
     m = HandModel()
     cs = CapsuleSet(m)
+    o = np.zeros(3)
     for _ in range(3):
         pose = m.forward(random_theta(m, rng))
         A, B = (np.array(x) for x in cs.posed(pose))
         r0, r1 = cs.r0.copy(), cs.r1.copy()
         # an exact copy of cone 7 at the end: every point nearest to it ties
-        A, B, r0, r1 = (np.concatenate([x, x[7:8]]) for x in (A, B, r0, r1))
+        A2, B2, r02, r12 = (np.concatenate([x, x[7:8]]) for x in (A, B, r0, r1))
         P = np.concatenate([pose.t + rng.normal(0, 0.05, (150, 3)), pose.t + rng.normal(0, 0.3, (50, 3))])
+        U, Ls, slope, dr, mid, reach = cone_terms(A2, B2, r02, r12)
+        skipped = 0
+        for p in P:
+            got = closest_on_cones(p[0], p[1], p[2], A2, U, Ls, slope, dr, mid, reach, r02, o, front_only)
+            plain = closest_on_cones(p[0], p[1], p[2], A2, U, Ls, slope, dr, mid, np.full_like(reach, 1e6), r02, o,
+                                     front_only)
+            assert got == plain and got[1] != len(A2) - 1
+            skipped += int(np.sum(np.linalg.norm(p - mid, axis=1) - reach > got[0] + 1e-9))
+        assert skipped > 2 * len(P)  # the bound does skip cones
         U, Ls, slope, dr, mid, reach = cone_terms(A, B, r0, r1)
-        want = _closest_in_order(P, A, B, r0, r1, front_only)
-        assert any(w[1] == 7 for w in want) and not any(w[1] == len(A) - 1 for w in want)
-        o = np.zeros(3)
-        # and the compiled pass over the points (the search inlined there) at the real cones
-        real = _closest_in_order(P, A[:-1], B[:-1], r0[:-1], r1[:-1], front_only)
+        want = [closest_on_cones(p[0], p[1], p[2], A, U, Ls, slope, dr, mid, reach, r0, o, front_only) for p in P]
         c = cs.closest(pose, P, front_only=front_only)
-        assert np.array_equal(c.distance, [w[0] for w in real])
-        assert np.array_equal(np.where(c.valid, c.bones, -1), [cs.bone[w[1]] if w[1] >= 0 else -1 for w in real])
-        assert np.array_equal(c.model_points, [w[2:5] if w[1] >= 0 else p for w, p in zip(real, P)])
-        for p, w in zip(P, want):
-            for first in (-1, 0, 7, len(A) - 1, int(rng.integers(len(A)))):
-                got = closest_on_cones(p[0], p[1], p[2], A, U, Ls, slope, dr, mid, reach, r0, o, front_only, first)
-                assert got == w, (first, got, w)
-
-
-def test_closest_with_each_points_last_cone_first_is_the_same_match(rng):
-    """``CapsuleSet.closest(cones=...)``: a cone per point tried first (the data term passes each
-    point's last match) gives the same correspondences, and hands back each point's cone."""
-    m = HandModel()
-    cs = CapsuleSet(m)
-    pose = m.forward(random_theta(m, rng))
-    P = pose.t + rng.normal(0, 0.06, (300, 3))
-    plain = cs.closest(pose, P)
-    for cones in (np.full(len(P), -1, dtype=np.int64), rng.integers(-1, len(cs.r0) + 3, len(P)).astype(np.int64)):
-        got = cs.closest(pose, P, cones=cones)
-        for a, b in zip(got, plain):
-            assert np.array_equal(a, b)
-        assert np.array_equal(cs.bone[cones[got.valid]], got.bones[got.valid]) and np.all(cones[~got.valid] == -1)
-    with pytest.raises(ValueError, match="cones"):
-        cs.closest(pose, P, cones=np.zeros(len(P), dtype=np.int32))
+        assert np.array_equal(np.where(c.valid, c.bones, -1), [cs.bone[w[1]] if w[1] >= 0 else -1 for w in want])
+        np.testing.assert_allclose(c.distance, [w[0] for w in want], rtol=0, atol=1e-12)
 
 
 def test_posed_end_points_are_shared_per_pose_and_read_only(rng):

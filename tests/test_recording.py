@@ -290,6 +290,15 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
+def _running(pid: int) -> bool:
+    """Whether a process exists and is not a zombie (False where it exits while being read)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
 def test_a_killed_demo_leaves_no_bridge_or_camera_process(tmp_path):
     demo = subprocess.Popen([sys.executable, "-m", "teleop.cli", "demo", "--seconds", "0", "--record",
                              str(tmp_path / "k.mcap")], cwd=str(REPO_ROOT), stdout=subprocess.DEVNULL,
@@ -305,11 +314,9 @@ def test_a_killed_demo_leaves_no_bridge_or_camera_process(tmp_path):
     os.kill(demo.pid, signal.SIGKILL)
     demo.wait()
     t0 = time.monotonic()
-    while any(os.path.exists(f"/proc/{k}") and open(f"/proc/{k}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
-              for k in kids) and time.monotonic() - t0 < 10:
+    while any(_running(k) for k in kids) and time.monotonic() - t0 < 10:
         time.sleep(0.1)
-    alive = [k for k in kids if os.path.exists(f"/proc/{k}")
-             and open(f"/proc/{k}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]
+    alive = [k for k in kids if _running(k)]
     gone_after = time.monotonic() - t0
     for k in alive:
         os.kill(k, signal.SIGKILL)

@@ -44,80 +44,16 @@ def cone_terms(A, B, r0, r1):
     return U, Ls, slope, dr, mid, reach
 
 
-@njit(cache=True, fastmath=True, inline="always")
-def _on_cone(j, px, py, pz, A, U, Ls, slope, dr, r0, o, front_only, best, strict):
-    """Cone j's match of the point (px, py, pz), if it beats ``best`` (``strict``: by less; else
-    a tie beats it too): (whether it does, signed distance, surface point x, y, z, unit normal
-    x, y, z)."""
-    ux, uy, uz = U[j, 0], U[j, 1], U[j, 2]
-    L = Ls[j]
-    qx, qy, qz = px - A[j, 0], py - A[j, 1], pz - A[j, 2]
-    x = qx * ux + qy * uy + qz * uz
-    rx, ry, rz = qx - x * ux, qy - x * uy, qz - x * uz
-    y = np.sqrt(rx * rx + ry * ry + rz * rz)
-    # the envelope sphere touching the closest point: its centre moves back along the axis
-    t = min(max(x - y * slope[j], 0.0), L)
-    r = r0[j] + dr[j] * t
-    dx, dy, dz = qx - t * ux, qy - t * uy, qz - t * uz
-    dn = np.sqrt(dx * dx + dy * dy + dz * dz)
-    d = dn - r
-    if d > best or (strict and d == best):
-        return False, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    if dn < 1e-12:  # on the axis: any direction perpendicular to it
-        dx, dy, dz = uy, -ux, 0.0
-        if abs(dx) + abs(dy) < 1e-9:
-            dx, dy, dz = 0.0, uz, -uy
-        dn = np.sqrt(dx * dx + dy * dy + dz * dz)
-    nx, ny, nz = dx / dn, dy / dn, dz / dn
-    sx = A[j, 0] + t * ux + r * nx
-    sy = A[j, 1] + t * uy + r * ny
-    sz = A[j, 2] + t * uz + r * nz
-    if front_only and nx * (sx - o[0]) + ny * (sy - o[1]) + nz * (sz - o[2]) >= 0.0:
-        # The closest point faces away from the camera, which cannot have seen it: take the
-        # nearest point of the front-facing part instead, on the rim (normal ⟂ view ray),
-        # and let the residual point straight at the target (point-to-point).
-        cx, cy, cz = A[j, 0] + t * ux, A[j, 1] + t * uy, A[j, 2] + t * uz
-        vx, vy, vz = cx - o[0], cy - o[1], cz - o[2]
-        vn = np.sqrt(vx * vx + vy * vy + vz * vz)
-        vx, vy, vz = vx / vn, vy / vn, vz / vn
-        dot = nx * vx + ny * vy + nz * vz
-        mx, my, mz = nx - dot * vx, ny - dot * vy, nz - dot * vz
-        mn = np.sqrt(mx * mx + my * my + mz * mz)
-        if mn < 1e-9:
-            return False, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        sx, sy, sz = cx + r * mx / mn, cy + r * my / mn, cz + r * mz / mn
-        ex, ey, ez = px - sx, py - sy, pz - sz
-        d = np.sqrt(ex * ex + ey * ey + ez * ez)
-        if d > best or (strict and d == best) or d < 1e-12:
-            return False, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        nx, ny, nz = ex / d, ey / d, ez / d
-    return True, d, sx, sy, sz, nx, ny, nz
-
-
-@njit(cache=True, fastmath=True, inline="always")
-def closest_on_cones(px, py, pz, A, U, Ls, slope, dr, mid, reach, r0, o, front_only, first=-1):
+@njit(cache=True, fastmath=True)
+def closest_on_cones(px, py, pz, A, U, Ls, slope, dr, mid, reach, r0, o, front_only):
     """The closest point of one target point (px, py, pz) on the union of round cones (end points
     A, terms from ``cone_terms``): (signed distance, cone index or -1 when no front-facing match,
-    the surface point's x, y, z, its unit normal's x, y, z). Of cones that match equally well the
-    first in index order wins. ``first``: a cone to try before the others (a neighbouring point's
-    match), which only saves time: the answer is the same for any ``first`` (bit for bit as long as
-    the compiler gives both calls of ``_on_cone`` the same arithmetic under fastmath, as this
-    build's does: tests/test_kernels.py checks it; a restructured loop can move the last bits)."""
+    the surface point's x, y, z, its unit normal's x, y, z)."""
     best = np.inf
     bj = -1
     bsx = bsy = bsz = 0.0
     bnx = bny = bnz = 0.0
-    if first >= A.shape[0]:
-        first = -1
-    if first >= 0:
-        ok, d, sx, sy, sz, nx, ny, nz = _on_cone(first, px, py, pz, A, U, Ls, slope, dr, r0, o, front_only,
-                                                 best, True)
-        if ok:
-            best, bj = d, first
-            bsx, bsy, bsz, bnx, bny, bnz = sx, sy, sz, nx, ny, nz
     for j in range(A.shape[0]):
-        if j == first:
-            continue
         # A cone whose bounding sphere lies farther than the best match so far cannot win: its
         # signed distance, and the rim's (a point on its surface), are at least the distance to the
         # sphere. The margin keeps float rounding from skipping a tie that the full test would take.
@@ -126,29 +62,61 @@ def closest_on_cones(px, py, pz, A, U, Ls, slope, dr, mid, reach, r0, o, front_o
             mx0, my0, mz0 = px - mid[j, 0], py - mid[j, 1], pz - mid[j, 2]
             if mx0 * mx0 + my0 * my0 + mz0 * mz0 >= lim * lim:
                 continue
-        # a tie goes to the lower index, as in a plain pass over the cones in order
-        ok, d, sx, sy, sz, nx, ny, nz = _on_cone(j, px, py, pz, A, U, Ls, slope, dr, r0, o, front_only,
-                                                 best, j > bj)
-        if ok:
-            best, bj = d, j
-            bsx, bsy, bsz, bnx, bny, bnz = sx, sy, sz, nx, ny, nz
+        ux, uy, uz = U[j, 0], U[j, 1], U[j, 2]
+        L = Ls[j]
+        qx, qy, qz = px - A[j, 0], py - A[j, 1], pz - A[j, 2]
+        x = qx * ux + qy * uy + qz * uz
+        rx, ry, rz = qx - x * ux, qy - x * uy, qz - x * uz
+        y = np.sqrt(rx * rx + ry * ry + rz * rz)
+        # the envelope sphere touching the closest point: its centre moves back along the axis
+        t = min(max(x - y * slope[j], 0.0), L)
+        r = r0[j] + dr[j] * t
+        dx, dy, dz = qx - t * ux, qy - t * uy, qz - t * uz
+        dn = np.sqrt(dx * dx + dy * dy + dz * dz)
+        d = dn - r
+        if d >= best:
+            continue
+        if dn < 1e-12:  # on the axis: any direction perpendicular to it
+            dx, dy, dz = uy, -ux, 0.0
+            if abs(dx) + abs(dy) < 1e-9:
+                dx, dy, dz = 0.0, uz, -uy
+            dn = np.sqrt(dx * dx + dy * dy + dz * dz)
+        nx, ny, nz = dx / dn, dy / dn, dz / dn
+        sx = A[j, 0] + t * ux + r * nx
+        sy = A[j, 1] + t * uy + r * ny
+        sz = A[j, 2] + t * uz + r * nz
+        if front_only and nx * (sx - o[0]) + ny * (sy - o[1]) + nz * (sz - o[2]) >= 0.0:
+            # The closest point faces away from the camera, which cannot have seen it: take the
+            # nearest point of the front-facing part instead, on the rim (normal ⟂ view ray),
+            # and let the residual point straight at the target (point-to-point).
+            cx, cy, cz = A[j, 0] + t * ux, A[j, 1] + t * uy, A[j, 2] + t * uz
+            vx, vy, vz = cx - o[0], cy - o[1], cz - o[2]
+            vn = np.sqrt(vx * vx + vy * vy + vz * vz)
+            vx, vy, vz = vx / vn, vy / vn, vz / vn
+            dot = nx * vx + ny * vy + nz * vz
+            mx, my, mz = nx - dot * vx, ny - dot * vy, nz - dot * vz
+            mn = np.sqrt(mx * mx + my * my + mz * mz)
+            if mn < 1e-9:
+                continue
+            sx, sy, sz = cx + r * mx / mn, cy + r * my / mn, cz + r * mz / mn
+            ex, ey, ez = px - sx, py - sy, pz - sz
+            d = np.sqrt(ex * ex + ey * ey + ez * ez)
+            if d >= best or d < 1e-12:
+                continue
+            nx, ny, nz = ex / d, ey / d, ez / d
+        best = d
+        bj = j
+        bsx, bsy, bsz, bnx, bny, bnz = sx, sy, sz, nx, ny, nz
     return best, bj, bsx, bsy, bsz, bnx, bny, bnz
 
 
 @njit(cache=True, fastmath=True)
 def _closest_round_cones(P, A, B, r0, r1, o, front_only, surf, nrm, dist, idx,
-                         capbone, root, M, t0, local, hint):
-    """``hint`` (N,): a cone per point to try first (-1: the last point's; the points come in
-    image order, and a neighbour's cone is often theirs), e.g. the last match's: it saves time
-    only, the matches are the same."""
+                         capbone, root, M, t0, local):
     U, Ls, slope, dr, mid, reach = cone_terms(A, B, r0, r1)
-    prev = -1
     for i in range(P.shape[0]):
-        first = hint[i] if hint[i] >= 0 else prev
         best, bj, sx, sy, sz, nx, ny, nz = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr,
-                                                            mid, reach, r0, o, front_only, first)
-        if bj >= 0:
-            prev = bj
+                                                            mid, reach, r0, o, front_only)
         dist[i] = best
         idx[i] = bj
         if bj < 0:
@@ -228,14 +196,12 @@ class CapsuleSet:
         return a, b
 
     def closest(self, pose: HandPose, points: np.ndarray, front_only: bool = True,
-                view_origin: np.ndarray | None = None, cones: np.ndarray | None = None) -> Correspondences:
+                view_origin: np.ndarray | None = None) -> Correspondences:
         """Closest points on the round cones' surfaces for camera-frame ``points`` (N, 3).
 
         Each point takes the round cone of least signed distance (the union's distance field),
         among those whose closest point faces ``view_origin`` (the camera, at the origin) when
-        ``front_only``. ``cones`` (N,) int64, read and written: on entry, a cone per point to try
-        first (-1: none), e.g. the last match's, which only saves time; on return, each point's
-        matched cone (-1: none).
+        ``front_only``.
         """
         P = np.ascontiguousarray(points, dtype=np.float64)
         A, B = self.posed(pose)
@@ -246,16 +212,8 @@ class CapsuleSet:
         dist = np.empty(n)
         idx = np.empty(n, dtype=np.int64)
         local = np.empty((n, 3))
-        if cones is None:
-            hint = np.full(n, -1, dtype=np.int64)
-        elif cones.shape != (n,) or cones.dtype != np.int64:
-            raise ValueError(f"closest: cones must be an int64 array of shape ({n},), got {cones.dtype} {cones.shape}")
-        else:
-            hint = cones
         _closest_round_cones(P, A, B, self.r0, self.r1, o, bool(front_only), surf, nrm, dist, idx,
-                             self.bone, pose.root_frames, pose.M, pose.t, local, hint)
-        if cones is not None:
-            cones[:] = idx
+                             self.bone, pose.root_frames, pose.M, pose.t, local)
         valid = idx >= 0
         bones = self.bone[np.maximum(idx, 0)]
         return Correspondences(surf, nrm, bones, local, dist, valid)

@@ -99,12 +99,10 @@ class DataTerm:
         self.corr: Correspondences | None = None
         self._w = np.zeros(0)
         self._loss = 0.0
-        # each point's last matched cone, tried first at the next match (the same matches, sooner)
-        self._cones = np.full(len(self.points), -1, dtype=np.int64)
 
     def update(self, pose: HandPose) -> Correspondences:
         """Match the points at ``pose``; their Huber weights and loss come with the match."""
-        self.corr = self.capsules.closest(pose, self.points, cones=self._cones)
+        self.corr = self.capsules.closest(pose, self.points)
         self._w = np.empty(len(self.points))
         self._loss = _huber(self.corr.distance, self.corr.valid, self.huber, self._w)
         return self.corr
@@ -178,9 +176,9 @@ def _boundary_pixels(mask, u0, v0):
 
 @njit(cache=True)
 def _nearest_in_rows(pix, u, v, start, stop, step, best, bk):
-    """The pixels ``pix[start:stop:step]`` (rows ascending) from the query's row outwards: the
-    nearest to (u, v) beside the best so far (squared distance, index; of equals the first), up
-    to the first row farther than it."""
+    """The pixels ``pix[start:stop:step]`` (rows ascending), taken from the query's row outwards up
+    to the first row farther than the best so far: the nearest to (u, v) of them and the best so
+    far ``best, bk`` (squared distance, index; of equal distances the lower index)."""
     for k in range(start, stop, step):
         dv = pix[k, 1] - v
         if dv * dv > best:

@@ -207,6 +207,10 @@ def wrong_fit_kind(fit: np.ndarray, truth: np.ndarray) -> str:
 HELDOUT_SUITES = ("motion", "gestures", "scenes")
 
 
+#: the reasons of the fresh fits held back by a check of their own, by the check's name
+_HELD_BACK = {HELD_AT_IMAGE_EDGE: "image_edge", HELD_OFF_ARM_END: "arm_end"}
+
+
 def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandTracker],
                        progress: Callable | None = None) -> tuple[dict, list[EvalRecord]]:
     """Each sequence (``frame.meta["sequence"]``) from a cold start with a tracker of its own, and
@@ -236,7 +240,7 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
             kerr = np.linalg.norm(st.keypoints_m - gt.keypoints_m, axis=1) * 1000
         if "init" in st.ms:
             init_ms.append(st.ms["init"])
-        kind = {HELD_AT_IMAGE_EDGE: "image_edge", HELD_OFF_ARM_END: "arm_end"}.get(st.reason)
+        kind = _HELD_BACK.get(st.reason)
         if st.status == "init" and kind is not None:
             held[kind]["fits"] += 1
             held[kind]["over_25mm"] += int(kerr is not None and kerr.mean() > 25)

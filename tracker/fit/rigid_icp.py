@@ -35,10 +35,9 @@ class RigidAlignment(NamedTuple):
 
 
 @njit(cache=True, fastmath=True)
-def _match(P, A0h, B0h, R, t, r0, r1, huber, A, B, S, w, cone):
+def _match(P, A0h, B0h, R, t, r0, r1, huber, A, B, S, w):
     """The points' matches on the cones A0h, B0h moved by (R, t): surface points into S, Huber
-    weights into w, the cone of each into ``cone`` (-1: none; on entry, the cone to try first,
-    e.g. the last iteration's: it saves time only); returns (the matches' count, their Huber loss)."""
+    weights into w; returns (the matches' count, their Huber loss)."""
     C = A0h.shape[0]
     o = np.zeros(3)
     for j in range(C):
@@ -48,14 +47,9 @@ def _match(P, A0h, B0h, R, t, r0, r1, huber, A, B, S, w, cone):
     U, Ls, slope, dr, mid, reach = cone_terms(A, B, r0, r1)
     matched = 0
     loss = 0.0
-    prev = -1  # without a cone of its own from the last iteration: the last point's
     for i in range(P.shape[0]):
-        first = cone[i] if cone[i] >= 0 else prev
         d, bj, sx, sy, sz, _, _, _ = closest_on_cones(P[i, 0], P[i, 1], P[i, 2], A, U, Ls, slope, dr, mid, reach, r0, o,
-                                                     True, first)
-        cone[i] = bj
-        if bj >= 0:
-            prev = bj
+                                                     True)
         if bj < 0:
             w[i] = 0.0
             S[i, 0], S[i, 1], S[i, 2] = P[i, 0], P[i, 1], P[i, 2]
@@ -80,20 +74,18 @@ def _rigid_icp_batch(P, A0, B0, r0, r1, iterations, huber, Rout, tout, lout):
     B = np.empty((C, 3))
     S = np.empty((n, 3))
     w = np.empty(n)
-    cone = np.empty(n, dtype=np.int64)
     for h in range(H):
         R = np.eye(3)
         t = np.zeros(3)
-        cone[:] = -1
         for _ in range(iterations):
-            matched, _ = _match(P, A0[h], B0[h], R, t, r0, r1, huber, A, B, S, w, cone)
+            matched, _ = _match(P, A0[h], B0[h], R, t, r0, r1, huber, A, B, S, w)
             if matched < MIN_MATCHES:
                 break
             Rf, tf = horn_core(S, P, w)
             t = Rf @ t + tf
             R = Rf @ R
         # the data loss where the hypothesis ends: what ranks it
-        _, loss = _match(P, A0[h], B0[h], R, t, r0, r1, huber, A, B, S, w, cone)
+        _, loss = _match(P, A0[h], B0[h], R, t, r0, r1, huber, A, B, S, w)
         Rout[h] = R
         tout[h] = t
         lout[h] = loss

@@ -282,7 +282,8 @@ class HandTracker:
             from tracker.fit.synergies import SynergyBasis, default_basis_path
 
             self.basis = SynergyBasis.load(self.config.synergies or default_basis_path()).with_pcs(self.config.pcs)
-            self._M = self.basis.M
+            self._M = self.basis.M.view()
+            self._M.setflags(write=False)  # posture terms cache their reduced form per basis
             self._prior = QuadraticPrior(self.basis.prior_matrix(self.config.synergy_prior_weight,
                                                                  self.config.synergy_floor), self.basis.offset)
             # λ² in α-space (6 pose + l PCs), the same every solve
