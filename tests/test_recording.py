@@ -305,14 +305,18 @@ def test_a_killed_demo_leaves_no_bridge_or_camera_process(tmp_path):
                             stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
     kids: list[int] = []
-    while time.monotonic() < deadline:
-        kids = [k for k in _children(demo.pid) if "python" in _cmdline(k)]
-        if len(kids) >= 2 and (tmp_path / "k.mcap").exists() and (tmp_path / "k.mcap").stat().st_size > 2_000_000:
-            break
-        time.sleep(0.2)
-    assert len(kids) >= 2, "the demo did not start its bridge and camera processes"
-    os.kill(demo.pid, signal.SIGKILL)
-    demo.wait()
+    try:
+        while time.monotonic() < deadline:
+            kids = [k for k in _children(demo.pid) if "python" in _cmdline(k)]
+            if len(kids) >= 2 and (tmp_path / "k.mcap").exists() and (tmp_path / "k.mcap").stat().st_size > 2_000_000:
+                break
+            time.sleep(0.2)
+        assert len(kids) >= 2, "the demo did not start its bridge and camera processes"
+    finally:
+        # killed here in any case: a failure above must not leave a demo running (its
+        # camera took most of a core for the rest of a CI run once)
+        os.kill(demo.pid, signal.SIGKILL)
+        demo.wait()
     t0 = time.monotonic()
     while any(_running(k) for k in kids) and time.monotonic() - t0 < 10:
         time.sleep(0.1)
