@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import os
 import subprocess
 import sys
 import tarfile
@@ -115,8 +116,6 @@ def _median(rows: list[dict], key: str) -> float | None:
 
 
 def run_suite(roots: dict, suite: str, split: str, frames: int, sequences: int, repeats: int) -> list[dict]:
-    import os
-
     env = {**os.environ, "SUITE": suite, "SPLIT": split, "FRAMES": str(frames), "SEQUENCES": str(sequences),
            "REPEATS": str(repeats), "TELEOP_SHARED_DIR": str(shared_dir())}
     workers = {name: _Worker(root, env) for name, root in roots.items()}

@@ -38,3 +38,16 @@ def test_a_users_own_blas_setting_is_left_alone():
     assert all(n == 2 for n in _blas_threads({"OPENBLAS_NUM_THREADS": "2"}))
     # another library's variable counts as the user's setting too
     assert all(n == 2 for n in _blas_threads({"MKL_NUM_THREADS": "1"}))
+
+
+def test_without_threadpoolctl_numpy_first_warns_and_imports():
+    """An install without threadpoolctl: importing the tracker after numpy still works, with a
+    warning that says what to do."""
+    code = ("import sys; sys.modules['threadpoolctl'] = None; import logging; logging.basicConfig(); "
+            "import numpy, tracker; print('imported')")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
+                                                            "MKL_NUM_THREADS", "BLIS_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, env=env, capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip().endswith("imported")
+    assert "threadpoolctl is missing" in out.stderr and "OPENBLAS_NUM_THREADS=1" in out.stderr

@@ -465,13 +465,13 @@ class HandSegmenter:
         image's edge (or None); ``axis``: False for a surface larger than a hand (a body is no
         hand with its forearm)."""
         cfg = self.config
+        win = self._reach_window(d, comp, rx, ry)  # one for every candidate of this component
         end = self._axis_end(d, comp, rx, ry, border) if axis and cfg.axis_length > 0 else None
         if end is not None:
-            cand = self._axis_candidate(d, mask, end, comp, rx, ry, fx)
+            cand = self._axis_candidate(win, d, mask, end, comp, rx, ry, fx)
             if cand is not None:
                 return cand
         z_near = float(np.percentile(d[comp], 2))
-        win = self._reach_window(d, comp, rx, ry)
         cand = self._hand_near_in(win, d, mask, comp, comp, z_near, rx, ry, fx)
         far = self._far_end(d, comp, cand.center, rx, ry) if isinstance(cand, _Candidate) else None
         if far is not None:
@@ -485,17 +485,18 @@ class HandSegmenter:
             # the second opinion: the arm-axis rule's centre, where it lies away from this one's
             end = self._axis_end(d, comp, rx, ry, border, cfg.check_axis_length)
             if end is not None and not end[self._pixel(cand.center, rx, ry)]:
-                other = self._axis_candidate(d, mask, end, comp, rx, ry, fx)
+                other = self._axis_candidate(win, d, mask, end, comp, rx, ry, fx)
                 if other is not None:
                     cand = cand._replace(axis_center=other.center)
         return cand
 
-    def _axis_candidate(self, d, mask, end, comp, rx, ry, fx) -> "_Candidate | None":
+    def _axis_candidate(self, win, d, mask, end, comp, rx, ry, fx) -> "_Candidate | None":
         """The hand candidate centred in a component's end region (``_axis_end``), or None where
-        that end is no hand's outline or is wider than a palm."""
+        that end is no hand's outline or is wider than a palm. ``win``: ``_reach_window`` of
+        ``comp``."""
         cfg = self.config
-        cand = self._hand_near_in(self._reach_window(d, comp, rx, ry), d, mask, end, comp,
-                                  float(np.percentile(d[end], 2)), rx, ry, fx, centre_in=end)
+        cand = self._hand_near_in(win, d, mask, end, comp, float(np.percentile(d[end], 2)), rx, ry, fx,
+                                  centre_in=end)
         if isinstance(cand, _Candidate) and cand.radius <= cfg.wide_radius and not cand.not_a_hand(cfg):
             return cand
         return None
