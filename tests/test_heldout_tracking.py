@@ -430,6 +430,37 @@ def test_a_fresh_fit_away_from_the_arms_hand_end_is_not_tracked_on():
         assert (tr._last_fit is not None) == tracked and tr._scale_steps == int(tracked)
 
 
+def test_the_whole_frame_check_keeps_an_estimate_at_the_arms_hand_end():
+    """A victory sign seen edge-on with its forearm in view (held-out dev gestures): the forearm is
+    wider than the palm seen so, and the segmentation's palm centre lies 17 cm back on the arm,
+    while the arm-axis rule's centre lies at the hand. The periodic check keeps an estimate at the
+    true pose there (the check once dropped it, and the fresh fits that followed went to the arm);
+    it still drops one that is near neither centre."""
+    from tracker.fit.keypoint_fit import fit_keypoints
+    from tracker.model.hand_model import palm_centre
+
+    fr = H.HeldoutSource(suite="gestures", split="dev", seed=21, sequences=1).frame(20)
+    truth = fr.groundtruth.keypoints_m
+    seg = HandSegmenter()(fr)
+    assert seg.status == "hand"
+    # the premise: the palm centre on the arm, the arm-axis centre at the hand
+    assert np.linalg.norm(seg.palm_center - palm_centre(truth)) > 0.13
+    assert np.linalg.norm(seg.axis_center - palm_centre(truth)) < 0.08
+    fit = fit_keypoints(truth[None])
+    tr = HandTracker(config=TrackerConfig(verify_every=1, rerace_every=0))  # a check on every frame
+    tr.start_at(fit.theta[0], scale=float(np.clip(fit.scale, *tr.config.scale_range)))
+    assert tr._explains(seg.points, seg.palm_center, seg.axis_center)
+    assert not tr._explains(seg.points, seg.palm_center)  # the palm centre alone drops it
+    # the check in the step: the tracked estimate is checked on the whole frame and kept
+    st = tr.step(fr)
+    assert "verify" in st.ms and st.status == "tracking" and tr.tracking, st.reason
+    # an estimate moved 25 cm away is near neither centre: dropped
+    away = tr.theta.copy()
+    away[1] += 0.25
+    tr.start_at(away)
+    assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)
+
+
 def test_the_search_again_does_not_switch_to_a_winner_away_from_the_arms_hand_end(monkeypatch):
     """While tracking, the search again's winner replaces the estimate only where it passes the
     fresh fit's check (``init_axis_offset``): a winner 30 cm from the segmented hand is not taken

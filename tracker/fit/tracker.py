@@ -457,7 +457,7 @@ class HandTracker:
                     if self._not_a_hand(seg):
                         log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
                         return self._lost(frame, f"the tracked region is not a hand: {seg.reason}", ms)
-                    if seg.status != "hand" or self._explains(seg.points, seg.palm_center):
+                    if seg.status != "hand" or self._explains(seg.points, seg.palm_center, seg.axis_center):
                         return state
                     log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
                     self.tracking = False
@@ -496,7 +496,7 @@ class HandTracker:
                     log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
                     self.tracking = False
                     self._forget_motion()
-                elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center):
+                elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center, seg.axis_center):
                     log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
                     self.tracking = False
                     self._forget_motion()
@@ -525,15 +525,23 @@ class HandTracker:
         palm = palm_centre(self.model.keypoints(self.theta))
         return bool(np.linalg.norm(palm - seg.palm_center) <= self.config.palm_offset)
 
-    def _explains(self, points: np.ndarray, palm_center: np.ndarray | None = None) -> bool:
+    def _explains(self, points: np.ndarray, palm_center: np.ndarray | None = None,
+                  axis_center: np.ndarray | None = None) -> bool:
         """Whether the current estimate explains most of these (segmented) hand points, and its
-        palm lies where the segmentation found the hand's (``palm_center``, camera frame)."""
+        palm lies where the segmentation found the hand's: near its palm centre (``palm_center``,
+        camera frame) or near the arm-axis rule's (``axis_center``, ``Segmentation.axis_center``)."""
         pose = self.model.forward(self.theta)
         if palm_center is not None:
             # An estimate on the forearm's end, fingers pointing back along the arm, would have the
-            # real hand beyond its stub, where the test below does not look.
+            # real hand beyond its stub, where the test below does not look. The segmentation's
+            # palm centre can lie on the arm itself (a forearm seen wider than a palm seen edge-on):
+            # an estimate at the hand's end by the arm-axis rule, the rule a fresh fit is held to
+            # (``_off_the_arm_end``), is not dropped for it (held-out dev gestures, 40 sequences:
+            # 15.4 -> 13.4 mm, tracked frames over 25 mm 5.7 -> 4.3%; scenes 18.37 -> 18.35 mm;
+            # motion the same).
             palm = palm_centre(self.model.keypoints(self.theta))
-            if np.linalg.norm(palm - palm_center) > self.config.palm_offset:
+            near = [c for c in (palm_center, axis_center) if c is not None]
+            if min(np.linalg.norm(palm - c) for c in near) > self.config.palm_offset:
                 return False
         # the forearm beyond the model's stub is no evidence against the estimate
         q = (points - pose.t) @ pose.M
