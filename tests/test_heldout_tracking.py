@@ -461,6 +461,66 @@ def test_the_whole_frame_check_keeps_an_estimate_at_the_arms_hand_end():
     assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)
 
 
+def _at_truth(fr, **config):
+    """A tracker whose estimate is the keypoint fit of ``fr``'s true keypoints."""
+    from tracker.fit.keypoint_fit import fit_keypoints
+
+    fit = fit_keypoints(fr.groundtruth.keypoints_m[None], fit_wrist=True)
+    tr = HandTracker(config=TrackerConfig(**config))
+    tr.start_at(fit.theta[0], scale=float(np.clip(fit.scale, *tr.config.scale_range)))
+    return tr
+
+
+def _keypoint_error_mm(keypoints, fr):
+    return float(np.linalg.norm(keypoints - fr.groundtruth.keypoints_m, axis=1).mean() * 1000)
+
+
+@pytest.mark.parametrize("defer", [False, True], ids=["verify", "idle"])
+def test_the_whole_frame_check_keeps_the_estimate_when_the_segmentation_is_the_one_that_is_wrong(defer):
+    """A hand held in front of the body at 1 m, its arm hanging from the shoulder (held-out dev
+    scenes): the segmentation's palm centre and its arm-axis centre lie 17 cm from the hand, so the
+    periodic check disputes an estimate at the true pose. The search there fits the arm and body
+    behind the hand: no replacement (``HandTracker._replacement``). The estimate stands and is
+    tracked on, in the step or, deferred (``idle()``), on the next frame."""
+    from tracker.model.hand_model import palm_centre
+
+    src = H.HeldoutSource(suite="scenes", split="dev", seed=37, sequences=1)
+    fr, nxt = src.frame(39), src.frame(40)
+    seg = HandSegmenter()(fr)
+    # the premise: the check disputes the true pose, and the search's fit lies behind the hand
+    assert np.linalg.norm(seg.palm_center - palm_centre(fr.groundtruth.keypoints_m)) > 0.13
+    tr = _at_truth(fr, verify_every=1, rerace_every=0, defer_verify=defer)
+    assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)
+    res, _, _ = tr._search(fr, seg)
+    assert _keypoint_error_mm(tr.model.keypoints(res.theta), fr) > 100 and tr._behind(res.theta, tr.theta)
+    st = tr.step(fr)
+    assert st.status == "tracking" and _keypoint_error_mm(st.keypoints_m, fr) < 15, st.reason
+    if defer:
+        tr.idle()
+        assert tr._disputed  # the next frame searches first
+        st = tr.step(nxt)
+        assert not tr._disputed and "init" in st.ms  # it searched, and kept the estimate
+    else:
+        assert "verify" in st.ms and "init" in st.ms
+    assert st.status == "tracking" and tr.tracking
+    assert _keypoint_error_mm(st.keypoints_m, nxt if defer else fr) < 15
+
+
+def test_a_disputed_estimate_that_is_wrong_is_replaced():
+    """The check's other outcome: an estimate on the body 30 cm behind the hand (the segmentation
+    right this time) is replaced by the search's fit of the hand, a fresh fit's state."""
+    fr = H.HeldoutSource(suite="scenes", split="dev", seed=57, sequences=1).frame(27)
+    seg = HandSegmenter()(fr)
+    tr = _at_truth(fr)
+    wrong = tr.theta.copy()
+    wrong[2] += 0.30
+    tr.start_at(wrong)
+    assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)
+    st = tr._replacement(fr, seg, {})
+    assert st is not None and st.status == "init" and tr.tracking, None if st is None else st.reason
+    assert _keypoint_error_mm(st.keypoints_m, fr) < 25
+
+
 def test_the_search_again_does_not_switch_to_a_winner_away_from_the_arms_hand_end(monkeypatch):
     """While tracking, the search again's winner replaces the estimate only where it passes the
     fresh fit's check (``init_axis_offset``): a winner 30 cm from the segmented hand is not taken

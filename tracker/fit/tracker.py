@@ -239,6 +239,9 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
         bad("side", "right or left")
 
 
+BEHIND_M = 0.10  # metres: see HandTracker._behind
+
+
 def moved_on(theta: np.ndarray, then: np.ndarray, now: np.ndarray) -> np.ndarray:
     """θ (28,) moved by the root's rigid motion from the pose ``then`` to the pose ``now`` (both θ,
     camera frame: x_cam = R x + t), its posture kept: R' = R_d R, t' = R_d (t - t_then) + t_now
@@ -321,6 +324,9 @@ class HandTracker:
         #: the target points (N, 3), camera frame, metres, that the last step fitted (for logging)
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
+        # the deferred check found the estimate away from the segmented hand: the next frame
+        # searches first, and tracks on from the estimate when the search's fit is no better (``_step``)
+        self._disputed = False
         self._rerace_job = None  # the deferred search again in progress (``idle()``)
         self._frame_seg = None  # (frame, its whole-frame segmentation) within one ``idle()`` call
         self._latest_frame: Frame | None = None  # the last frame stepped (the deferred search decides on it)
@@ -427,12 +433,35 @@ class HandTracker:
     def _beats(self, res, cur, frame: Frame, margin: float) -> bool:
         """Whether the search's refined winner ``res`` explains ``frame`` better than the refined
         estimate ``cur`` (solver results on the same terms): an energy lower by the share
-        ``margin``, and no finger where the depth shows free space."""
-        return not self._ghost_fingers(res.theta, frame) and res.energy < (1.0 - margin) * cur.energy
+        ``margin``, not behind it (``_behind``), and the depth around it explained as a tracked
+        estimate's must be, no finger where the depth shows free space (``_explains_surroundings``)."""
+        return (res.energy < (1.0 - margin) * cur.energy and not self._behind(res.theta, cur.theta)
+                and self._explains_surroundings(frame, res.theta))
+
+    def _behind(self, theta: np.ndarray, other: np.ndarray) -> bool:
+        """Whether the palm of θ lies more than ``BEHIND_M`` farther from the camera than
+        ``other``'s: a hand reaches in front of the body, its arm and the face (the segmentation's
+        rule too: the nearest hand-sized structure first). With the surroundings test alone, fits
+        on the body behind a hand held in front of it passed (held-out dev scenes 0-39: 19.3-20.0
+        mm, 7.9-8.0% over 25 mm, against 12.3 mm and 5.3% with it)."""
+        a = palm_centre(self.model.keypoints(theta))[2]
+        b = palm_centre(self.model.keypoints(other))[2]
+        return bool(a > b + BEHIND_M)
 
     def _step(self, frame: Frame) -> HandState:
         ms: dict[str, float] = {}
         t0 = time.perf_counter()
+        if self.tracking and self.theta is not None and self._disputed:
+            # the deferred check (``idle()``) found the estimate away from the segmented hand
+            self._disputed = False
+            seg = self.segmenter(frame, far=True)
+            ms["verify"] = (time.perf_counter() - t0) * 1000
+            if seg.status == "hand" and len(seg.points) >= self.config.min_points:
+                fresh = self._replacement(frame, seg, ms)
+                if fresh is not None:
+                    self.last_points = seg.points
+                    return fresh
+            t0 = time.perf_counter()  # the estimate stands: tracked on below
         if self.tracking and self.theta is not None:
             start = self._predicted(frame)
             pts, sil, check = self._points_near_estimate(frame, start)
@@ -457,11 +486,13 @@ class HandTracker:
                     if self._not_a_hand(seg):
                         log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
                         return self._lost(frame, f"the tracked region is not a hand: {seg.reason}", ms)
-                    if seg.status != "hand" or self._explains(seg.points, seg.palm_center, seg.axis_center):
-                        return state
-                    log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
-                    self.tracking = False
-                    return self._initialise(frame, seg, ms)
+                    if seg.status == "hand" and not self._explains(seg.points, seg.palm_center, seg.axis_center):
+                        log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
+                        fresh = self._replacement(frame, seg, ms)
+                        if fresh is not None:
+                            return fresh
+                    ms["total"] = sum(v for k, v in ms.items() if k != "total")  # the check's time too
+                    return state
                 # lost on this frame: try a fresh initialisation at once
             self.tracking = False
         t1 = time.perf_counter()
@@ -477,7 +508,8 @@ class HandTracker:
         check on the last frame, then ``idle_pieces`` pieces of the deferred search again
         (``rerace_every``; 0: to its end; it goes on at the next call). A pipeline calls it after
         publishing; when the estimate does not explain the frame's hand, the next frame
-        initialises afresh; when the search found a better fit, the next frame tracks on from it.
+        searches first and tracks on from the estimate when the search's fit is no replacement
+        (``_replacement``); when the search again found a better fit, the next frame tracks on from it.
         Its time, milliseconds, is ``last_idle_ms`` (0: nothing to do)."""
         t = time.perf_counter()
         frame, self._pending_verify = self._pending_verify, None
@@ -498,8 +530,8 @@ class HandTracker:
                     self._forget_motion()
                 elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center, seg.axis_center):
                     log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
-                    self.tracking = False
-                    self._forget_motion()
+                    self._disputed = True  # the next frame searches first (``_step``)
+                    self._rerace_job = None  # that search decides instead
             if not self.tracking:
                 self._rerace_job = None  # the estimate it would have corrected is gone
             pieces = 0
@@ -834,13 +866,61 @@ class HandTracker:
 
     # ------------------------------------------------------------------ initialisation
     def _initialise(self, frame: Frame, seg, ms: dict) -> HandState:
+        t = time.perf_counter()
+        res, data, _ = self._search(frame, seg)
+        ms["init"] = (time.perf_counter() - t) * 1000
+        return self._fresh(frame, seg, res, data, ms)
+
+    def _replacement(self, frame: Frame, seg, ms: dict) -> HandState | None:
+        """The whole-frame check found the tracked estimate away from the segmented hand: the
+        search on that hand, whose fit replaces the estimate (a fresh fit's state, as
+        ``_initialise``) only when it is not behind the estimate (``_behind``) and explains the
+        depth around itself as a tracked estimate must (``_explains_surroundings``). None: the
+        estimate stands (it has just passed that test in its own tracked step) and nothing about
+        it has changed.
+
+        The segmentation can be the one that is wrong (a palm centre at the elbow of an arm
+        hanging in front of the body, at the far end of an arm seen along its length): its fits
+        lie on the arm or the body behind the hand. Held-out dev split, 40 sequences a suite: of
+        the 10 estimates the check dropped (gestures 0-39, scenes 0-39 and 40-79; none in motion),
+        8 lay within 20 mm of the truth and their fresh fits 160-560 mm off; 2 lay 295 and 419 mm
+        off, on the body, and their fresh fits 21 and 11 mm. The same test refuses the search
+        again's winner (``_beats``), which had switched good estimates to the arm. Both together
+        against the check's fresh fit always taken, mean keypoint error (tracked frames over 25 mm):
+        scenes 0-39 18.35 -> 12.30 mm (7.5 -> 5.3%, over 80 mm 2.0 -> 0.0%), scenes 40-79
+        30.13 -> 29.66 (21.5 -> 19.1%), gestures 13.36 -> 13.15 (4.3 -> 4.6%), motion 12.74 ->
+        12.64 (6.5 -> 6.7%)."""
+        t = time.perf_counter()
+        res, data, _ = self._search(frame, seg)
+        ms["init"] = (time.perf_counter() - t) * 1000
+        far_track = self._far_track
+        self._far_track = bool(seg.far)  # the window the replacement's surroundings are looked for in
+        if self._behind(res.theta, self.theta) or not self._explains_surroundings(frame, res.theta):
+            self._far_track = far_track
+            log.debug("frame %d: the search's fit does not explain its surroundings: the estimate stands", frame.index)
+            return None
+        self.tracking = False
+        return self._fresh(frame, seg, res, data, ms)
+
+    def _explains_surroundings(self, frame: Frame, theta: np.ndarray) -> bool:
+        """The tracked step's own test of θ on ``frame``: of the depth points around it (its
+        window, ``_points_near_estimate``) at most ``lost_outlier_fraction`` lie further than
+        ``outlier_mm`` from the model, and no finger lies where the depth shows free space."""
+        _, _, check = self._points_near_estimate(frame, theta)
+        if check is None or len(check) < self.config.min_points:
+            return False
+        d = self.capsules.distances(self.model.forward(theta), check)
+        if float(np.mean(d > self.config.outlier_mm / 1000)) > self.config.lost_outlier_fraction:
+            return False
+        return not self._ghost_fingers(theta, frame)
+
+    def _fresh(self, frame: Frame, seg, res, data, ms: dict) -> HandState:
+        """The state of a fresh fit (the search's result ``res`` on ``data``), with the checks
+        that hold it back from being tracked on."""
         # a hand that the farther look found is tracked and checked out there; one that the working
         # volume found is not (an estimate sliding back off it onto the arm or body behind gets no
         # data beyond the volume to hold on to)
         self._far_track = bool(seg.far)
-        t = time.perf_counter()
-        res, data, _ = self._search(frame, seg)
-        ms["init"] = (time.perf_counter() - t) * 1000
         # a fit on the forearm's far end is not a velocity's or the size's evidence either
         off_end = self._off_the_arm_end(self.model.keypoints(res.theta), seg)
         state = self._finish(frame, res.theta, data, res.iterations, ms, "init", held_back=off_end)
