@@ -380,3 +380,31 @@ def test_the_hand_found_within_its_reach_window_is_the_whole_windows(monkeypatch
     y0, x0 = max(ys.min() - 3, 0), max(xs.min() - 3, 0)
     crop = m[y0:ys.max() + 4, x0:xs.max() + 4]
     assert solidity(crop, (y0, x0)) == solidity(m)
+
+
+def test_an_arms_far_end_well_behind_a_hand_is_not_taken_for_it():
+    """A hand held in front of the body at 0.8 m with its arm going back to the body (held-out dev
+    scenes): the far end of the component, the elbow against the body 24 cm behind the hand, is
+    less convex than the hand (its cut outline) and won by that alone. It lies beyond
+    ``end_max_behind`` behind the near end, which is a hand's outline: the near end is the hand.
+    With the limit off (0) the elbow is taken, as before."""
+    from tracker.fit.segmentation import SegmentationConfig
+    from tracker.model.hand_model import palm_centre
+    from tracker.sim.heldout import HeldoutSource
+
+    fr = HeldoutSource(suite="scenes", split="dev", seed=64, sequences=1).frame(10)
+    truth = palm_centre(fr.groundtruth.keypoints_m)
+    seg = HandSegmenter()(fr)
+    assert seg.status == "hand" and np.linalg.norm(seg.palm_center - truth) < 0.05
+    off = HandSegmenter(SegmentationConfig(end_max_behind=0.0))(fr)
+    assert off.status == "hand" and np.linalg.norm(off.palm_center - truth) > 0.15
+    assert off.palm_center[2] - seg.palm_center[2] > SegmentationConfig().end_max_behind
+
+
+@pytest.mark.parametrize("value", [-0.1, float("nan"), True, "0.14", None])
+def test_the_far_ends_depth_limit_is_checked(value):
+    from tracker.errors import InputError
+    from tracker.fit.segmentation import SegmentationConfig
+
+    with pytest.raises(InputError, match="end_max_behind"):
+        SegmentationConfig(end_max_behind=value)

@@ -71,6 +71,15 @@ class SegmentationConfig:
     # end wins when its solidity is lower by this much (the held-out dev split: hands 0.56-0.84,
     # forearm ends that the near-end rule took 0.86-0.92)
     end_solidity_margin: float = 0.08
+    # ... but only from less than this far (metres) behind the near end (their nearest depths): a
+    # hand raised behind a forearm that points at the camera lies at most 13 cm behind the
+    # forearm's end in the held-out dev suites, while a far end 14 cm or more behind a near end that
+    # is a hand's outline was the arm's elbow end against the body (held-out dev split, every third
+    # frame, where the far end won by its solidity: at 14 cm or more behind, the near end's centre
+    # lay within 6 cm of the hand's in 30 of 37 such frames of the scenes 0-79 and the far end's in
+    # none, in 1 frame of the gestures both, in motion no such frame; nearer, the far end's in 91
+    # of 156 frames, the near end's in 11). 0: off (the solidity alone).
+    end_max_behind: float = 0.14
     # The hand at an end of the component's principal axis (off by default: 0). A component
     # longer than ``axis_length`` (metres) along that axis is a hand with its forearm: its hand is
     # the end whose end region (the last ``axis_end_length`` along the axis) is less convex by
@@ -133,6 +142,9 @@ class SegmentationConfig:
         if self.axis_rule_used and not self.axis_end_length > 0:
             raise InputError("SegmentationConfig.axis_end_length must be > 0 with axis_length or check_axis_length on, "
                              f"got {self.axis_end_length!r}")
+        if not is_length(self.end_max_behind):
+            raise InputError(f"SegmentationConfig.end_max_behind must be 0 (off) or a length in metres, "
+                             f"got {self.end_max_behind!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
 
@@ -477,8 +489,9 @@ class HandSegmenter:
         if far is not None:
             z_far = float(np.percentile(d[far], 2))
             other = self._hand_near_in(win, d, mask, comp & far, comp, z_far, rx, ry, fx)
+            in_reach = cfg.end_max_behind <= 0 or z_far - z_near < cfg.end_max_behind
             if isinstance(other, _Candidate) and not other.not_a_hand(cfg) and (
-                    cand.not_a_hand(cfg) or other.solidity < cand.solidity - cfg.end_solidity_margin):
+                    cand.not_a_hand(cfg) or (in_reach and other.solidity < cand.solidity - cfg.end_solidity_margin)):
                 cand = other
         if axis and cfg.axis_length <= 0 < cfg.check_axis_length and isinstance(cand, _Candidate) \
                 and not cand.not_a_hand(cfg):  # (a rejected candidate's second opinion is never read)
