@@ -454,6 +454,7 @@ def test_the_whole_frame_check_keeps_an_estimate_at_the_arms_hand_end():
     # the check in the step: the tracked estimate is checked on the whole frame and kept
     st = tr.step(fr)
     assert "verify" in st.ms and st.status == "tracking" and tr.tracking, st.reason
+    assert "init" not in st.ms  # kept by the check itself, not by a refused replacement
     # an estimate moved 25 cm away is near neither centre: dropped
     away = tr.theta.copy()
     away[1] += 0.25
@@ -493,6 +494,14 @@ def test_the_whole_frame_check_keeps_the_estimate_when_the_segmentation_is_the_o
     assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)
     res, _, _ = tr._search(fr, seg)
     assert _keypoint_error_mm(tr.model.keypoints(res.theta), fr) > 100 and tr._behind(res.theta, tr.theta)
+    # the window test alone would let it through: being behind the estimate is what refuses it
+    tr._far_track = bool(seg.far)
+    assert tr._explains_surroundings(fr, res.theta)
+    tr._far_track = False
+    # the search again's choice refuses it too, where its energy alone would have switched
+    res, _, terms = tr._search(fr, seg)
+    cur = tr._continue(tr.theta, terms, tr.config.init_iterations)
+    assert res.energy < cur.energy and not tr._beats(res, cur, fr, 0.0)
     st = tr.step(fr)
     assert st.status == "tracking" and _keypoint_error_mm(st.keypoints_m, fr) < 15, st.reason
     if defer:
@@ -516,8 +525,8 @@ def test_a_disputed_estimate_that_is_wrong_is_replaced():
     wrong[2] += 0.30
     tr.start_at(wrong)
     assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)
-    st = tr._replacement(fr, seg, {})
-    assert st is not None and st.status == "init" and tr.tracking, None if st is None else st.reason
+    st, refused = tr._replacement(fr, seg, {})
+    assert refused is None and st is not None and st.status == "init" and tr.tracking, st and st.reason
     assert _keypoint_error_mm(st.keypoints_m, fr) < 25
 
 

@@ -242,6 +242,11 @@ def _check_config(cfg: TrackerConfig, shape: HandShape) -> None:
 BEHIND_M = 0.10  # metres: see HandTracker._behind
 
 
+def _total(ms: dict) -> float:
+    """The frame's milliseconds: its stages' (an earlier stage's "total" of the same frame left out)."""
+    return float(sum(v for k, v in ms.items() if k != "total"))
+
+
 def moved_on(theta: np.ndarray, then: np.ndarray, now: np.ndarray) -> np.ndarray:
     """θ (28,) moved by the root's rigid motion from the pose ``then`` to the pose ``now`` (both θ,
     camera frame: x_cam = R x + t), its posture kept: R' = R_d R, t' = R_d (t - t_then) + t_now
@@ -325,7 +330,8 @@ class HandTracker:
         self.last_points: np.ndarray | None = None
         self._pending_verify = None
         # the deferred check found the estimate away from the segmented hand: the next frame
-        # searches first, and tracks on from the estimate when the search's fit is no better (``_step``)
+        # searches first, and tracks on from the estimate when the search's fit is no
+        # replacement (``_replacement``, ``_step``)
         self._disputed = False
         self._rerace_job = None  # the deferred search again in progress (``idle()``)
         self._frame_seg = None  # (frame, its whole-frame segmentation) within one ``idle()`` call
@@ -368,7 +374,8 @@ class HandTracker:
         if state.status != "tracking":
             self._rerace_job = None  # the estimate it would have corrected is gone
         every = self.config.rerace_every
-        if every > 0 and state.status == "tracking" and self._frame_count % every == 0:
+        # (not on a frame whose disputed check has just run the same search and kept the estimate)
+        if every > 0 and state.status == "tracking" and self._frame_count % every == 0 and "init" not in state.ms:
             if self.config.defer_verify:
                 # off the latency-critical path, like the deferred check: ``idle()`` runs it, in
                 # ``idle_pieces`` at a time (one search at once: a due one is skipped meanwhile)
@@ -384,8 +391,9 @@ class HandTracker:
     def _rerace_steps(self, frame: Frame, theta0: np.ndarray):
         """The initialisation's search again on this frame (a generator: ``_search_steps``); its
         winner replaces the estimate when it explains the frame clearly better (``rerace_margin``,
-        both refined on the same terms) without a finger in free space (the estimate has none: it
-        was reported ``tracking``). This frame's state stays the tracked one.
+        both refined on the same terms), does not lie behind it and explains the depth around
+        itself (``_beats``: no finger in free space either; the estimate has none, it was reported
+        ``tracking``). This frame's state stays the tracked one.
 
         When frames were tracked while the search ran (``idle()``), a winner chosen on the search's
         frame is moved on by the estimate's own motion since then (its root's rigid motion, its own
@@ -451,13 +459,14 @@ class HandTracker:
     def _step(self, frame: Frame) -> HandState:
         ms: dict[str, float] = {}
         t0 = time.perf_counter()
+        refused = None  # (segmentation, search result, data) of a disputed search refused on this frame
         if self.tracking and self.theta is not None and self._disputed:
             # the deferred check (``idle()``) found the estimate away from the segmented hand
             self._disputed = False
             seg = self.segmenter(frame, far=True)
             ms["verify"] = (time.perf_counter() - t0) * 1000
             if seg.status == "hand" and len(seg.points) >= self.config.min_points:
-                fresh = self._replacement(frame, seg, ms)
+                fresh, refused = self._replacement(frame, seg, ms)
                 if fresh is not None:
                     self.last_points = seg.points
                     return fresh
@@ -488,13 +497,19 @@ class HandTracker:
                         return self._lost(frame, f"the tracked region is not a hand: {seg.reason}", ms)
                     if seg.status == "hand" and not self._explains(seg.points, seg.palm_center, seg.axis_center):
                         log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
-                        fresh = self._replacement(frame, seg, ms)
+                        fresh, _ = self._replacement(frame, seg, ms)
                         if fresh is not None:
+                            self.last_points = seg.points
                             return fresh
-                    ms["total"] = sum(v for k, v in ms.items() if k != "total")  # the check's time too
+                    ms["total"] = _total(ms)  # the check's time too
                     return state
                 # lost on this frame: try a fresh initialisation at once
             self.tracking = False
+        if refused is not None:
+            # the kept estimate was lost after all: the search this frame already ran is its fresh fit
+            seg, res, data = refused
+            self.last_points = seg.points
+            return self._fresh(frame, seg, res, data, ms)
         t1 = time.perf_counter()
         seg = self.segmenter(frame, far=True)
         self.last_points = seg.points
@@ -615,7 +630,7 @@ class HandTracker:
         self.tracking = False
         self._remember_fit(frame, None, "lost")
         kp = self.model.keypoints(self.theta) if self.theta is not None else None
-        ms["total"] = sum(ms.values())
+        ms["total"] = _total(ms)
         return HandState(frame.index, frame.t_ns, "lost", kp, self.theta, None, None, 0, ms, reason, 0, self.scale)
 
     def _subsample(self, pts: np.ndarray, n: int) -> np.ndarray:
@@ -723,12 +738,12 @@ class HandTracker:
             self._remember_fit(frame, None if lost or held_back else theta, status)
         if lost and status == "tracking":
             self.tracking = False
-            ms["total"] = sum(ms.values())
+            ms["total"] = _total(ms)
             return HandState(frame.index, frame.t_ns, "lost", keypoints, theta, None, residual,
                              iterations, ms, reason, len(data.points), self.scale)
         self.theta = theta
         self.tracking = not lost
-        ms["total"] = sum(ms.values())
+        ms["total"] = _total(ms)
         alpha = self.basis.to_alpha(theta) if self.basis is not None else None
         return HandState(frame.index, frame.t_ns, status if not lost else "lost", keypoints, theta,
                          alpha, residual, iterations, ms, "" if not lost else f"initialisation did not fit: {reason}",
@@ -871,13 +886,13 @@ class HandTracker:
         ms["init"] = (time.perf_counter() - t) * 1000
         return self._fresh(frame, seg, res, data, ms)
 
-    def _replacement(self, frame: Frame, seg, ms: dict) -> HandState | None:
+    def _replacement(self, frame: Frame, seg, ms: dict) -> tuple[HandState | None, tuple | None]:
         """The whole-frame check found the tracked estimate away from the segmented hand: the
         search on that hand, whose fit replaces the estimate (a fresh fit's state, as
         ``_initialise``) only when it is not behind the estimate (``_behind``) and explains the
-        depth around itself as a tracked estimate must (``_explains_surroundings``). None: the
-        estimate stands (it has just passed that test in its own tracked step) and nothing about
-        it has changed.
+        depth around itself as a tracked estimate must (``_explains_surroundings``): (that state,
+        None). Refused: (None, (seg, the search's result, its data term)), the estimate stands
+        (its tracked step applies the same window test to it) and nothing about it has changed.
 
         The segmentation can be the one that is wrong (a palm centre at the elbow of an arm
         hanging in front of the body, at the far end of an arm seen along its length): its fits
@@ -895,17 +910,20 @@ class HandTracker:
         ms["init"] = (time.perf_counter() - t) * 1000
         far_track = self._far_track
         self._far_track = bool(seg.far)  # the window the replacement's surroundings are looked for in
-        if self._behind(res.theta, self.theta) or not self._explains_surroundings(frame, res.theta):
+        behind = self._behind(res.theta, self.theta)
+        if behind or not self._explains_surroundings(frame, res.theta):
             self._far_track = far_track
-            log.debug("frame %d: the search's fit does not explain its surroundings: the estimate stands", frame.index)
-            return None
+            log.debug("frame %d: the search's fit %s: the estimate stands", frame.index,
+                      "lies behind it" if behind else "does not explain its surroundings")
+            return None, (seg, res, data)
         self.tracking = False
-        return self._fresh(frame, seg, res, data, ms)
+        return self._fresh(frame, seg, res, data, ms), None
 
     def _explains_surroundings(self, frame: Frame, theta: np.ndarray) -> bool:
-        """The tracked step's own test of θ on ``frame``: of the depth points around it (its
-        window, ``_points_near_estimate``) at most ``lost_outlier_fraction`` lie further than
-        ``outlier_mm`` from the model, and no finger lies where the depth shows free space."""
+        """The tracked step's window tests of θ on ``frame`` (not its residual, which needs a
+        fit on those points): of the depth points around it (its window, ``_points_near_estimate``)
+        at most ``lost_outlier_fraction`` lie further than ``outlier_mm`` from the model, and no
+        finger lies where the depth shows free space."""
         _, _, check = self._points_near_estimate(frame, theta)
         if check is None or len(check) < self.config.min_points:
             return False
