@@ -248,7 +248,9 @@ def test_a_silent_hand_faults_after_retries_requests(hand, sim, retries):
 
 
 def test_one_lost_reply_is_tolerated_and_the_count_restarts(hand, sim):
-    d = from_config(hand, options(hand, sim.port, retries=2, timeout_ms=30), "x.yaml")
+    # 200 ms: the answered read must come back within the timeout even on a loaded machine (30 ms
+    # once failed there: the simulator's thread shares the interpreter with the test)
+    d = from_config(hand, options(hand, sim.port, retries=2, timeout_ms=200), "x.yaml")
     d.enable()
     for _ in range(3):  # lose one, get one: never two in a row, never a fault
         sim.stop_answering()
