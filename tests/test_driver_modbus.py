@@ -248,15 +248,27 @@ def test_a_silent_hand_faults_after_retries_requests(hand, sim, retries):
 
 
 def test_one_lost_reply_is_tolerated_and_the_count_restarts(hand, sim):
-    # 200 ms: the answered read must come back within the timeout even on a loaded machine (30 ms
-    # once failed there: the simulator's thread shares the interpreter with the test)
+    # The answered read must come back within the timeout: the simulator's thread shares the
+    # interpreter with the test, and late in a full run a garbage collection of its heap (80 ms
+    # with the test modules alone imported, more with what earlier tests keep) once held the reply
+    # past 30 ms and then past 200 ms (2 of 3 full runs). So 200 ms, collected first and no
+    # automatic collection in the loop, as the pipeline does between frames (teleop.realtime.FrameGc).
+    import gc
+
     d = from_config(hand, options(hand, sim.port, retries=2, timeout_ms=200), "x.yaml")
     d.enable()
-    for _ in range(3):  # lose one, get one: never two in a row, never a fault
-        sim.stop_answering()
-        d.read()
-        sim.resume_answering()
-        d.read()
+    gc.collect()
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(3):  # lose one, get one: never two in a row, never a fault
+            sim.stop_answering()
+            d.read()
+            sim.resume_answering()
+            d.read()
+    finally:
+        if was:
+            gc.enable()
     assert d.info()["failures"] == 0
     d.close()
 
