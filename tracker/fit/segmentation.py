@@ -78,7 +78,8 @@ class SegmentationConfig:
     # frame, where the far end won by its solidity: at 14 cm or more behind, the near end's centre
     # lay within 6 cm of the hand's in 30 of 37 such frames of the scenes 0-79 and the far end's in
     # none, in 1 frame of the gestures both, in motion no such frame; nearer, the far end's in 91
-    # of 156 frames, the near end's in 11). 0: off (the solidity alone).
+    # of 156 frames, the near end's in 11). The test split, 24 sequences a suite, not tuned on: the
+    # tracking figures moved within the compiler's noise (README). 0: off (the solidity alone).
     end_max_behind: float = 0.14
     # The hand at an end of the component's principal axis (off by default: 0). A component
     # longer than ``axis_length`` (metres) along that axis is a hand with its forearm: its hand is
@@ -488,11 +489,13 @@ class HandSegmenter:
         far = self._far_end(d, comp, cand.center, rx, ry) if isinstance(cand, _Candidate) else None
         if far is not None:
             z_far = float(np.percentile(d[far], 2))
-            other = self._hand_near_in(win, d, mask, comp & far, comp, z_far, rx, ry, fx)
             in_reach = cfg.end_max_behind <= 0 or z_far - z_near < cfg.end_max_behind
-            if isinstance(other, _Candidate) and not other.not_a_hand(cfg) and (
-                    cand.not_a_hand(cfg) or (in_reach and other.solidity < cand.solidity - cfg.end_solidity_margin)):
-                cand = other
+            near_rejected = cand.not_a_hand(cfg)
+            if in_reach or near_rejected:  # (else the far end cannot win: not cut out at all)
+                other = self._hand_near_in(win, d, mask, comp & far, comp, z_far, rx, ry, fx)
+                if isinstance(other, _Candidate) and not other.not_a_hand(cfg) and (
+                        near_rejected or other.solidity < cand.solidity - cfg.end_solidity_margin):
+                    cand = other
         if axis and cfg.axis_length <= 0 < cfg.check_axis_length and isinstance(cand, _Candidate) \
                 and not cand.not_a_hand(cfg):  # (a rejected candidate's second opinion is never read)
             # the second opinion: the arm-axis rule's centre, where it lies away from this one's

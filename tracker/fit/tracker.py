@@ -597,7 +597,7 @@ class HandTracker:
             return True
         sample = self._subsample(points, self.config.check_points)
         d = self.capsules.distances(pose, sample)
-        return float(np.mean(d > self.config.outlier_mm / 1000)) <= self.config.explained_fraction
+        return self._unexplained(d) <= self.config.explained_fraction
 
     def _deepest(self, A: np.ndarray, B: np.ndarray) -> float:
         """The depth (metres) of the deepest end of the hand's posed cones (A, B: (C, 3) end points,
@@ -718,7 +718,7 @@ class HandTracker:
             # Unexplained points among all candidates near the last estimate (the data points
             # were culled to those near the model, so they cannot tell that the hand moved away).
             dc = self.capsules.distances(pose, check)
-            outliers = max(outliers, float(np.mean(dc > cfg.outlier_mm / 1000)))
+            outliers = max(outliers, self._unexplained(dc))
         if cfg.calibrate_scale and not held_back and self._scale_steps < cfg.scale_frames and (
                 self._rerace_job is None or status != "tracking"):
             self._calibrate_scale(theta, data)
@@ -881,10 +881,15 @@ class HandTracker:
 
     # ------------------------------------------------------------------ initialisation
     def _initialise(self, frame: Frame, seg, ms: dict) -> HandState:
+        res, data = self._timed_search(frame, seg, ms)
+        return self._fresh(frame, seg, res, data, ms)
+
+    def _timed_search(self, frame: Frame, seg, ms: dict):
+        """``_search``'s winner and data term, its milliseconds in ``ms["init"]``."""
         t = time.perf_counter()
         res, data, _ = self._search(frame, seg)
         ms["init"] = (time.perf_counter() - t) * 1000
-        return self._fresh(frame, seg, res, data, ms)
+        return res, data
 
     def _replacement(self, frame: Frame, seg, ms: dict) -> tuple[HandState | None, tuple | None]:
         """The whole-frame check found the tracked estimate away from the segmented hand: the
@@ -904,10 +909,10 @@ class HandTracker:
         against the check's fresh fit always taken, mean keypoint error (tracked frames over 25 mm):
         scenes 0-39 18.35 -> 12.30 mm (7.5 -> 5.3%, over 80 mm 2.0 -> 0.0%), scenes 40-79
         30.13 -> 29.66 (21.5 -> 19.1%), gestures 13.36 -> 13.15 (4.3 -> 4.6%), motion 12.74 ->
-        12.64 (6.5 -> 6.7%)."""
-        t = time.perf_counter()
-        res, data, _ = self._search(frame, seg)
-        ms["init"] = (time.perf_counter() - t) * 1000
+        12.64 (6.5 -> 6.7%). The test split (24 sequences a suite, not tuned on), with the far-end
+        rule (``SegmentationConfig.end_max_behind``): motion 12.20 -> 11.65 mm, gestures 11.88 ->
+        11.82, scenes 40.51 -> 40.60, within the compiler's process-order noise."""
+        res, data = self._timed_search(frame, seg, ms)
         far_track = self._far_track
         self._far_track = bool(seg.far)  # the window the replacement's surroundings are looked for in
         behind = self._behind(res.theta, self.theta)
@@ -927,10 +932,13 @@ class HandTracker:
         _, _, check = self._points_near_estimate(frame, theta)
         if check is None or len(check) < self.config.min_points:
             return False
-        d = self.capsules.distances(self.model.forward(theta), check)
-        if float(np.mean(d > self.config.outlier_mm / 1000)) > self.config.lost_outlier_fraction:
+        if self._unexplained(self.capsules.distances(self.model.forward(theta), check)) > self.config.lost_outlier_fraction:
             return False
         return not self._ghost_fingers(theta, frame)
+
+    def _unexplained(self, distances: np.ndarray) -> float:
+        """The share of points whose distance to the model (metres) exceeds ``outlier_mm``."""
+        return float(np.mean(distances > self.config.outlier_mm / 1000))
 
     def _fresh(self, frame: Frame, seg, res, data, ms: dict) -> HandState:
         """The state of a fresh fit (the search's result ``res`` on ``data``), with the checks
