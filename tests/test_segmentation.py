@@ -408,3 +408,57 @@ def test_the_far_ends_depth_limit_is_checked(value):
 
     with pytest.raises(InputError, match="end_max_behind"):
         SegmentationConfig(end_max_behind=value)
+
+
+def test_runs_on_counts_where_a_surface_continues_beyond_a_mask():
+    """A flat surface: a piece cut from the middle of a bar runs on at both its ends, a piece at
+    the bar's end at one, a blob on its own (a depth jump all round) at none."""
+    from tracker.fit.segmentation import runs_on
+
+    d = np.zeros((60, 120))
+    d[20:40, 10:110] = 1.0  # a bar 20 px wide at 1 m
+    middle = np.zeros(d.shape, dtype=bool)
+    middle[20:40, 40:70] = True
+    share, exits = runs_on(middle, d, 0.025)
+    assert exits == 2 and 0.3 < share < 0.5  # 2 x 20 of the 104 outside pixels
+    end = np.zeros(d.shape, dtype=bool)
+    end[20:40, 10:40] = True
+    share, exits = runs_on(end, d, 0.025)
+    assert exits == 1 and 0.1 < share < 0.3
+    far = d.copy()
+    far[20:40, 40:70] = 0.9  # the same piece 10 cm in front of the bar: cut by depth jumps
+    assert runs_on(middle, far, 0.025) == (0.0, 0)
+
+
+def test_a_piece_of_the_other_arm_at_the_shoulder_does_not_hide_the_hand():
+    """A person with their other arm hanging at their side and the hand raised beside the face
+    (held-out dev scenes): the nearest hand-sized structure is the top of the hanging arm where it
+    meets the shoulder, whose outline runs on into the arm below and the shoulder beside it (a
+    piece of a longer structure, ``slice_runs_on``). The hand is taken instead; with the rule off
+    (1.0) the shoulder was. With no hand in view, the piece is still the only candidate."""
+    from tracker.fit.segmentation import SegmentationConfig, runs_on
+    from tracker.model.hand_model import palm_centre
+    from tracker.sim.heldout import HeldoutSource
+
+    src = HeldoutSource(suite="scenes", split="dev", seed=117, sequences=1)
+    fr = src.frame(40)
+    truth = palm_centre(fr.groundtruth.keypoints_m)
+    seg = HandSegmenter()(fr)
+    assert seg.status == "hand" and np.linalg.norm(seg.palm_center - truth) < 0.06
+    off = HandSegmenter(SegmentationConfig(slice_runs_on=1.0))(fr)
+    assert off.status == "hand" and np.linalg.norm(off.palm_center - truth) > 0.4
+    share, exits = runs_on(off.mask, fr.depth, SegmentationConfig().depth_edge)
+    assert share > SegmentationConfig().slice_runs_on and exits >= 2
+    empty = src.frame(2)  # before the hand enters
+    assert not empty.groundtruth.visible
+    alone = HandSegmenter()(empty)
+    assert alone.status == "hand" and np.linalg.norm(alone.palm_center - off.palm_center) < 0.03
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan"), True, "0.3", None])
+def test_the_slice_share_is_checked(value):
+    from tracker.errors import InputError
+    from tracker.fit.segmentation import SegmentationConfig
+
+    with pytest.raises(InputError, match="slice_runs_on"):
+        SegmentationConfig(slice_runs_on=value)

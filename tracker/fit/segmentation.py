@@ -119,6 +119,11 @@ class SegmentationConfig:
     # depth just beyond z_max; a hand's outline meets the background or its own forearm. Above
     # this share of its outline, a candidate is such a slice. 1.0: off.
     max_beyond: float = 0.4
+    # A candidate whose outline runs on smoothly into the surface beyond it (``runs_on``) over more
+    # than this share, at two or more separate stretches, is a piece of a longer structure (an
+    # arm between its shoulder and its hand): it is taken only when no other candidate is a
+    # hand. 1.0: off.
+    slice_runs_on: float = 0.3
 
     @property
     def axis_rule_used(self) -> bool:
@@ -148,6 +153,9 @@ class SegmentationConfig:
                              f"got {self.end_max_behind!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
+        v = self.slice_runs_on
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 <= v <= 1.0:
+            raise InputError(f"SegmentationConfig.slice_runs_on must be a share in [0, 1] (1: off), got {v!r}")
 
 
 class Segmentation(NamedTuple):
@@ -242,26 +250,59 @@ def solidity(mask: np.ndarray, origin: tuple[int, int] = (0, 0)) -> float:
     return float(mask.sum()) / max(hull, 1.0)
 
 
+_CROSS = ndimage.generate_binary_structure(2, 1)
+
+
+def _outline(mask: np.ndarray, d: np.ndarray):
+    """``mask`` and ``d`` cut to ``mask``'s box widened by a pixel, and the ring of pixels just
+    outside the mask there (4-neighbours); None for an empty mask or one without such pixels."""
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        return None
+    y0, y1 = max(ys.min() - 1, 0), min(ys.max() + 2, mask.shape[0])
+    x0, x1 = max(xs.min() - 1, 0), min(xs.max() + 2, mask.shape[1])
+    m = mask[y0:y1, x0:x1]
+    ring = ndimage.binary_dilation(m, structure=_CROSS) & ~m
+    return (m, d[y0:y1, x0:x1], ring) if ring.any() else None
+
+
 def beyond_far_limit(mask: np.ndarray, d: np.ndarray, z_max: float, edge: float) -> float:
     """The share of ``mask``'s outline (the pixels just outside it, 4-neighbours; pixels without
     depth count, as not running on) whose depth lies beyond ``z_max`` and within a depth edge
     (``edge`` metres at 1 m, scaled by depth) of the deepest masked pixel beside it: where the
     masked surface runs on smoothly out of the working volume. A hand in front of a body that
     stands beyond ``z_max`` meets it across a jump and does not count."""
-    ys, xs = np.nonzero(mask)
-    if len(ys) == 0:
+    out = _outline(mask, d)
+    if out is None:
         return 0.0
-    y0, y1 = max(ys.min() - 1, 0), min(ys.max() + 2, mask.shape[0])
-    x0, x1 = max(xs.min() - 1, 0), min(xs.max() + 2, mask.shape[1])
-    m = mask[y0:y1, x0:x1]
-    dc = d[y0:y1, x0:x1]
-    cross = ndimage.generate_binary_structure(2, 1)
-    ring = ndimage.binary_dilation(m, structure=cross) & ~m
-    if not ring.any():
-        return 0.0
-    beside = ndimage.grey_dilation(np.where(m, dc, 0.0), footprint=cross)[ring]
+    m, dc, ring = out
+    beside = ndimage.grey_dilation(np.where(m, dc, 0.0), footprint=_CROSS)[ring]
     dr = dc[ring]
     return float(np.mean((dr > z_max) & (dr - beside <= edge * dr)))
+
+
+def runs_on(mask: np.ndarray, d: np.ndarray, edge: float, min_exit_px: int = 10) -> tuple[float, int]:
+    """Where ``mask``'s surface runs on smoothly beyond its outline: the share of the pixels just
+    outside it (4-neighbours; pixels without depth count, as not running on) whose depth lies
+    within a depth edge (``edge`` metres at 1 m, scaled by depth) of the nearest or the deepest
+    masked pixel beside them, and how many separate stretches of such pixels (8-connected, at
+    least ``min_exit_px`` each) there are. A hand with its forearm runs on at its wrist only; a
+    piece cut from the middle of an arm, or from where an arm meets the shoulder, runs on at
+    both its ends."""
+    out = _outline(mask, d)
+    if out is None:
+        return 0.0, 0
+    m, dc, ring = out
+    near = ndimage.grey_erosion(np.where(m, dc, np.inf), footprint=_CROSS)[ring]
+    deep = ndimage.grey_dilation(np.where(m, dc, 0.0), footprint=_CROSS)[ring]
+    dr = dc[ring]
+    with np.errstate(invalid="ignore"):
+        run = (dr > 0) & ((np.abs(dr - deep) <= edge * dr) | (np.abs(dr - near) <= edge * dr))
+    on = np.zeros(m.shape, dtype=bool)
+    on[ring] = run
+    labels, n = ndimage.label(on, structure=np.ones((3, 3)))
+    exits = int(np.sum(np.bincount(labels.ravel(), minlength=n + 1)[1:] >= min_exit_px))
+    return float(run.mean()), exits
 
 
 class _Candidate(NamedTuple):
@@ -429,6 +470,7 @@ class HandSegmenter:
         # knee or a forearm's end, and the hand the next one.
         first_reason, first_center, tried = None, None, 0
         large = []
+        fallback = None
         for edge_thr in (cfg.depth_edge, cfg.depth_edge_fine):
             labels, pool, is_large = self._components(d, mask, edge_thr, frame.intrinsics.fx)
             for b in sorted(pool, key=pool.get):
@@ -441,6 +483,9 @@ class HandSegmenter:
                 cand = self._candidate(d, mask, labels == b, rx, ry, frame.intrinsics.fx, border)
                 why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
                 if not why:
+                    if self._a_slice(cand, d):
+                        fallback = fallback or cand  # taken only when no other candidate is a hand
+                        continue
                     return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
                 first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
         for comp in large[:1]:  # the nearest of them (one try: a body is never a hand)
@@ -449,12 +494,25 @@ class HandSegmenter:
                 ends = self._end_candidates(d, comp, rx, ry, frame.intrinsics.fx, (H, W), (r0, c0))
                 cand = _nearest_hand([cand] + ends, cfg)
             why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
-            if not why:
+            if not why and not self._a_slice(cand, d):
                 return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
-            first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
+            if not why:
+                fallback = fallback or cand
+            else:
+                first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
+        if fallback is not None:
+            return self._hand(fallback, (H, W), (r0, r1, c0, c1), skin)
         if first_reason is None:
             return _no_hand((H, W), f"no component with the area of a hand ({cfg.min_area * 1e4:.0f} cm^2)")
         return _no_hand((H, W), first_reason, first_center)
+
+    def _a_slice(self, cand: "_Candidate", d: np.ndarray) -> bool:
+        """Whether the candidate is a piece of a longer structure (``slice_runs_on``)."""
+        cfg = self.config
+        if cfg.slice_runs_on >= 1.0:
+            return False
+        share, exits = runs_on(cand.mask, d, cfg.depth_edge)
+        return share > cfg.slice_runs_on and exits >= 2
 
     def _hand(self, cand: "_Candidate", shape, window, skin: np.ndarray | None = None) -> Segmentation:
         r0, r1, c0, c1 = window
