@@ -61,21 +61,24 @@ def test_status_honesty_entry_and_no_hand_frames_are_counted():
     assert out["init_ms"]["median"] == 10.0
     # sequence 0's tracked frames with the hand (5, 30, 100 mm); sequence 1 never tracked: left out
     assert out["keypoint_error_mm_by_sequence"] == [45.0]
-    assert out["init_held_back"] == {"image_edge": {"fits": 0, "over_25mm": 0}, "arm_end": {"fits": 0, "over_25mm": 0}}
+    assert out["init_held_back"] == {"image_edge": {"fits": 0, "over_25mm": 0}, "arm_end": {"fits": 0, "over_25mm": 0},
+                                     "piece": {"fits": 0, "over_25mm": 0}}
 
 
 def test_fresh_fits_held_back_are_counted_by_their_check():
     """``init_held_back``: the fresh fits the tracker reports ``init`` with the reason of the image
-    edge's or the arm's-end check (``HELD_AT_IMAGE_EDGE``, ``HELD_OFF_ARM_END``), and how many of
-    them were more than 25 mm off; other ``init`` frames are not counted."""
-    from tracker.fit.tracker import HELD_AT_IMAGE_EDGE, HELD_OFF_ARM_END
+    edge's, the arm's-end or the piece check (``HELD_AT_IMAGE_EDGE``, ``HELD_OFF_ARM_END``,
+    ``HELD_ON_A_PIECE``), and how many of them were more than 25 mm off; other ``init`` frames are
+    not counted."""
+    from tracker.fit.tracker import HELD_AT_IMAGE_EDGE, HELD_OFF_ARM_END, HELD_ON_A_PIECE
 
     script = {0: ("lost", None), 1: ("lost", None), 2: ("init", 60.0, HELD_AT_IMAGE_EDGE),
               3: ("init", 10.0, HELD_AT_IMAGE_EDGE), 4: ("init", 200.0, HELD_OFF_ARM_END), 5: ("tracking", 5.0),
-              6: ("lost", None), 7: ("lost", None), 8: ("init", 30.0), 9: ("init", 12.0, HELD_OFF_ARM_END),
+              6: ("lost", None), 7: ("lost", None), 8: ("init", 300.0, HELD_ON_A_PIECE), 9: ("init", 12.0, HELD_OFF_ARM_END),
               10: ("init", 90.0, "something else"), 11: ("tracking", 5.0)}
     out, _ = evaluate_sequences(_frames(), lambda: Scripted(script))
-    assert out["init_held_back"] == {"image_edge": {"fits": 2, "over_25mm": 1}, "arm_end": {"fits": 2, "over_25mm": 1}}
+    assert out["init_held_back"] == {"image_edge": {"fits": 2, "over_25mm": 1}, "arm_end": {"fits": 2, "over_25mm": 1},
+                                     "piece": {"fits": 1, "over_25mm": 1}}
 
 
 def test_teleop_eval_reports_each_held_out_suite_apart(capsys):

@@ -834,3 +834,25 @@ def test_the_surface_ends_are_a_checked_setting(bad):
 
     with pytest.raises(InputError, match="surface_ends"):
         SegmentationConfig(surface_ends=bad)
+
+
+def test_a_fit_on_a_piece_of_an_arm_is_not_tracked_on():
+    """Before the hand enters (held-out dev scenes, the person's other arm hanging at their side),
+    the segmentation's only candidate is the top of that arm at the shoulder, a piece of a longer
+    structure (``Segmentation.piece``). Its fresh fit is reported ``init`` with the reason and not
+    tracked on, frame after frame; with the segmentation's rule off (``slice_runs_on`` 1.0) the
+    same fit is tracked on, a hand reported where there is none."""
+    from tracker.fit.segmentation import SegmentationConfig
+    from tracker.fit.tracker import HELD_ON_A_PIECE
+
+    src = H.HeldoutSource(suite="scenes", split="dev", seed=117, sequences=1)
+    frames = [src.frame(j) for j in range(4)]
+    assert not any(fr.groundtruth.visible for fr in frames)
+    assert HandSegmenter()(frames[0], far=True).piece
+    tr = HandTracker()
+    for fr in frames:
+        st = tr.step(fr)
+        assert st.status == "init" and st.reason == HELD_ON_A_PIECE and not tr.tracking, (st.status, st.reason)
+    off = HandTracker(segmentation=SegmentationConfig(slice_runs_on=1.0))
+    statuses = [off.step(fr).status for fr in frames]
+    assert "tracking" in statuses, statuses

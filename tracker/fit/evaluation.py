@@ -13,7 +13,7 @@ from tracker.model.hand_model import FINGERTIP_KEYPOINTS, N_POSE, palm_centre
 from tracker.hand_state import HandState
 from tracker.fit import BENCHMARK_SPEC  # noqa: F401 - re-exported
 from tracker.stats import summary
-from tracker.fit.tracker import HELD_AT_IMAGE_EDGE, HELD_OFF_ARM_END, HandTracker
+from tracker.fit.tracker import HELD_AT_IMAGE_EDGE, HELD_OFF_ARM_END, HELD_ON_A_PIECE, HandTracker
 
 log = logging.getLogger(__name__)
 
@@ -208,7 +208,7 @@ HELDOUT_SUITES = ("motion", "gestures", "scenes")
 
 
 #: the reasons of the fresh fits held back by a check of their own, by the check's name
-_HELD_BACK = {HELD_AT_IMAGE_EDGE: "image_edge", HELD_OFF_ARM_END: "arm_end"}
+_HELD_BACK = {HELD_AT_IMAGE_EDGE: "image_edge", HELD_OFF_ARM_END: "arm_end", HELD_ON_A_PIECE: "piece"}
 
 
 def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandTracker],
@@ -224,7 +224,7 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
     nohand_tracking = nohand_frames = with_hand = 0
     by_seq: dict = {}  # sequence -> mean keypoint errors (mm) of its frames reported tracking
     # fresh fits held back by a check of their own, and how many of them were more than 25 mm off
-    held = {name: {"fits": 0, "over_25mm": 0} for name in ("image_edge", "arm_end")}
+    held = {name: {"fits": 0, "over_25mm": 0} for name in _HELD_BACK.values()}
     for fr in frames:
         seq = fr.meta.get("sequence")
         if tracker is None or seq != current:

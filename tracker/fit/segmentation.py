@@ -170,6 +170,9 @@ class Segmentation(NamedTuple):
     # check_axis_length``) where the end region that rule picks does not hold ``palm_center``
     # (mostly the arm's other end); else ``palm_center`` (with "hand"); None with "no_hand"
     axis_center: np.ndarray | None = None
+    # with "hand": the hand is a piece of a longer structure, taken because no other candidate was a
+    # hand's outline (``SegmentationConfig.slice_runs_on``)
+    piece: bool = False
 
     @property
     def pixel_count(self) -> int:
@@ -501,7 +504,7 @@ class HandSegmenter:
             else:
                 first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
         if fallback is not None:
-            return self._hand(fallback, (H, W), (r0, r1, c0, c1), skin)
+            return self._hand(fallback, (H, W), (r0, r1, c0, c1), skin)._replace(piece=True)
         if first_reason is None:
             return _no_hand((H, W), f"no component with the area of a hand ({cfg.min_area * 1e4:.0f} cm^2)")
         return _no_hand((H, W), first_reason, first_center)

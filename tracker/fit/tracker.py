@@ -39,6 +39,8 @@ log = logging.getLogger(__name__)
 HELD_AT_IMAGE_EDGE = "the fit reaches the image's edge: not tracked on, the next frame initialises again"
 HELD_OFF_ARM_END = ("the fit's palm lies away from the hand's end of the arm: not tracked on, the next frame "
                     "initialises again")
+HELD_ON_A_PIECE = ("the hand found is a piece of a longer structure (an arm where it meets the shoulder?): "
+                   "not tracked on, the next frame initialises again")
 
 FOREARM_BONE = 0  # the model's bone 0 is the forearm stub (tracker.model.hand_model)
 #: metres behind an estimate's deepest cone end (an axis) that its hand's surface may lie: a
@@ -949,7 +951,8 @@ class HandTracker:
         self._far_track = bool(seg.far)
         # a fit on the forearm's far end is not a velocity's or the size's evidence either
         off_end = self._off_the_arm_end(self.model.keypoints(res.theta), seg)
-        state = self._finish(frame, res.theta, data, res.iterations, ms, "init", held_back=off_end)
+        piece = bool(seg.piece)
+        state = self._finish(frame, res.theta, data, res.iterations, ms, "init", held_back=off_end or piece)
         if self.config.init_border_px > 0 and self.tracking and self._cut_by_border(state.keypoints_m, frame):
             # A hand cut by the image's edge (entering the view) is only part of the evidence: the
             # next frame initialises again rather than tracking on from a partial view's fit.
@@ -958,6 +961,10 @@ class HandTracker:
         elif self.tracking and off_end:
             self.tracking = False
             state.reason = HELD_OFF_ARM_END
+        elif self.tracking and piece:
+            # a piece of an arm is the last choice of the segmentation, no hand's evidence
+            self.tracking = False
+            state.reason = HELD_ON_A_PIECE
         return state
 
     def _off_the_arm_end(self, keypoints: np.ndarray, seg) -> bool:
