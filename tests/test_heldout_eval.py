@@ -75,7 +75,7 @@ def test_fresh_fits_held_back_are_counted_by_their_check():
     script = {0: ("lost", None), 1: ("lost", None), 2: ("init", 60.0, HELD_AT_IMAGE_EDGE),
               3: ("init", 10.0, HELD_AT_IMAGE_EDGE), 4: ("init", 200.0, HELD_OFF_ARM_END), 5: ("tracking", 5.0),
               6: ("lost", None), 7: ("lost", None), 8: ("init", 300.0, HELD_ON_A_PIECE), 9: ("init", 12.0, HELD_OFF_ARM_END),
-              10: ("init", 90.0, "something else"), 11: ("tracking", 5.0)}
+              10: ("init", 90.0), 11: ("init", 90.0, "something else")}
     out, _ = evaluate_sequences(_frames(), lambda: Scripted(script))
     assert out["init_held_back"] == {"image_edge": {"fits": 2, "over_25mm": 1}, "arm_end": {"fits": 2, "over_25mm": 1},
                                      "piece": {"fits": 1, "over_25mm": 1}}

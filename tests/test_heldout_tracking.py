@@ -840,7 +840,7 @@ def test_a_fit_on_a_piece_of_an_arm_is_not_tracked_on():
     """Before the hand enters (held-out dev scenes, the person's other arm hanging at their side),
     the segmentation's only candidate is the top of that arm at the shoulder, a piece of a longer
     structure (``Segmentation.piece``). Its fresh fit is reported ``init`` with the reason and not
-    tracked on, frame after frame; with the segmentation's rule off (``slice_runs_on`` 1.0) the
+    tracked on, frame after frame; with the segmentation's rule off (``piece_runs_on`` 1.0) the
     same fit is tracked on, a hand reported where there is none."""
     from tracker.fit.segmentation import SegmentationConfig
     from tracker.fit.tracker import HELD_ON_A_PIECE
@@ -853,6 +853,22 @@ def test_a_fit_on_a_piece_of_an_arm_is_not_tracked_on():
     for fr in frames:
         st = tr.step(fr)
         assert st.status == "init" and st.reason == HELD_ON_A_PIECE and not tr.tracking, (st.status, st.reason)
-    off = HandTracker(segmentation=SegmentationConfig(slice_runs_on=1.0))
+    off = HandTracker(segmentation=SegmentationConfig(piece_runs_on=1.0))
     statuses = [off.step(fr).status for fr in frames]
     assert "tracking" in statuses, statuses
+
+
+def test_a_piece_is_no_ground_to_drop_or_switch_an_estimate():
+    """The whole-frame check does not dispute an estimate over a piece of a longer structure
+    (``Segmentation.piece``: its fresh fit would not be tracked on), and the search again does not
+    run on one; the same segmentation not marked a piece is disputed."""
+    src = H.HeldoutSource(suite="scenes", split="dev", seed=117, sequences=1)
+    empty, fr = src.frame(2), src.frame(40)
+    seg = HandSegmenter()(empty)
+    assert seg.status == "hand" and seg.piece
+    tr = _at_truth(fr)
+    assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)  # the estimate is elsewhere
+    assert not tr._disputes(seg)
+    assert tr._disputes(seg._replace(piece=False))
+    before = tr.reraces
+    assert list(tr._rerace_steps(empty, tr.theta.copy())) == [] and tr.reraces == before

@@ -420,7 +420,7 @@ def test_runs_on_counts_where_a_surface_continues_beyond_a_mask():
     middle = np.zeros(d.shape, dtype=bool)
     middle[20:40, 40:70] = True
     share, exits = runs_on(middle, d, 0.025)
-    assert exits == 2 and 0.3 < share < 0.5  # 2 x 20 of the 104 outside pixels
+    assert exits == 2 and share == pytest.approx(0.4)  # 2 x 20 of the 100 pixels just outside
     end = np.zeros(d.shape, dtype=bool)
     end[20:40, 10:40] = True
     share, exits = runs_on(end, d, 0.025)
@@ -428,13 +428,25 @@ def test_runs_on_counts_where_a_surface_continues_beyond_a_mask():
     far = d.copy()
     far[20:40, 40:70] = 0.9  # the same piece 10 cm in front of the bar: cut by depth jumps
     assert runs_on(middle, far, 0.025) == (0.0, 0)
+    holes = d.copy()
+    holes[20:40, 70] = 0.0  # no depth beside one end: that end does not run on
+    assert runs_on(middle, holes, 0.025)[1] == 1
+    short = d.copy()
+    short[26:40, 70] = 0.0  # 6 px of the end left: a stretch shorter than min_exit_px
+    assert runs_on(middle, short, 0.025)[1] == 1 and runs_on(middle, short, 0.025, min_exit_px=5)[1] == 2
+    assert runs_on(np.zeros(d.shape, dtype=bool), d, 0.025) == (0.0, 0)
+    edge = np.zeros(d.shape, dtype=bool)
+    edge[20:40, 0:30] = True  # at the array's edge: only the ring inside it
+    edge_d = d.copy()
+    edge_d[20:40, 0:10] = 1.0
+    assert runs_on(edge, edge_d, 0.025)[1] == 1
 
 
 def test_a_piece_of_the_other_arm_at_the_shoulder_does_not_hide_the_hand():
     """A person with their other arm hanging at their side and the hand raised beside the face
     (held-out dev scenes): the nearest hand-sized structure is the top of the hanging arm where it
     meets the shoulder, whose outline runs on into the arm below and the shoulder beside it (a
-    piece of a longer structure, ``slice_runs_on``). The hand is taken instead; with the rule off
+    piece of a longer structure, ``piece_runs_on``). The hand is taken instead; with the rule off
     (1.0) the shoulder was. With no hand in view, the piece is still the only candidate."""
     from tracker.fit.segmentation import SegmentationConfig, runs_on
     from tracker.model.hand_model import palm_centre
@@ -444,15 +456,16 @@ def test_a_piece_of_the_other_arm_at_the_shoulder_does_not_hide_the_hand():
     fr = src.frame(40)
     truth = palm_centre(fr.groundtruth.keypoints_m)
     seg = HandSegmenter()(fr)
-    assert seg.status == "hand" and np.linalg.norm(seg.palm_center - truth) < 0.06
-    off = HandSegmenter(SegmentationConfig(slice_runs_on=1.0))(fr)
+    assert seg.status == "hand" and np.linalg.norm(seg.palm_center - truth) < 0.06 and not seg.piece
+    off = HandSegmenter(SegmentationConfig(piece_runs_on=1.0))(fr)
     assert off.status == "hand" and np.linalg.norm(off.palm_center - truth) > 0.4
     share, exits = runs_on(off.mask, fr.depth, SegmentationConfig().depth_edge)
-    assert share > SegmentationConfig().slice_runs_on and exits >= 2
+    assert share > SegmentationConfig().piece_runs_on and exits >= 2
     empty = src.frame(2)  # before the hand enters
     assert not empty.groundtruth.visible
     alone = HandSegmenter()(empty)
-    assert alone.status == "hand" and np.linalg.norm(alone.palm_center - off.palm_center) < 0.03
+    assert alone.status == "hand" and alone.piece and np.linalg.norm(alone.palm_center - off.palm_center) < 0.03
+    assert not HandSegmenter(SegmentationConfig(piece_runs_on=1.0))(empty).piece
 
 
 @pytest.mark.parametrize("value", [-0.1, 1.5, float("nan"), True, "0.3", None])
@@ -460,5 +473,5 @@ def test_the_slice_share_is_checked(value):
     from tracker.errors import InputError
     from tracker.fit.segmentation import SegmentationConfig
 
-    with pytest.raises(InputError, match="slice_runs_on"):
-        SegmentationConfig(slice_runs_on=value)
+    with pytest.raises(InputError, match="piece_runs_on"):
+        SegmentationConfig(piece_runs_on=value)

@@ -121,9 +121,10 @@ class SegmentationConfig:
     max_beyond: float = 0.4
     # A candidate whose outline runs on smoothly into the surface beyond it (``runs_on``) over more
     # than this share, at two or more separate stretches, is a piece of a longer structure (an
-    # arm between its shoulder and its hand): it is taken only when no other candidate is a
-    # hand. 1.0: off.
-    slice_runs_on: float = 0.3
+    # arm between its shoulder and its hand): it is taken only when no other candidate tried (up
+    # to ``max_candidates`` components, the nearest large surface's best end) is a hand's outline,
+    # and then marked (``Segmentation.piece``). 1.0: off.
+    piece_runs_on: float = 0.3
 
     @property
     def axis_rule_used(self) -> bool:
@@ -153,9 +154,9 @@ class SegmentationConfig:
                              f"got {self.end_max_behind!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
-        v = self.slice_runs_on
+        v = self.piece_runs_on
         if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 <= v <= 1.0:
-            raise InputError(f"SegmentationConfig.slice_runs_on must be a share in [0, 1] (1: off), got {v!r}")
+            raise InputError(f"SegmentationConfig.piece_runs_on must be a share in [0, 1] (1: off), got {v!r}")
 
 
 class Segmentation(NamedTuple):
@@ -171,7 +172,7 @@ class Segmentation(NamedTuple):
     # (mostly the arm's other end); else ``palm_center`` (with "hand"); None with "no_hand"
     axis_center: np.ndarray | None = None
     # with "hand": the hand is a piece of a longer structure, taken because no other candidate was a
-    # hand's outline (``SegmentationConfig.slice_runs_on``)
+    # hand's outline (``SegmentationConfig.piece_runs_on``)
     piece: bool = False
 
     @property
@@ -486,8 +487,9 @@ class HandSegmenter:
                 cand = self._candidate(d, mask, labels == b, rx, ry, frame.intrinsics.fx, border)
                 why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
                 if not why:
-                    if self._a_slice(cand, d):
-                        fallback = fallback or cand  # taken only when no other candidate is a hand
+                    if self._a_piece(cand, d):
+                        if fallback is None:
+                            fallback = cand  # taken only when no other candidate is a hand
                         continue
                     return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
                 first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
@@ -497,10 +499,10 @@ class HandSegmenter:
                 ends = self._end_candidates(d, comp, rx, ry, frame.intrinsics.fx, (H, W), (r0, c0))
                 cand = _nearest_hand([cand] + ends, cfg)
             why = cand if isinstance(cand, str) else cand.not_a_hand(cfg)
-            if not why and not self._a_slice(cand, d):
+            if not why and not self._a_piece(cand, d):
                 return self._hand(cand, (H, W), (r0, r1, c0, c1), skin)
             if not why:
-                fallback = fallback or cand
+                fallback = cand if fallback is None else fallback
             else:
                 first_reason, first_center = _first_rejection(first_reason, first_center, why, cand)
         if fallback is not None:
@@ -509,13 +511,13 @@ class HandSegmenter:
             return _no_hand((H, W), f"no component with the area of a hand ({cfg.min_area * 1e4:.0f} cm^2)")
         return _no_hand((H, W), first_reason, first_center)
 
-    def _a_slice(self, cand: "_Candidate", d: np.ndarray) -> bool:
-        """Whether the candidate is a piece of a longer structure (``slice_runs_on``)."""
+    def _a_piece(self, cand: "_Candidate", d: np.ndarray) -> bool:
+        """Whether the candidate is a piece of a longer structure (``piece_runs_on``)."""
         cfg = self.config
-        if cfg.slice_runs_on >= 1.0:
+        if cfg.piece_runs_on >= 1.0:
             return False
         share, exits = runs_on(cand.mask, d, cfg.depth_edge)
-        return share > cfg.slice_runs_on and exits >= 2
+        return share > cfg.piece_runs_on and exits >= 2
 
     def _hand(self, cand: "_Candidate", shape, window, skin: np.ndarray | None = None) -> Segmentation:
         r0, r1, c0, c1 = window

@@ -39,8 +39,8 @@ log = logging.getLogger(__name__)
 HELD_AT_IMAGE_EDGE = "the fit reaches the image's edge: not tracked on, the next frame initialises again"
 HELD_OFF_ARM_END = ("the fit's palm lies away from the hand's end of the arm: not tracked on, the next frame "
                     "initialises again")
-HELD_ON_A_PIECE = ("the hand found is a piece of a longer structure (an arm where it meets the shoulder?): "
-                   "not tracked on, the next frame initialises again")
+HELD_ON_A_PIECE = ("the hand found is a piece of a longer structure (such as an arm where it meets the "
+                   "shoulder): not tracked on, the next frame initialises again")
 
 FOREARM_BONE = 0  # the model's bone 0 is the forearm stub (tracker.model.hand_model)
 #: metres behind an estimate's deepest cone end (an axis) that its hand's surface may lie: a
@@ -408,8 +408,8 @@ class HandTracker:
         # (the same call as this, not looking far): not a second whole-frame segmentation
         done = self._frame_seg
         seg = done[1] if done is not None and done[0] is frame else self.segmenter(frame)
-        if seg.status != "hand" or len(seg.points) < self.config.min_points:
-            return
+        if seg.status != "hand" or seg.piece or len(seg.points) < self.config.min_points:
+            return  # (a piece is no hand's evidence: no fresh fit on it is tracked on either)
         self.reraces += 1
         yield
         res, _, terms = yield from self._search_steps(frame, seg)
@@ -422,7 +422,7 @@ class HandTracker:
             yield
             latest = self._latest_frame  # the frame the estimate is now on
             seg = self.segmenter(latest)
-            if seg.status != "hand" or len(seg.points) < self.config.min_points:
+            if seg.status != "hand" or seg.piece or len(seg.points) < self.config.min_points:
                 return
             _, terms = self._init_terms(*self._search_data(seg), latest.intrinsics)
             # the estimate moved on since the search's frame: so does the winner, and on the
@@ -467,7 +467,7 @@ class HandTracker:
             self._disputed = False
             seg = self.segmenter(frame, far=True)
             ms["verify"] = (time.perf_counter() - t0) * 1000
-            if seg.status == "hand" and len(seg.points) >= self.config.min_points:
+            if seg.status == "hand" and not seg.piece and len(seg.points) >= self.config.min_points:
                 fresh, refused = self._replacement(frame, seg, ms)
                 if fresh is not None:
                     self.last_points = seg.points
@@ -497,7 +497,7 @@ class HandTracker:
                     if self._not_a_hand(seg):
                         log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
                         return self._lost(frame, f"the tracked region is not a hand: {seg.reason}", ms)
-                    if seg.status == "hand" and not self._explains(seg.points, seg.palm_center, seg.axis_center):
+                    if self._disputes(seg):
                         log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
                         fresh, _ = self._replacement(frame, seg, ms)
                         if fresh is not None:
@@ -545,7 +545,7 @@ class HandTracker:
                     log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
                     self.tracking = False
                     self._forget_motion()
-                elif seg.status == "hand" and not self._explains(seg.points, seg.palm_center, seg.axis_center):
+                elif self._disputes(seg):
                     log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
                     self._disputed = True  # the next frame searches first (``_step``)
                     self._rerace_job = None  # that search decides instead
@@ -565,6 +565,13 @@ class HandTracker:
         finally:
             self._frame_seg = None  # the frame is not kept beyond this call
         self.last_idle_ms = (time.perf_counter() - t) * 1000
+
+    def _disputes(self, seg) -> bool:
+        """Whether the whole-frame segmentation ``seg`` found a hand that the estimate does not
+        explain (``_explains``). Not a piece of a longer structure (``Segmentation.piece``): its
+        fresh fit is not tracked on, so it is no reason to drop the estimate."""
+        return (seg.status == "hand" and not seg.piece
+                and not self._explains(seg.points, seg.palm_center, seg.axis_center))
 
     def _not_a_hand(self, seg) -> bool:
         """Whether the whole-frame segmentation rejected, as not a hand, the region the estimate is on
