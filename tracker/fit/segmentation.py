@@ -123,7 +123,12 @@ class SegmentationConfig:
     # than this share, at two or more separate stretches, is a piece of a longer structure (an
     # arm between its shoulder and its hand): it is taken only when no other candidate tried (up
     # to ``max_candidates`` components, the nearest large surface's best end) is a hand's outline,
-    # and then marked (``Segmentation.piece``). 1.0: off.
+    # and then marked (``Segmentation.piece``): the tracker does not track on from its fresh fit.
+    # Held-out dev split, every third frame: it marks 5-7% of the right scene segmentations and
+    # 35-43% of the wrong ones, 2 of 1188 right ones in gestures and motion (no held-out figure of
+    # this measurement); the test split's fits held back as pieces (24 sequences a suite, not tuned
+    # on): scenes 33, 20 of them more than 25 mm off; motion 5, none; gestures none
+    # (docs/architecture.md). 1.0: off.
     piece_runs_on: float = 0.3
 
     @property
@@ -260,11 +265,11 @@ _CROSS = ndimage.generate_binary_structure(2, 1)
 def _outline(mask: np.ndarray, d: np.ndarray):
     """``mask`` and ``d`` cut to ``mask``'s box widened by a pixel, and the ring of pixels just
     outside the mask there (4-neighbours); None for an empty mask or one without such pixels."""
-    ys, xs = np.nonzero(mask)
-    if len(ys) == 0:
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))  # (not every pixel's index)
+    if len(rows) == 0:
         return None
-    y0, y1 = max(ys.min() - 1, 0), min(ys.max() + 2, mask.shape[0])
-    x0, x1 = max(xs.min() - 1, 0), min(xs.max() + 2, mask.shape[1])
+    y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 2, mask.shape[0])
+    x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 2, mask.shape[1])
     m = mask[y0:y1, x0:x1]
     ring = ndimage.binary_dilation(m, structure=_CROSS) & ~m
     return (m, d[y0:y1, x0:x1], ring) if ring.any() else None

@@ -408,8 +408,8 @@ class HandTracker:
         # (the same call as this, not looking far): not a second whole-frame segmentation
         done = self._frame_seg
         seg = done[1] if done is not None and done[0] is frame else self.segmenter(frame)
-        if seg.status != "hand" or seg.piece or len(seg.points) < self.config.min_points:
-            return  # (a piece is no hand's evidence: no fresh fit on it is tracked on either)
+        if not self._evidence(seg):
+            return
         self.reraces += 1
         yield
         res, _, terms = yield from self._search_steps(frame, seg)
@@ -422,7 +422,7 @@ class HandTracker:
             yield
             latest = self._latest_frame  # the frame the estimate is now on
             seg = self.segmenter(latest)
-            if seg.status != "hand" or seg.piece or len(seg.points) < self.config.min_points:
+            if not self._evidence(seg):
                 return
             _, terms = self._init_terms(*self._search_data(seg), latest.intrinsics)
             # the estimate moved on since the search's frame: so does the winner, and on the
@@ -467,7 +467,7 @@ class HandTracker:
             self._disputed = False
             seg = self.segmenter(frame, far=True)
             ms["verify"] = (time.perf_counter() - t0) * 1000
-            if seg.status == "hand" and not seg.piece and len(seg.points) >= self.config.min_points:
+            if self._evidence(seg):
                 fresh, refused = self._replacement(frame, seg, ms)
                 if fresh is not None:
                     self.last_points = seg.points
@@ -565,6 +565,12 @@ class HandTracker:
         finally:
             self._frame_seg = None  # the frame is not kept beyond this call
         self.last_idle_ms = (time.perf_counter() - t) * 1000
+
+    def _evidence(self, seg) -> bool:
+        """Whether a whole-frame segmentation is a hand that a search may replace or switch the
+        estimate on: ``min_points`` points or more, not a piece of a longer structure
+        (``Segmentation.piece``: no fresh fit on one is tracked on)."""
+        return seg.status == "hand" and not seg.piece and len(seg.points) >= self.config.min_points
 
     def _disputes(self, seg) -> bool:
         """Whether the whole-frame segmentation ``seg`` found a hand that the estimate does not
@@ -958,7 +964,7 @@ class HandTracker:
         self._far_track = bool(seg.far)
         # a fit on the forearm's far end is not a velocity's or the size's evidence either
         off_end = self._off_the_arm_end(self.model.keypoints(res.theta), seg)
-        piece = bool(seg.piece)
+        piece = seg.piece
         state = self._finish(frame, res.theta, data, res.iterations, ms, "init", held_back=off_end or piece)
         if self.config.init_border_px > 0 and self.tracking and self._cut_by_border(state.keypoints_m, frame):
             # A hand cut by the image's edge (entering the view) is only part of the evidence: the
