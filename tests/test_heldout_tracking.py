@@ -858,6 +858,44 @@ def test_a_fit_on_a_piece_of_an_arm_is_not_tracked_on():
     assert "tracking" in statuses, statuses
 
 
+@pytest.mark.parametrize("defer", [False, True], ids=["verify", "idle"])
+def test_an_estimate_on_a_piece_is_dropped_by_the_check(defer):
+    """An estimate that lies on a piece of a longer structure (it entered on a frame where the
+    piece's outline fell just short of the rule) is dropped by the whole-frame check, inline or
+    deferred, with the reason: the top of the other arm at the shoulder, tracked on by a tracker
+    whose segmentation had the rule off, then checked with it on. With the rule off at the check
+    too, it stays ``tracking``."""
+    from tracker.fit.segmentation import SegmentationConfig
+    from tracker.fit.tracker import LOST_ON_A_PIECE
+
+    src = H.HeldoutSource(suite="scenes", split="dev", seed=117, sequences=1)
+    frames = [src.frame(j) for j in range(6)]
+    assert not any(fr.groundtruth.visible for fr in frames)
+
+    def on_the_shoulder(check_rule_on: bool):
+        tr = HandTracker(config=TrackerConfig(verify_every=1, rerace_every=0, defer_verify=defer),
+                         segmentation=SegmentationConfig(piece_runs_on=1.0))
+        for fr in frames[:4]:
+            tr.step(fr)
+            tr.idle()
+        assert tr.tracking
+        if check_rule_on:
+            tr.segmenter = HandSegmenter()
+        states = []
+        for fr in frames[4:]:
+            states.append(tr.step(fr))
+            tr.idle()
+        return tr, states
+
+    tr, states = on_the_shoulder(True)
+    if defer:  # the first check, after frame 4, drops it; frame 5 initialises and holds the piece back
+        assert states[0].status == "tracking" and states[1].status == "init" and not tr.tracking
+    else:
+        assert states[0].status == "lost" and states[0].reason == LOST_ON_A_PIECE, (states[0].status, states[0].reason)
+    tr, states = on_the_shoulder(False)
+    assert [st.status for st in states] == ["tracking", "tracking"] and tr.tracking
+
+
 def test_a_piece_is_no_ground_to_drop_or_switch_an_estimate():
     """The whole-frame check does not dispute an estimate over a piece of a longer structure
     (``Segmentation.piece``: its fresh fit would not be tracked on), and the search again does not

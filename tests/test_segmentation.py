@@ -419,22 +419,23 @@ def test_runs_on_counts_where_a_surface_continues_beyond_a_mask():
     d[20:40, 10:110] = 1.0  # a bar 20 px wide at 1 m
     middle = np.zeros(d.shape, dtype=bool)
     middle[20:40, 40:70] = True
-    share, exits = runs_on(middle, d, 0.025)
+    share, exits, ends = runs_on(middle, d, 0.025)
     assert exits == 2 and share == pytest.approx(0.4)  # 2 x 20 of the 100 pixels just outside
+    assert ends == pytest.approx(1.0)  # all of it at the two ends
     end = np.zeros(d.shape, dtype=bool)
     end[20:40, 10:40] = True
-    share, exits = runs_on(end, d, 0.025)
+    share, exits, _ = runs_on(end, d, 0.025)
     assert exits == 1 and 0.1 < share < 0.3
     far = d.copy()
     far[20:40, 40:70] = 0.9  # the same piece 10 cm in front of the bar: cut by depth jumps
-    assert runs_on(middle, far, 0.025) == (0.0, 0)
+    assert runs_on(middle, far, 0.025) == (0.0, 0, 0.0)
     holes = d.copy()
     holes[20:40, 70] = 0.0  # no depth beside one end: that end does not run on
     assert runs_on(middle, holes, 0.025)[1] == 1
     short = d.copy()
     short[26:40, 70] = 0.0  # 6 px of the end left: a stretch shorter than min_exit_px
     assert runs_on(middle, short, 0.025)[1] == 1 and runs_on(middle, short, 0.025, min_exit_px=5)[1] == 2
-    assert runs_on(np.zeros(d.shape, dtype=bool), d, 0.025) == (0.0, 0)
+    assert runs_on(np.zeros(d.shape, dtype=bool), d, 0.025) == (0.0, 0, 0.0)
     edge = np.zeros(d.shape, dtype=bool)
     edge[20:40, 0:30] = True  # at the array's edge: only the ring inside it
     edge_d = d.copy()
@@ -459,13 +460,64 @@ def test_a_piece_of_the_other_arm_at_the_shoulder_does_not_hide_the_hand():
     assert seg.status == "hand" and np.linalg.norm(seg.palm_center - truth) < 0.06 and not seg.piece
     off = HandSegmenter(SegmentationConfig(piece_runs_on=1.0))(fr)
     assert off.status == "hand" and np.linalg.norm(off.palm_center - truth) > 0.4
-    share, exits = runs_on(off.mask, fr.depth, SegmentationConfig().depth_edge)
-    assert share > SegmentationConfig().piece_runs_on and exits >= 2
+    r = runs_on(off.mask, fr.depth, SegmentationConfig().depth_edge)
+    assert r.share > SegmentationConfig().piece_runs_on and r.exits >= 2 and r.ends >= SegmentationConfig().piece_ends
     empty = src.frame(2)  # before the hand enters
     assert not empty.groundtruth.visible
     alone = HandSegmenter()(empty)
     assert alone.status == "hand" and alone.piece and np.linalg.norm(alone.palm_center - off.palm_center) < 0.03
     assert not HandSegmenter(SegmentationConfig(piece_runs_on=1.0))(empty).piece
+
+
+def test_runs_on_tells_a_surface_met_all_round_from_one_met_at_two_ends():
+    """A blob cut from a flat surface by depth jumps all round, except at six short gaps (fingers
+    lying against the body): it runs on at six stretches, and its two largest hold a third of
+    what runs on; a piece of a bar holds all of it at its two ends (above)."""
+    from tracker.fit.segmentation import runs_on
+
+    d = np.full((80, 80), 1.0)
+    mask = np.zeros(d.shape, dtype=bool)
+    mask[25:55, 25:55] = True
+    ring = np.zeros(d.shape, dtype=bool)
+    ring[24:56, 24:56] = True
+    ring &= ~mask
+    d[ring] = 0.9  # a jump of 10 cm all round ...
+    for r0 in (27, 40):  # ... but for 12 px at six places (two on the left, top and right sides)
+        d[r0:r0 + 12, 24] = 1.0
+        d[24, r0:r0 + 12] = 1.0
+        d[r0:r0 + 12, 55] = 1.0
+    share, exits, ends = runs_on(mask, d, 0.025)
+    assert exits == 6 and share == pytest.approx(72 / 120)
+    assert ends == pytest.approx(2 / 6)
+
+
+def test_a_hand_lying_against_the_body_is_no_piece():
+    """A hand held flat in front of the torso, its fingers spread against it (held-out dev
+    scenes): its outline runs on into the torso in many short stretches around the fingers, over
+    more than ``piece_runs_on`` of it and at more than two places, so the share alone called it a
+    piece (and its right fits were held back); the two largest stretches hold a small part of it
+    (``piece_ends``), so it is a hand. With ``piece_ends`` 0 it is a piece again."""
+    from tracker.fit.segmentation import SegmentationConfig, runs_on
+    from tracker.model.hand_model import palm_centre
+    from tracker.sim.heldout import HeldoutSource
+
+    fr = HeldoutSource(suite="scenes", split="dev", seed=32, sequences=1).frame(14)
+    truth = palm_centre(fr.groundtruth.keypoints_m)
+    seg = HandSegmenter()(fr)
+    assert seg.status == "hand" and not seg.piece and np.linalg.norm(seg.palm_center - truth) < 0.03
+    r = runs_on(seg.mask, fr.depth, SegmentationConfig().depth_edge)
+    assert r.share > SegmentationConfig().piece_runs_on and r.exits > 2 and r.ends < SegmentationConfig().piece_ends
+    was = HandSegmenter(SegmentationConfig(piece_ends=0.0))(fr)
+    assert was.status == "hand" and was.piece and np.linalg.norm(was.palm_center - truth) < 0.03
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan"), True, "0.6", None])
+def test_the_share_at_a_pieces_ends_is_checked(value):
+    from tracker.errors import InputError
+    from tracker.fit.segmentation import SegmentationConfig
+
+    with pytest.raises(InputError, match="piece_ends"):
+        SegmentationConfig(piece_ends=value)
 
 
 @pytest.mark.parametrize("value", [-0.1, 1.5, float("nan"), True, "0.3", None])

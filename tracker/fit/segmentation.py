@@ -124,12 +124,19 @@ class SegmentationConfig:
     # arm between its shoulder and its hand): it is taken only when no other candidate tried (up
     # to ``max_candidates`` components, the nearest large surface's best end) is a hand's outline,
     # and then marked (``Segmentation.piece``): the tracker does not track on from its fresh fit.
-    # Held-out dev split, every third frame: it marks 5-7% of the right scene segmentations and
-    # 35-43% of the wrong ones, 2 of 1188 right ones in gestures and motion (no held-out figure of
-    # this measurement); the test split's fits held back as pieces (24 sequences a suite, not tuned
-    # on): scenes 33, 20 of them more than 25 mm off; motion 5, none; gestures none
-    # (docs/architecture.md). 1.0: off.
+    # Held-out dev split, every third frame, before ``piece_ends``: it marked 5-7% of the right
+    # scene segmentations and 35-43% of the wrong ones, 2 of 1188 right ones in gestures and motion
+    # (no held-out figure of this measurement); the test split's fits held back as pieces (24
+    # sequences a suite, not tuned on), then: scenes 33, 20 of them more than 25 mm off; motion 5,
+    # none; gestures none (docs/architecture.md). 1.0: off.
     piece_runs_on: float = 0.3
+    # ... and whose run-on outline lies mostly at its two ends: its two largest stretches hold at
+    # least this share of it. A hand lying against a surface (the fingers on the body, a hand
+    # beside the head) runs on in many short stretches around its fingers (held-out dev scenes,
+    # every third frame: the two largest hold 17-59% on the hands the rule had held back, 96-99%
+    # on the pieces of arms it was made for; docs/architecture.md). 0: every candidate over
+    # ``piece_runs_on`` at two stretches is a piece.
+    piece_ends: float = 0.6
 
     @property
     def axis_rule_used(self) -> bool:
@@ -162,6 +169,9 @@ class SegmentationConfig:
         v = self.piece_runs_on
         if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 <= v <= 1.0:
             raise InputError(f"SegmentationConfig.piece_runs_on must be a share in [0, 1] (1: off), got {v!r}")
+        v = self.piece_ends
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 <= v <= 1.0:
+            raise InputError(f"SegmentationConfig.piece_ends must be a share in [0, 1] (0: off), got {v!r}")
 
 
 class Segmentation(NamedTuple):
@@ -290,17 +300,26 @@ def beyond_far_limit(mask: np.ndarray, d: np.ndarray, z_max: float, edge: float)
     return float(np.mean((dr > z_max) & (dr - beside <= edge * dr)))
 
 
-def runs_on(mask: np.ndarray, d: np.ndarray, edge: float, min_exit_px: int = 10) -> tuple[float, int]:
+class RunsOn(NamedTuple):
+    """Where a mask's surface runs on smoothly beyond its outline (``runs_on``)."""
+
+    share: float  # of the pixels just outside the mask
+    exits: int  # separate stretches of them (8-connected) of at least ``min_exit_px`` each
+    ends: float  # the share of those pixels in the two largest stretches (0 when there are none)
+
+
+def runs_on(mask: np.ndarray, d: np.ndarray, edge: float, min_exit_px: int = 10) -> RunsOn:
     """Where ``mask``'s surface runs on smoothly beyond its outline: the share of the pixels just
     outside it (4-neighbours; pixels without depth count, as not running on) whose depth lies
     within a depth edge (``edge`` metres at 1 m, scaled by depth) of the nearest or the deepest
-    masked pixel beside them, and how many separate stretches of such pixels (8-connected, at
-    least ``min_exit_px`` each) there are. A hand with its forearm runs on at its wrist only; a
-    piece cut from the middle of an arm, or from where an arm meets the shoulder, runs on at
-    both its ends."""
+    masked pixel beside them, how many separate stretches of such pixels (8-connected, at least
+    ``min_exit_px`` each) there are, and how much of them the two largest stretches hold. A hand
+    with its forearm runs on at its wrist only; a piece cut from the middle of an arm, or from
+    where an arm meets the shoulder, runs on at both its ends (two stretches hold nearly all); a
+    hand lying against a surface (fingers on the body) runs on in many short stretches around it."""
     out = _outline(mask, d)
     if out is None:
-        return 0.0, 0
+        return RunsOn(0.0, 0, 0.0)
     m, dc, ring = out
     near = ndimage.grey_erosion(np.where(m, dc, np.inf), footprint=_CROSS)[ring]
     deep = ndimage.grey_dilation(np.where(m, dc, 0.0), footprint=_CROSS)[ring]
@@ -310,8 +329,10 @@ def runs_on(mask: np.ndarray, d: np.ndarray, edge: float, min_exit_px: int = 10)
     on = np.zeros(m.shape, dtype=bool)
     on[ring] = run
     labels, n = ndimage.label(on, structure=np.ones((3, 3)))
-    exits = int(np.sum(np.bincount(labels.ravel(), minlength=n + 1)[1:] >= min_exit_px))
-    return float(run.mean()), exits
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)[1:]
+    exits = int(np.sum(sizes >= min_exit_px))
+    ends = float(np.sort(sizes)[-2:].sum() / sizes.sum()) if n else 0.0
+    return RunsOn(float(run.mean()), exits, ends)
 
 
 class _Candidate(NamedTuple):
@@ -521,8 +542,8 @@ class HandSegmenter:
         cfg = self.config
         if cfg.piece_runs_on >= 1.0:
             return False
-        share, exits = runs_on(cand.mask, d, cfg.depth_edge)
-        return share > cfg.piece_runs_on and exits >= 2
+        r = runs_on(cand.mask, d, cfg.depth_edge)
+        return r.share > cfg.piece_runs_on and r.exits >= 2 and r.ends >= cfg.piece_ends
 
     def _hand(self, cand: "_Candidate", shape, window, skin: np.ndarray | None = None) -> Segmentation:
         r0, r1, c0, c1 = window

@@ -42,6 +42,9 @@ HELD_OFF_ARM_END = ("the fit's palm lies away from the hand's end of the arm: no
 HELD_ON_A_PIECE = ("the hand found is a piece of a longer structure (such as an arm where it meets the "
                    "shoulder): not tracked on, the next frame initialises again")
 
+#: the reason of an estimate dropped by the whole-frame check for lying on a piece of a longer structure
+LOST_ON_A_PIECE = "the tracked region is a piece of a longer structure (such as an arm where it meets the shoulder)"
+
 FOREARM_BONE = 0  # the model's bone 0 is the forearm stub (tracker.model.hand_model)
 #: metres behind an estimate's deepest cone end (an axis) that its hand's surface may lie: a
 #: finger's radius and the depth noise
@@ -497,6 +500,9 @@ class HandTracker:
                     if self._not_a_hand(seg):
                         log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
                         return self._lost(frame, f"the tracked region is not a hand: {seg.reason}", ms)
+                    if self._on_a_piece(seg):
+                        log.debug("frame %d: %s", frame.index, LOST_ON_A_PIECE)
+                        return self._lost(frame, LOST_ON_A_PIECE, ms)
                     if self._disputes(seg):
                         log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
                         fresh, _ = self._replacement(frame, seg, ms)
@@ -541,8 +547,9 @@ class HandTracker:
                 seg = self.segmenter(frame, far=far)
                 if not far:  # the segmentation a search again on this frame starts with
                     self._frame_seg = (frame, seg)
-                if self._not_a_hand(seg):
-                    log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
+                if self._not_a_hand(seg) or self._on_a_piece(seg):
+                    log.debug("frame %d: the tracked region is not a hand: %s", frame.index,
+                              seg.reason or LOST_ON_A_PIECE)
                     self.tracking = False
                     self._forget_motion()
                 elif self._disputes(seg):
@@ -578,6 +585,13 @@ class HandTracker:
         fresh fit is not tracked on, so it is no reason to drop the estimate."""
         return (seg.status == "hand" and not seg.piece
                 and not self._explains(seg.points, seg.palm_center, seg.axis_center))
+
+    def _on_a_piece(self, seg) -> bool:
+        """Whether the whole-frame segmentation's hand is a piece of a longer structure
+        (``Segmentation.piece``: no other candidate was a hand's outline) and the estimate is on it
+        (``_explains``): a fit that entered on a frame where the piece's outline fell just short of
+        the rule (the share that runs on hovers about ``piece_runs_on`` from frame to frame)."""
+        return seg.status == "hand" and seg.piece and self._explains(seg.points, seg.palm_center, seg.axis_center)
 
     def _not_a_hand(self, seg) -> bool:
         """Whether the whole-frame segmentation rejected, as not a hand, the region the estimate is on
