@@ -63,6 +63,25 @@ def test_status_honesty_entry_and_no_hand_frames_are_counted():
     assert out["keypoint_error_mm_by_sequence"] == [45.0]
     assert out["init_held_back"] == {"image_edge": {"fits": 0, "over_25mm": 0}, "arm_end": {"fits": 0, "over_25mm": 0},
                                      "piece": {"fits": 0, "over_25mm": 0}}
+    assert out["dropped_by_check"] == {"not_a_hand": {"estimates": 0, "over_25mm": 0},
+                                       "piece": {"estimates": 0, "over_25mm": 0}}
+
+
+def test_estimates_dropped_by_the_whole_frame_check_are_counted_by_its_rule():
+    """``dropped_by_check``: the frames the tracker reports ``lost`` with the reason of the check's
+    rule that dropped its estimate (on a region the segmentation rejects, ``NOT_A_HAND`` and the
+    segmentation's reason; on a piece, ``LOST_ON_A_PIECE``), and how many of the dropped estimates
+    were more than 25 mm off (or had no hand in view); other losses are not counted."""
+    from tracker.fit.tracker import LOST_ON_A_PIECE, NOT_A_HAND
+
+    script = {0: ("tracking", 5.0), 1: ("lost", 300.0, f"{NOT_A_HAND}: a convex blob"),  # no hand in view
+              2: ("tracking", 5.0), 3: ("lost", 10.0, LOST_ON_A_PIECE), 4: ("lost", 90.0, LOST_ON_A_PIECE),
+              5: ("lost", 90.0, "residual 12.0 mm, 4% unexplained points"),
+              6: ("tracking", 5.0), 7: ("lost", None), 8: ("lost", 20.0, f"{NOT_A_HAND}: wider than a palm"),
+              9: ("init", 90.0, LOST_ON_A_PIECE), 10: ("lost", None), 11: ("lost", None)}
+    out, _ = evaluate_sequences(_frames(), lambda: Scripted(script))
+    assert out["dropped_by_check"] == {"not_a_hand": {"estimates": 2, "over_25mm": 1},
+                                       "piece": {"estimates": 2, "over_25mm": 1}}
 
 
 def test_fresh_fits_held_back_are_counted_by_their_check():

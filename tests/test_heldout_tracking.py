@@ -866,7 +866,7 @@ def test_an_estimate_on_a_piece_is_dropped_by_the_check(defer):
     whose segmentation had the rule off, then checked with it on. With the rule off at the check
     too, it stays ``tracking``."""
     from tracker.fit.segmentation import SegmentationConfig
-    from tracker.fit.tracker import LOST_ON_A_PIECE
+    from tracker.fit.tracker import HELD_ON_A_PIECE, LOST_ON_A_PIECE
 
     src = H.HeldoutSource(suite="scenes", split="dev", seed=117, sequences=1)
     frames = [src.frame(j) for j in range(6)]
@@ -888,25 +888,28 @@ def test_an_estimate_on_a_piece_is_dropped_by_the_check(defer):
         return tr, states
 
     tr, states = on_the_shoulder(True)
-    if defer:  # the first check, after frame 4, drops it; frame 5 initialises and holds the piece back
-        assert states[0].status == "tracking" and states[1].status == "init" and not tr.tracking
+    if defer:  # the first check, after frame 4, drops it (the frame was out as tracking) ...
+        assert states[0].status == "tracking"
     else:
         assert states[0].status == "lost" and states[0].reason == LOST_ON_A_PIECE, (states[0].status, states[0].reason)
+    # ... and frame 5 initialises on the same piece and holds its fit back
+    assert states[1].status == "init" and states[1].reason == HELD_ON_A_PIECE and not tr.tracking
     tr, states = on_the_shoulder(False)
     assert [st.status for st in states] == ["tracking", "tracking"] and tr.tracking
 
 
-def test_a_piece_is_no_ground_to_drop_or_switch_an_estimate():
+def test_a_piece_elsewhere_is_no_ground_to_drop_or_switch_an_estimate():
     """The whole-frame check does not dispute an estimate over a piece of a longer structure
-    (``Segmentation.piece``: its fresh fit would not be tracked on), and the search again does not
-    run on one; the same segmentation not marked a piece is disputed."""
+    elsewhere (``Segmentation.piece``: its fresh fit would not be tracked on), nor drop it as on
+    the piece, and the search again does not run on one; the same segmentation not marked a piece
+    is disputed."""
     src = H.HeldoutSource(suite="scenes", split="dev", seed=117, sequences=1)
     empty, fr = src.frame(2), src.frame(40)
     seg = HandSegmenter()(empty)
     assert seg.status == "hand" and seg.piece
     tr = _at_truth(fr)
     assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)  # the estimate is elsewhere
-    assert not tr._disputes(seg)
+    assert not tr._disputes(seg) and not tr._on_a_piece(seg)
     assert tr._disputes(seg._replace(piece=False))
     before = tr.reraces
     assert list(tr._rerace_steps(empty, tr.theta.copy())) == [] and tr.reraces == before

@@ -461,7 +461,7 @@ def test_a_piece_of_the_other_arm_at_the_shoulder_does_not_hide_the_hand():
     off = HandSegmenter(SegmentationConfig(piece_runs_on=1.0))(fr)
     assert off.status == "hand" and np.linalg.norm(off.palm_center - truth) > 0.4
     r = runs_on(off.mask, fr.depth, SegmentationConfig().depth_edge)
-    assert r.share > SegmentationConfig().piece_runs_on and r.exits >= 2 and r.ends >= SegmentationConfig().piece_ends
+    assert r.share > SegmentationConfig().piece_runs_on and r.exits >= 2 and r.ends_share >= SegmentationConfig().piece_ends
     empty = src.frame(2)  # before the hand enters
     assert not empty.groundtruth.visible
     alone = HandSegmenter()(empty)
@@ -489,6 +489,17 @@ def test_runs_on_tells_a_surface_met_all_round_from_one_met_at_two_ends():
     share, exits, ends = runs_on(mask, d, 0.025)
     assert exits == 6 and share == pytest.approx(72 / 120)
     assert ends == pytest.approx(2 / 6)
+    # A few pixels of contact beside a piece's two ends are no place where it runs on: stretches
+    # shorter than min_exit_px count neither as exits nor in the ends' share.
+    bar = np.zeros((60, 120))
+    bar[20:40, 10:110] = 1.0
+    piece = np.zeros(bar.shape, dtype=bool)
+    piece[20:40, 40:70] = True
+    bar[19, 40:70] = 0.9  # a jump along the top ...
+    for c0 in (44, 52, 60):
+        bar[19, c0:c0 + 3] = 1.0  # ... but for three 3-px bumps of contact
+    share, exits, ends = runs_on(piece, bar, 0.025)
+    assert exits == 2 and ends == pytest.approx(1.0) and share == pytest.approx(49 / 100)
 
 
 def test_a_hand_lying_against_the_body_is_no_piece():
@@ -506,7 +517,7 @@ def test_a_hand_lying_against_the_body_is_no_piece():
     seg = HandSegmenter()(fr)
     assert seg.status == "hand" and not seg.piece and np.linalg.norm(seg.palm_center - truth) < 0.03
     r = runs_on(seg.mask, fr.depth, SegmentationConfig().depth_edge)
-    assert r.share > SegmentationConfig().piece_runs_on and r.exits > 2 and r.ends < SegmentationConfig().piece_ends
+    assert r.share > SegmentationConfig().piece_runs_on and r.exits > 2 and r.ends_share < SegmentationConfig().piece_ends
     was = HandSegmenter(SegmentationConfig(piece_ends=0.0))(fr)
     assert was.status == "hand" and was.piece and np.linalg.norm(was.palm_center - truth) < 0.03
 

@@ -13,7 +13,8 @@ from tracker.model.hand_model import FINGERTIP_KEYPOINTS, N_POSE, palm_centre
 from tracker.hand_state import HandState
 from tracker.fit import BENCHMARK_SPEC  # noqa: F401 - re-exported
 from tracker.stats import summary
-from tracker.fit.tracker import HELD_AT_IMAGE_EDGE, HELD_OFF_ARM_END, HELD_ON_A_PIECE, HandTracker
+from tracker.fit.tracker import HELD_AT_IMAGE_EDGE, HELD_OFF_ARM_END, HELD_ON_A_PIECE, LOST_ON_A_PIECE, NOT_A_HAND, \
+    HandTracker
 
 log = logging.getLogger(__name__)
 
@@ -211,6 +212,16 @@ HELDOUT_SUITES = ("motion", "gestures", "scenes")
 _HELD_BACK = {HELD_AT_IMAGE_EDGE: "image_edge", HELD_OFF_ARM_END: "arm_end", HELD_ON_A_PIECE: "piece"}
 
 
+def _dropped_by_check(reason: str) -> str | None:
+    """The name of the whole-frame check's rule that dropped an estimate (``lost`` with its
+    reason), or None."""
+    if reason == LOST_ON_A_PIECE:
+        return "piece"
+    if reason.startswith(NOT_A_HAND):
+        return "not_a_hand"
+    return None
+
+
 def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandTracker],
                        progress: Callable | None = None) -> tuple[dict, list[EvalRecord]]:
     """Each sequence (``frame.meta["sequence"]``) from a cold start with a tracker of its own, and
@@ -225,6 +236,9 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
     by_seq: dict = {}  # sequence -> mean keypoint errors (mm) of its frames reported tracking
     # fresh fits held back by a check of their own, and how many of them were more than 25 mm off
     held = {name: {"fits": 0, "over_25mm": 0} for name in _HELD_BACK.values()}
+    # estimates dropped by the whole-frame check, and how many of them were more than 25 mm off
+    # (a tracker that checks in ``idle()``, ``defer_verify``, reports no reason for them: not counted)
+    dropped = {name: {"estimates": 0, "over_25mm": 0} for name in ("not_a_hand", "piece")}
     for fr in frames:
         seq = fr.meta.get("sequence")
         if tracker is None or seq != current:
@@ -244,6 +258,10 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
         if st.status == "init" and kind is not None:
             held[kind]["fits"] += 1
             held[kind]["over_25mm"] += int(kerr is not None and kerr.mean() > 25)
+        rule = _dropped_by_check(st.reason) if st.status == "lost" and st.reason else None
+        if rule is not None:
+            dropped[rule]["estimates"] += 1
+            dropped[rule]["over_25mm"] += int(kerr is None or kerr.mean() > 25)
         if not vis:
             nohand_frames += 1
             nohand_tracking += st.status == "tracking"
@@ -283,6 +301,9 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
         "init_ms": summary(init_ms, ("median", "p95")),
         # fresh fits not tracked on: cut by the image's edge, or away from the arm's hand end
         "init_held_back": held,
+        # tracked estimates dropped by the whole-frame check: on a region it rejects, on a piece
+        # (an estimate without a hand in view counts as more than 25 mm off)
+        "dropped_by_check": dropped,
         "ms_per_frame": summary([r.ms for r in tracking], ("median", "p95")),
         # each sequence's mean over its tracked frames, in the source's order (sequences never
         # tracked left out): how much one sequence moves the suite's figure

@@ -131,11 +131,13 @@ class SegmentationConfig:
     # none; gestures none (docs/architecture.md). 1.0: off.
     piece_runs_on: float = 0.3
     # ... and whose run-on outline lies mostly at its two ends: its two largest stretches hold at
-    # least this share of it. A hand lying against a surface (the fingers on the body, a hand
-    # beside the head) runs on in many short stretches around its fingers (held-out dev scenes,
-    # every third frame: the two largest hold 17-59% on the hands the rule had held back, 96-99%
-    # on the pieces of arms it was made for; docs/architecture.md). 0: every candidate over
-    # ``piece_runs_on`` at two stretches is a piece.
+    # least this share of the pixels in its stretches (``RunsOn.ends_share``). A hand lying
+    # against a surface (the fingers on the body, a hand beside the head) runs on in many short
+    # stretches around its fingers; a piece of an arm runs on where it was cut. Held-out dev
+    # scenes, every third frame, the candidates the share alone called pieces: median 0.64-1.0 a
+    # set within 6 cm of the hand, 0.88-1.0 elsewhere; at 0.6 it frees 33 of the 132 hand
+    # candidates and 1 of the 196 others (the two overlap; docs/architecture.md). 0: every
+    # candidate over ``piece_runs_on`` at two stretches is a piece.
     piece_ends: float = 0.6
 
     @property
@@ -305,7 +307,9 @@ class RunsOn(NamedTuple):
 
     share: float  # of the pixels just outside the mask
     exits: int  # separate stretches of them (8-connected) of at least ``min_exit_px`` each
-    ends: float  # the share of those pixels in the two largest stretches (0 when there are none)
+    # of the pixels in those stretches (shorter ones left out: a few pixels of contact are no
+    # place where the surface runs on), the share that the two largest hold (0 with none)
+    ends_share: float
 
 
 def runs_on(mask: np.ndarray, d: np.ndarray, edge: float, min_exit_px: int = 10) -> RunsOn:
@@ -330,9 +334,9 @@ def runs_on(mask: np.ndarray, d: np.ndarray, edge: float, min_exit_px: int = 10)
     on[ring] = run
     labels, n = ndimage.label(on, structure=np.ones((3, 3)))
     sizes = np.bincount(labels.ravel(), minlength=n + 1)[1:]
-    exits = int(np.sum(sizes >= min_exit_px))
-    ends = float(np.sort(sizes)[-2:].sum() / sizes.sum()) if n else 0.0
-    return RunsOn(float(run.mean()), exits, ends)
+    sizes = sizes[sizes >= min_exit_px]
+    ends_share = float(np.sort(sizes)[-2:].sum() / sizes.sum()) if len(sizes) else 0.0
+    return RunsOn(float(run.mean()), len(sizes), ends_share)
 
 
 class _Candidate(NamedTuple):
@@ -543,7 +547,7 @@ class HandSegmenter:
         if cfg.piece_runs_on >= 1.0:
             return False
         r = runs_on(cand.mask, d, cfg.depth_edge)
-        return r.share > cfg.piece_runs_on and r.exits >= 2 and r.ends >= cfg.piece_ends
+        return r.share > cfg.piece_runs_on and r.exits >= 2 and r.ends_share >= cfg.piece_ends
 
     def _hand(self, cand: "_Candidate", shape, window, skin: np.ndarray | None = None) -> Segmentation:
         r0, r1, c0, c1 = window

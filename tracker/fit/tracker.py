@@ -42,7 +42,9 @@ HELD_OFF_ARM_END = ("the fit's palm lies away from the hand's end of the arm: no
 HELD_ON_A_PIECE = ("the hand found is a piece of a longer structure (such as an arm where it meets the "
                    "shoulder): not tracked on, the next frame initialises again")
 
-#: the reason of an estimate dropped by the whole-frame check for lying on a piece of a longer structure
+#: the reasons of an estimate dropped by the whole-frame check: on a region it rejects (followed by
+#: the segmentation's reason), on a piece of a longer structure
+NOT_A_HAND = "the tracked region is not a hand"
 LOST_ON_A_PIECE = "the tracked region is a piece of a longer structure (such as an arm where it meets the shoulder)"
 
 FOREARM_BONE = 0  # the model's bone 0 is the forearm stub (tracker.model.hand_model)
@@ -499,7 +501,7 @@ class HandTracker:
                     ms["verify"] = (time.perf_counter() - t1) * 1000
                     if self._not_a_hand(seg):
                         log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
-                        return self._lost(frame, f"the tracked region is not a hand: {seg.reason}", ms)
+                        return self._lost(frame, f"{NOT_A_HAND}: {seg.reason}", ms)
                     if self._on_a_piece(seg):
                         log.debug("frame %d: %s", frame.index, LOST_ON_A_PIECE)
                         return self._lost(frame, LOST_ON_A_PIECE, ms)
@@ -547,9 +549,12 @@ class HandTracker:
                 seg = self.segmenter(frame, far=far)
                 if not far:  # the segmentation a search again on this frame starts with
                     self._frame_seg = (frame, seg)
-                if self._not_a_hand(seg) or self._on_a_piece(seg):
-                    log.debug("frame %d: the tracked region is not a hand: %s", frame.index,
-                              seg.reason or LOST_ON_A_PIECE)
+                if self._not_a_hand(seg):
+                    log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
+                    self.tracking = False
+                    self._forget_motion()
+                elif self._on_a_piece(seg):
+                    log.debug("frame %d: %s", frame.index, LOST_ON_A_PIECE)
                     self.tracking = False
                     self._forget_motion()
                 elif self._disputes(seg):
@@ -582,7 +587,8 @@ class HandTracker:
     def _disputes(self, seg) -> bool:
         """Whether the whole-frame segmentation ``seg`` found a hand that the estimate does not
         explain (``_explains``). Not a piece of a longer structure (``Segmentation.piece``): its
-        fresh fit is not tracked on, so it is no reason to drop the estimate."""
+        fresh fit is not tracked on, so a piece elsewhere is no reason to drop the estimate (one
+        that the estimate lies on is, ``_on_a_piece``)."""
         return (seg.status == "hand" and not seg.piece
                 and not self._explains(seg.points, seg.palm_center, seg.axis_center))
 
@@ -591,7 +597,8 @@ class HandTracker:
         (``Segmentation.piece``: no other candidate was a hand's outline) and the estimate is on it
         (``_explains``): a fit that entered on a frame where the piece's outline fell just short of
         the rule (the share that runs on hovers about ``piece_runs_on`` from frame to frame)."""
-        return seg.status == "hand" and seg.piece and self._explains(seg.points, seg.palm_center, seg.axis_center)
+        return (seg.status == "hand" and seg.piece
+                and self._explains(seg.points, seg.palm_center, seg.axis_center, few_points=False))
 
     def _not_a_hand(self, seg) -> bool:
         """Whether the whole-frame segmentation rejected, as not a hand, the region the estimate is on
@@ -602,10 +609,13 @@ class HandTracker:
         return bool(np.linalg.norm(palm - seg.palm_center) <= self.config.palm_offset)
 
     def _explains(self, points: np.ndarray, palm_center: np.ndarray | None = None,
-                  axis_center: np.ndarray | None = None) -> bool:
+                  axis_center: np.ndarray | None = None, few_points: bool = True) -> bool:
         """Whether the current estimate explains most of these (segmented) hand points, and its
         palm lies where the segmentation found the hand's: near its palm centre (``palm_center``,
-        camera frame) or near the arm-axis rule's (``axis_center``, ``Segmentation.axis_center``)."""
+        camera frame) or near the arm-axis rule's (``axis_center``, ``Segmentation.axis_center``).
+        ``few_points``: the answer when fewer than ``min_points`` of them lie in front of the
+        estimate's forearm stub (True, the benefit of the doubt, where explaining keeps an
+        estimate; False where it drops one, ``_on_a_piece``)."""
         pose = self.model.forward(self.theta)
         if palm_center is not None:
             # An estimate on the forearm's end, fingers pointing back along the arm, would have the
@@ -623,7 +633,7 @@ class HandTracker:
         q = (points - pose.t) @ pose.M
         points = points[q[:, 0] > -self.model.shape.forearm_length * self.model.shape.scale]
         if len(points) < self.config.min_points:
-            return True
+            return few_points
         sample = self._subsample(points, self.config.check_points)
         d = self.capsules.distances(pose, sample)
         return self._unexplained(d) <= self.config.explained_fraction
