@@ -896,6 +896,12 @@ def test_an_estimate_on_a_piece_is_dropped_by_the_check(defer):
     assert states[1].status == "init" and states[1].reason == HELD_ON_A_PIECE and not tr.tracking
     tr, states = on_the_shoulder(False)
     assert [st.status for st in states] == ["tracking", "tracking"] and tr.tracking
+    # too few of the piece's points to judge by: no drop (where the whole-frame check keeps an
+    # estimate on the same grounds, ``_explains``' benefit of the doubt)
+    seg = HandSegmenter()(frames[5], far=True)
+    assert seg.piece and tr._on_a_piece(seg)
+    few = seg._replace(points=seg.points[:10])
+    assert not tr._on_a_piece(few) and tr._explains(few.points, few.palm_center, few.axis_center)
 
 
 def test_a_piece_elsewhere_is_no_ground_to_drop_or_switch_an_estimate():
