@@ -83,6 +83,14 @@ def test_estimates_dropped_by_the_whole_frame_check_are_counted_by_its_rule():
     assert out["dropped_by_check"] == {"not_a_hand": {"estimates": 2, "over_25mm": 1},
                                        "piece": {"estimates": 2, "over_25mm": 1}}
 
+    class Deferred(Scripted):
+        """A tracker whose check runs in idle(): its drops carry no reason, so none are counted."""
+        from types import SimpleNamespace
+        config = SimpleNamespace(defer_verify=True)
+
+    out, _ = evaluate_sequences(_frames(), lambda: Deferred(script))
+    assert out["dropped_by_check"] is None
+
 
 def test_fresh_fits_held_back_are_counted_by_their_check():
     """``init_held_back``: the fresh fits the tracker reports ``init`` with the reason of the image

@@ -236,13 +236,16 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
     by_seq: dict = {}  # sequence -> mean keypoint errors (mm) of its frames reported tracking
     # fresh fits held back by a check of their own, and how many of them were more than 25 mm off
     held = {name: {"fits": 0, "over_25mm": 0} for name in _HELD_BACK.values()}
-    # estimates dropped by the whole-frame check, and how many of them were more than 25 mm off
-    # (a tracker that checks in ``idle()``, ``defer_verify``, reports no reason for them: not counted)
+    # estimates dropped by the whole-frame check, and how many of them were more than 25 mm off or
+    # had no hand in view (a tracker that checks in ``idle()``, ``defer_verify``, reports no reason
+    # for them: None then, not zeros)
     dropped = {name: {"estimates": 0, "over_25mm": 0} for name in ("not_a_hand", "piece")}
+    deferred = False
     for fr in frames:
         seq = fr.meta.get("sequence")
         if tracker is None or seq != current:
             tracker, current, entered, tracked_once = make_tracker(), seq, None, False
+            deferred |= bool(getattr(getattr(tracker, "config", None), "defer_verify", False))
         t = time.perf_counter()
         st = tracker.step(fr)
         ms = (time.perf_counter() - t) * 1000
@@ -299,11 +302,13 @@ def evaluate_sequences(frames: Iterable[Frame], make_tracker: Callable[[], HandT
         "frames_to_tracking_after_entry": summary(entry, ("n", "median", "max")),
         "within_3_frames": round(float(np.mean(np.asarray(entry) <= 3)), 4) if entry else None,
         "init_ms": summary(init_ms, ("median", "p95")),
-        # fresh fits not tracked on: cut by the image's edge, or away from the arm's hand end
+        # fresh fits not tracked on: cut by the image's edge, away from the arm's hand end, on a
+        # piece (a fit without a hand in view is not counted over 25 mm: it is no wrong pose of one)
         "init_held_back": held,
         # tracked estimates dropped by the whole-frame check: on a region it rejects, on a piece
-        # (an estimate without a hand in view counts as more than 25 mm off)
-        "dropped_by_check": dropped,
+        # (an estimate without a hand in view counts as more than 25 mm off: it was no hand); None
+        # for a tracker that checks in idle()
+        "dropped_by_check": None if deferred else dropped,
         "ms_per_frame": summary([r.ms for r in tracking], ("median", "p95")),
         # each sequence's mean over its tracked frames, in the source's order (sequences never
         # tracked left out): how much one sequence moves the suite's figure

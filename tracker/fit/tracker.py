@@ -43,7 +43,8 @@ HELD_ON_A_PIECE = ("the hand found is a piece of a longer structure (such as an 
                    "shoulder): not tracked on, the next frame initialises again")
 
 #: the reasons of an estimate dropped by the whole-frame check: on a region it rejects (followed by
-#: the segmentation's reason), on a piece of a longer structure
+#: the segmentation's reason), on a piece of a longer structure. Only the inline check reports them;
+#: in ``idle()`` (``defer_verify``) the frame has gone out as tracking and the next initialises
 NOT_A_HAND = "the tracked region is not a hand"
 LOST_ON_A_PIECE = "the tracked region is a piece of a longer structure (such as an arm where it meets the shoulder)"
 
@@ -534,7 +535,9 @@ class HandTracker:
         (``rerace_every``; 0: to its end; it goes on at the next call). A pipeline calls it after
         publishing; when the estimate does not explain the frame's hand, the next frame
         searches first and tracks on from the estimate when the search's fit is no replacement
-        (``_replacement``); when the search again found a better fit, the next frame tracks on from it.
+        (``_replacement``); when the estimate sits on a region the segmentation rejects, or on a
+        piece of a longer structure (``_not_a_hand``, ``_on_a_piece``), it is dropped and the next
+        frame initialises; when the search again found a better fit, the next frame tracks on from it.
         Its time, milliseconds, is ``last_idle_ms`` (0: nothing to do)."""
         t = time.perf_counter()
         frame, self._pending_verify = self._pending_verify, None
