@@ -522,19 +522,11 @@ def test_a_hand_lying_against_the_body_is_no_piece():
     assert was.status == "hand" and was.piece and np.linalg.norm(was.palm_center - truth) < 0.03
 
 
-@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan"), True, "0.6", None])
-def test_the_share_at_a_pieces_ends_is_checked(value):
-    from tracker.errors import InputError
-    from tracker.fit.segmentation import SegmentationConfig
-
-    with pytest.raises(InputError, match="piece_ends"):
-        SegmentationConfig(piece_ends=value)
-
-
+@pytest.mark.parametrize("field", ["piece_runs_on", "piece_ends"])
 @pytest.mark.parametrize("value", [-0.1, 1.5, float("nan"), True, "0.3", None])
-def test_the_slice_share_is_checked(value):
+def test_the_piece_shares_are_checked(field, value):
     from tracker.errors import InputError
     from tracker.fit.segmentation import SegmentationConfig
 
-    with pytest.raises(InputError, match="piece_runs_on"):
-        SegmentationConfig(piece_runs_on=value)
+    with pytest.raises(InputError, match=field):
+        SegmentationConfig(**{field: value})

@@ -217,7 +217,7 @@ def _dropped_by_check(reason: str) -> str | None:
     reason), or None."""
     if reason == LOST_ON_A_PIECE:
         return "piece"
-    if reason.startswith(NOT_A_HAND):
+    if reason.startswith(f"{NOT_A_HAND}: "):
         return "not_a_hand"
     return None
 

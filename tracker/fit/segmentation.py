@@ -136,8 +136,9 @@ class SegmentationConfig:
     # stretches around its fingers; a piece of an arm runs on where it was cut. Held-out dev
     # scenes, every third frame, the candidates the share alone called pieces: median 0.64-1.0 a
     # set within 6 cm of the hand, 0.88-1.0 elsewhere; at 0.6 it frees 33 of the 132 hand
-    # candidates and 1 of the 196 others (the two overlap; docs/architecture.md). 0: every
-    # candidate over ``piece_runs_on`` at two stretches is a piece.
+    # candidates and 1 of the 196 others (the two overlap; no held-out figure of this
+    # measurement; the test split's tracking with it: docs/architecture.md). 0: every candidate
+    # over ``piece_runs_on`` at two stretches is a piece.
     piece_ends: float = 0.6
 
     @property
@@ -168,12 +169,10 @@ class SegmentationConfig:
                              f"got {self.end_max_behind!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
-        v = self.piece_runs_on
-        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 <= v <= 1.0:
-            raise InputError(f"SegmentationConfig.piece_runs_on must be a share in [0, 1] (1: off), got {v!r}")
-        v = self.piece_ends
-        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 <= v <= 1.0:
-            raise InputError(f"SegmentationConfig.piece_ends must be a share in [0, 1] (0: off), got {v!r}")
+        for name, off in (("piece_runs_on", 1), ("piece_ends", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 <= v <= 1.0:
+                raise InputError(f"SegmentationConfig.{name} must be a share in [0, 1] ({off}: off), got {v!r}")
 
 
 class Segmentation(NamedTuple):

@@ -500,12 +500,10 @@ class HandTracker:
                     t1 = time.perf_counter()
                     seg = self.segmenter(frame, far=self._beyond_volume(self.theta))
                     ms["verify"] = (time.perf_counter() - t1) * 1000
-                    if self._not_a_hand(seg):
-                        log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
-                        return self._lost(frame, f"{NOT_A_HAND}: {seg.reason}", ms)
-                    if self._on_a_piece(seg):
-                        log.debug("frame %d: %s", frame.index, LOST_ON_A_PIECE)
-                        return self._lost(frame, LOST_ON_A_PIECE, ms)
+                    why = self._dropped(seg)
+                    if why:
+                        log.debug("frame %d: %s", frame.index, why)
+                        return self._lost(frame, why, ms)
                     if self._disputes(seg):
                         log.debug("frame %d: the estimate does not explain the segmented hand", frame.index)
                         fresh, _ = self._replacement(frame, seg, ms)
@@ -552,12 +550,9 @@ class HandTracker:
                 seg = self.segmenter(frame, far=far)
                 if not far:  # the segmentation a search again on this frame starts with
                     self._frame_seg = (frame, seg)
-                if self._not_a_hand(seg):
-                    log.debug("frame %d: the tracked region is not a hand: %s", frame.index, seg.reason)
-                    self.tracking = False
-                    self._forget_motion()
-                elif self._on_a_piece(seg):
-                    log.debug("frame %d: %s", frame.index, LOST_ON_A_PIECE)
+                why = self._dropped(seg)
+                if why:
+                    log.debug("frame %d: %s", frame.index, why)
                     self.tracking = False
                     self._forget_motion()
                 elif self._disputes(seg):
@@ -594,6 +589,16 @@ class HandTracker:
         that the estimate lies on is, ``_on_a_piece``)."""
         return (seg.status == "hand" and not seg.piece
                 and not self._explains(seg.points, seg.palm_center, seg.axis_center))
+
+    def _dropped(self, seg) -> str:
+        """Why the whole-frame check drops the estimate, from the frame's segmentation ``seg``:
+        it sits on a region the segmentation rejects (``_not_a_hand``) or on a piece of a longer
+        structure (``_on_a_piece``); "" when it stands."""
+        if self._not_a_hand(seg):
+            return f"{NOT_A_HAND}: {seg.reason}"
+        if self._on_a_piece(seg):
+            return LOST_ON_A_PIECE
+        return ""
 
     def _on_a_piece(self, seg) -> bool:
         """Whether the whole-frame segmentation's hand is a piece of a longer structure
