@@ -530,3 +530,63 @@ def test_the_piece_shares_are_checked(field, value):
 
     with pytest.raises(InputError, match=field):
         SegmentationConfig(**{field: value})
+
+
+def _two_pieces(step: float, size: int = 30):
+    """Two 30 x 30 px pieces side by side, 2 px apart (the pixels of a depth edge between them),
+    at 0.9 m and ``step`` metres further: each far below a hand's area at fx 500."""
+    d = np.zeros((60, 100))
+    d[10:10 + size, 10:40] = 0.9
+    d[10:10 + size, 42:72] = 0.9 + step
+    labels, n = ndimage.label(d > 0)
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    sizes[0] = 0
+    return labels, sizes, d
+
+
+def test_pieces_smaller_than_a_hand_that_meet_are_joined():
+    from tracker.fit.segmentation import join_pieces
+
+    labels, sizes, d = _two_pieces(0.06)  # a finger's side in front of the palm
+    joined, counts = join_pieces(labels, sizes, d, 500.0, 0.0035, 0.10)
+    assert len(np.unique(joined[d > 0])) == 1 and counts.max() == 1800
+    far, counts = join_pieces(*_two_pieces(0.15), 500.0, 0.0035, 0.10)  # a body behind
+    assert len(np.unique(far[far > 0])) == 2 and counts.max() == 900
+
+
+def test_a_piece_of_a_hands_area_is_never_joined():
+    from tracker.fit.segmentation import join_pieces
+
+    labels, sizes, d = _two_pieces(0.06)
+    # at fx 300 a piece of 900 px at 0.9 m is 81 cm^2, more than the least area of a hand
+    joined, _ = join_pieces(labels, sizes, d, 300.0, 0.0035, 0.10)
+    assert joined is labels
+    # nor is a piece under JOIN_MIN_PIXELS (noise along an edge)
+    joined, _ = join_pieces(labels, sizes, d, 500.0, 0.0035, 0.10, min_pixels=1000)
+    assert joined is labels
+
+
+def test_a_hand_pointing_at_the_camera_is_found_though_its_own_edges_cut_it():
+    """Held-out dev scenes, the fingers towards the camera: the hand's depth edges cut it into
+    two pieces, each below a hand's area, so the nearest hand-sized candidate was its forearm
+    (and the tracker fitted and tracked it, 280-310 mm off); joined, the segmentation is the
+    hand. With ``join_gap`` 0 the forearm again."""
+    from tracker.fit.segmentation import SegmentationConfig
+    from tracker.sim.heldout import HeldoutSource
+    from tracker.sim.keypoint_render import LABEL_HAND
+
+    fr = HeldoutSource(suite="scenes", split="dev", seed=37, sequences=1).frame(39)
+    hand = fr.meta["label"] == LABEL_HAND
+    seg = HandSegmenter()(fr)
+    assert seg.status == "hand" and np.mean(hand[seg.mask]) > 0.95 and (seg.mask & hand).sum() > 0.7 * hand.sum()
+    was = HandSegmenter(SegmentationConfig(join_gap=0.0))(fr)
+    assert was.status == "hand" and np.mean(hand[was.mask]) < 0.1
+
+
+@pytest.mark.parametrize("value", [-0.1, float("nan"), True, "0.1", None])
+def test_the_join_gap_is_checked(value):
+    from tracker.errors import InputError
+    from tracker.fit.segmentation import SegmentationConfig
+
+    with pytest.raises(InputError, match="join_gap"):
+        SegmentationConfig(join_gap=value)

@@ -47,6 +47,16 @@ class SegmentationConfig:
     depth_band: float = 0.14  # keep pixels within this depth (metres) behind the hand's near side
     depth_edge: float = 0.025  # metres at 1 m (scaled by z): neighbours further apart are cut
     depth_edge_fine: float = 0.008  # the second try, for sensors that smooth depth edges
+    # Pieces smaller than a hand (``min_area``) that meet, the depths of their facing sides less
+    # than this far apart (metres), are one component (``join_pieces``): a hand whose fingers point
+    # at the camera is cut at its own depth edges (a finger's side in front of the palm, 4-8 cm)
+    # into pieces none of which has a hand's area, and a piece of the forearm or the body behind
+    # was taken instead. Held-out dev split, 40 sequences a suite, every third frame: the hand found
+    # (the region covers half its pixels) scenes 89.1 -> 93.6% (the forearm taken 10.7 -> 6.2%),
+    # gestures 95.2 -> 95.9%, motion 97.2 -> 98.8%; the scenes' frames without a hand given one
+    # 13 -> 16 of 264 (pieces of a table seen at a grazing angle; tracking: docs/architecture.md).
+    # 0: off.
+    join_gap: float = 0.10
     min_pixels: int = 250
     min_area: float = 0.0035  # m^2: the least visible surface of a hand (a fist seen edge-on)
     max_area: float = 0.06  # m^2: more than a hand with its forearm
@@ -167,6 +177,8 @@ class SegmentationConfig:
         if not is_length(self.end_max_behind):
             raise InputError(f"SegmentationConfig.end_max_behind must be 0 (off) or a length in metres, "
                              f"got {self.end_max_behind!r}")
+        if not is_length(self.join_gap):
+            raise InputError(f"SegmentationConfig.join_gap must be 0 (off) or a length in metres, got {self.join_gap!r}")
         if not 0.0 <= self.max_beyond <= 1.0:
             raise InputError(f"SegmentationConfig.max_beyond must be in [0, 1], got {self.max_beyond!r}")
         for name, off in (("piece_runs_on", 1), ("piece_ends", 0)):
@@ -301,6 +313,78 @@ def beyond_far_limit(mask: np.ndarray, d: np.ndarray, z_max: float, edge: float)
     return float(np.mean((dr > z_max) & (dr - beside <= edge * dr)))
 
 
+#: pixels: a component smaller than this is noise at an edge, never joined (``join_pieces``)
+JOIN_MIN_PIXELS = 50
+#: pixels: pieces this near each other meet: a depth edge marks the pixels on both of its sides,
+#: so two pieces it cuts apart lie 3 px apart
+JOIN_REACH = 3
+_RING = np.ones((3, 3), dtype=bool)
+
+
+def join_pieces(labels: np.ndarray, sizes: np.ndarray, d: np.ndarray, fx: float, min_area: float,
+                gap: float, min_pixels: int = JOIN_MIN_PIXELS) -> tuple[np.ndarray, np.ndarray]:
+    """Labels (from ``ndimage.label``) and their pixel counts (``sizes``, label 0's set to 0) with
+    neighbouring pieces smaller than a hand joined.
+
+    A hand whose fingers point at the camera is cut at its own depth edges (a finger's side in
+    front of the palm) into pieces none of which has a hand's area (``min_area``, m^2, at the
+    piece's mean depth ``d`` in metres; ``fx`` in pixels). Two such pieces of at least
+    ``min_pixels`` are one component where they meet: within ``JOIN_REACH`` px of each other, the
+    depths of their facing sides (the medians of each one's pixels that near the other) less than
+    ``gap`` (metres) apart. A component of a hand's area or more is never joined (a hand in front
+    of the body stays apart from it). Returns the labels (joined pieces under their smallest label)
+    and their counts; the arrays given when nothing was joined."""
+    lab = labels.ravel()
+    z_sum = np.bincount(lab, weights=d.ravel(), minlength=len(sizes))
+    z_mean = z_sum / np.maximum(sizes, 1)
+    area = sizes * (z_mean / fx) ** 2
+    small = np.nonzero((sizes >= min_pixels) & (area < min_area))[0]
+    small = small[small > 0]
+    if len(small) < 2:
+        return labels, sizes
+    is_small = np.zeros(len(sizes), dtype=bool)
+    is_small[small] = True
+    boxes = ndimage.find_objects(labels)
+    parent = np.arange(len(sizes))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    H, W = labels.shape
+    joined = False
+    for b in small:
+        box = boxes[b - 1]
+        r0, r1 = max(box[0].start - JOIN_REACH, 0), min(box[0].stop + JOIN_REACH, H)
+        c0, c1 = max(box[1].start - JOIN_REACH, 0), min(box[1].stop + JOIN_REACH, W)
+        L, D = labels[r0:r1, c0:c1], d[r0:r1, c0:c1]
+        mine = L == b
+        near_me = ndimage.binary_dilation(mine, _RING, iterations=JOIN_REACH)
+        for o in np.unique(L[near_me & ~mine]):
+            if o <= b or not is_small[o] or root(int(o)) == root(int(b)):
+                continue  # each pair once (from its smaller label)
+            other = L == o
+            theirs = D[near_me & other]
+            ours = D[mine & ndimage.binary_dilation(other, _RING, iterations=JOIN_REACH)]
+            if abs(float(np.median(theirs)) - float(np.median(ours))) < gap:
+                ra, rb = root(int(b)), root(int(o))
+                parent[max(ra, rb)] = min(ra, rb)
+                joined = True
+    if not joined:
+        return labels, sizes
+    while True:  # every label to its root
+        up = parent[parent]
+        if np.array_equal(up, parent):
+            break
+        parent = up
+    labels = parent.astype(labels.dtype)[labels]
+    sizes = np.bincount(labels.ravel(), minlength=len(sizes))
+    sizes[0] = 0
+    return labels, sizes
+
+
 class RunsOn(NamedTuple):
     """Where a mask's surface runs on smoothly beyond its outline (``runs_on``)."""
 
@@ -432,6 +516,8 @@ class HandSegmenter:
         labels, n = ndimage.label(mask & ~edge)
         sizes = np.bincount(labels.ravel(), minlength=n + 1)
         sizes[0] = 0
+        if cfg.join_gap > 0:
+            labels, sizes = join_pieces(labels, sizes, d, fx, cfg.min_area, cfg.join_gap)
         pool, is_large = {}, {}
         lab = labels.ravel()
         dv = d.ravel()
