@@ -321,6 +321,35 @@ JOIN_REACH = 3
 _RING = np.ones((3, 3), dtype=bool)
 
 
+@njit(cache=True)
+def _label_stats(labels, d, n):
+    """Per label 0..n-1: the sum of the depths, and the bounding box (first row, last row + 1,
+    first column, last column + 1; rows H and columns W where a label has no pixel), in one pass
+    (``ndimage.find_objects`` allocates a slice per label: a fine pass's thousands of noise labels)."""
+    H, W = labels.shape
+    z_sum = np.zeros(n)
+    box = np.empty((n, 4), dtype=np.int64)
+    box[:, 0] = H
+    box[:, 1] = 0
+    box[:, 2] = W
+    box[:, 3] = 0
+    for r in range(H):
+        for c in range(W):
+            b = labels[r, c]
+            if b == 0:
+                continue
+            z_sum[b] += d[r, c]
+            if r < box[b, 0]:
+                box[b, 0] = r
+            if r + 1 > box[b, 1]:
+                box[b, 1] = r + 1
+            if c < box[b, 2]:
+                box[b, 2] = c
+            if c + 1 > box[b, 3]:
+                box[b, 3] = c + 1
+    return z_sum, box
+
+
 def join_pieces(labels: np.ndarray, sizes: np.ndarray, d: np.ndarray, fx: float, min_area: float,
                 gap: float, min_pixels: int = JOIN_MIN_PIXELS) -> tuple[np.ndarray, np.ndarray]:
     """Labels (from ``ndimage.label``) and their pixel counts (``sizes``, label 0's set to 0) with
@@ -334,8 +363,7 @@ def join_pieces(labels: np.ndarray, sizes: np.ndarray, d: np.ndarray, fx: float,
     ``gap`` (metres) apart. A component of a hand's area or more is never joined (a hand in front
     of the body stays apart from it). Returns the labels (joined pieces under their smallest label)
     and their counts; the arrays given when nothing was joined."""
-    lab = labels.ravel()
-    z_sum = np.bincount(lab, weights=d.ravel(), minlength=len(sizes))
+    z_sum, boxes = _label_stats(labels, d, len(sizes))
     z_mean = z_sum / np.maximum(sizes, 1)
     area = sizes * (z_mean / fx) ** 2
     small = np.nonzero((sizes >= min_pixels) & (area < min_area))[0]
@@ -344,7 +372,6 @@ def join_pieces(labels: np.ndarray, sizes: np.ndarray, d: np.ndarray, fx: float,
         return labels, sizes
     is_small = np.zeros(len(sizes), dtype=bool)
     is_small[small] = True
-    boxes = ndimage.find_objects(labels)
     parent = np.arange(len(sizes))
 
     def root(a: int) -> int:
@@ -356,9 +383,9 @@ def join_pieces(labels: np.ndarray, sizes: np.ndarray, d: np.ndarray, fx: float,
     H, W = labels.shape
     joined = False
     for b in small:
-        box = boxes[b - 1]
-        r0, r1 = max(box[0].start - JOIN_REACH, 0), min(box[0].stop + JOIN_REACH, H)
-        c0, c1 = max(box[1].start - JOIN_REACH, 0), min(box[1].stop + JOIN_REACH, W)
+        r0, r1, c0, c1 = boxes[b]
+        r0, r1 = max(r0 - JOIN_REACH, 0), min(r1 + JOIN_REACH, H)
+        c0, c1 = max(c0 - JOIN_REACH, 0), min(c1 + JOIN_REACH, W)
         L, D = labels[r0:r1, c0:c1], d[r0:r1, c0:c1]
         mine = L == b
         near_me = ndimage.binary_dilation(mine, _RING, iterations=JOIN_REACH)
