@@ -462,12 +462,12 @@ def test_the_whole_frame_check_keeps_an_estimate_at_the_arms_hand_end():
     assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)
 
 
-def _at_truth(fr, **config):
+def _at_truth(fr, segmentation=None, **config):
     """A tracker whose estimate is the keypoint fit of ``fr``'s true keypoints."""
     from tracker.fit.keypoint_fit import fit_keypoints
 
     fit = fit_keypoints(fr.groundtruth.keypoints_m[None], fit_wrist=True)
-    tr = HandTracker(config=TrackerConfig(**config))
+    tr = HandTracker(config=TrackerConfig(**config), segmentation=segmentation)
     tr.start_at(fit.theta[0], scale=float(np.clip(fit.scale, *tr.config.scale_range)))
     return tr
 
@@ -478,19 +478,24 @@ def _keypoint_error_mm(keypoints, fr):
 
 @pytest.mark.parametrize("defer", [False, True], ids=["verify", "idle"])
 def test_the_whole_frame_check_keeps_the_estimate_when_the_segmentation_is_the_one_that_is_wrong(defer):
-    """A hand held in front of the body at 1 m, its arm hanging from the shoulder (held-out dev
-    scenes): the segmentation's palm centre and its arm-axis centre lie 17 cm from the hand, so the
-    periodic check disputes an estimate at the true pose. The search there fits the arm and body
-    behind the hand: no replacement (``HandTracker._replacement``). The estimate stands and is
-    tracked on, in the step or, deferred (``idle()``), on the next frame."""
+    """A hand at 1 m, its fingers pointing at the camera (held-out dev scenes), segmented without
+    joining the pieces its own depth edges cut it into (``SegmentationConfig.join_gap`` 0, the
+    segmentation of the rounds before it, wrong here): its forearm behind it is taken, the
+    segmentation's palm centre and its arm-axis centre lie 17 cm from the hand, so the periodic
+    check disputes an estimate at the true pose. The search there fits the arm and body behind the
+    hand: no replacement (``HandTracker._replacement``). The estimate stands and is tracked on, in
+    the step or, deferred (``idle()``), on the next frame."""
     from tracker.model.hand_model import palm_centre
 
     src = H.HeldoutSource(suite="scenes", split="dev", seed=37, sequences=1)
     fr, nxt = src.frame(39), src.frame(40)
-    seg = HandSegmenter()(fr)
+    unjoined = SegmentationConfig(join_gap=0.0)
+    seg = HandSegmenter(unjoined)(fr)
     # the premise: the check disputes the true pose, and the search's fit lies behind the hand
     assert np.linalg.norm(seg.palm_center - palm_centre(fr.groundtruth.keypoints_m)) > 0.13
-    tr = _at_truth(fr, verify_every=1, rerace_every=0, defer_verify=defer)
+    joined = HandSegmenter()(fr)  # (with the join, the default, the check agrees with the truth)
+    assert _at_truth(fr)._explains(joined.points, joined.palm_center, joined.axis_center)
+    tr = _at_truth(fr, unjoined, verify_every=1, rerace_every=0, defer_verify=defer)
     assert not tr._explains(seg.points, seg.palm_center, seg.axis_center)
     res, _, _ = tr._search(fr, seg)
     assert _keypoint_error_mm(tr.model.keypoints(res.theta), fr) > 100 and tr._behind(res.theta, tr.theta)
