@@ -532,16 +532,29 @@ def test_the_piece_shares_are_checked(field, value):
         SegmentationConfig(**{field: value})
 
 
-def _two_pieces(step: float, size: int = 30):
-    """Two 30 x 30 px pieces side by side, 2 px apart (the pixels of a depth edge between them),
-    at 0.9 m and ``step`` metres further: each far below a hand's area at fx 500."""
-    d = np.zeros((60, 100))
-    d[10:10 + size, 10:40] = 0.9
-    d[10:10 + size, 42:72] = 0.9 + step
-    labels, n = ndimage.label(d > 0)
-    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+def _pieces(*pieces, shape=(60, 140)):
+    """A depth image of rectangular pieces (rows, columns, depth in metres) and its labels (in
+    the order given, 1, 2, ...) and pixel counts, as ``HandSegmenter._components`` hands them on."""
+    d = np.zeros(shape)
+    labels = np.zeros(shape, dtype=np.int32)
+    for k, (rows, cols, z) in enumerate(pieces, start=1):
+        d[rows, cols] = z
+        labels[rows, cols] = k
+    sizes = np.bincount(labels.ravel(), minlength=len(pieces) + 1)
     sizes[0] = 0
     return labels, sizes, d
+
+
+def _two_pieces(step: float, gap_px: int = 2, rows: int = 20):
+    """Two pieces of ``rows`` x 30 px side by side, ``gap_px`` apart (2: the pixels a depth edge
+    marks on both its sides), at 0.9 m and ``step`` metres further: below a hand's area at fx 500
+    (20 x 30 px at 1.05 m: 26 cm^2)."""
+    R = slice(10, 10 + rows)
+    return _pieces((R, slice(10, 40), 0.9), (R, slice(40 + gap_px, 70 + gap_px), 0.9 + step))
+
+
+def _groups(labels):
+    return len(np.unique(labels[labels > 0]))
 
 
 def test_pieces_smaller_than_a_hand_that_meet_are_joined():
@@ -549,21 +562,40 @@ def test_pieces_smaller_than_a_hand_that_meet_are_joined():
 
     labels, sizes, d = _two_pieces(0.06)  # a finger's side in front of the palm
     joined, counts = join_pieces(labels, sizes, d, 500.0, 0.0035, 0.10)
-    assert len(np.unique(joined[d > 0])) == 1 and counts.max() == 1800
+    assert _groups(joined) == 1 and counts.max() == 1200 and counts[1] == 1200
     far, counts = join_pieces(*_two_pieces(0.15), 500.0, 0.0035, 0.10)  # a body behind
-    assert len(np.unique(far[far > 0])) == 2 and counts.max() == 900
+    assert _groups(far) == 2 and counts.max() == 600
+    # the gap decides: the same pieces at 4 and 6 cm, with a 5 cm gap
+    assert _groups(join_pieces(*_two_pieces(0.04), 500.0, 0.0035, 0.05)[0]) == 1
+    assert _groups(join_pieces(*_two_pieces(0.06), 500.0, 0.0035, 0.05)[0]) == 2
+    # they meet within JOIN_REACH (3 px: a depth edge's two marked pixels between them), not farther
+    assert _groups(join_pieces(*_two_pieces(0.0, gap_px=3), 500.0, 0.0035, 0.10)[0]) == 2
 
 
 def test_a_piece_of_a_hands_area_is_never_joined():
     from tracker.fit.segmentation import join_pieces
 
+    # two small pieces, each beside a large one (40 x 60 px at 0.9 m and fx 500: 78 cm^2) and not
+    # beside each other: the large one keeps its label, and so do they
+    labels, sizes, d = _pieces((slice(10, 30), slice(10, 40), 0.9), (slice(5, 45), slice(42, 102), 0.92),
+                               (slice(10, 30), slice(104, 134), 0.9))
+    joined, counts = join_pieces(labels, sizes, d, 500.0, 0.0035, 0.10)
+    assert joined is labels and counts is sizes
+    # nor are pieces under min_pixels (noise along an edge)
     labels, sizes, d = _two_pieces(0.06)
-    # at fx 300 a piece of 900 px at 0.9 m is 81 cm^2, more than the least area of a hand
-    joined, _ = join_pieces(labels, sizes, d, 300.0, 0.0035, 0.10)
-    assert joined is labels
-    # nor is a piece under JOIN_MIN_PIXELS (noise along an edge)
-    joined, _ = join_pieces(labels, sizes, d, 500.0, 0.0035, 0.10, min_pixels=1000)
-    assert joined is labels
+    assert join_pieces(labels, sizes, d, 500.0, 0.0035, 0.10, min_pixels=1000)[0] is labels
+
+
+def test_pieces_that_meet_in_a_chain_are_one():
+    """Pieces 1-4 laid out as 1, 4, 3, 2 from left to right: each meets the next, and every label
+    ends under the smallest (2 under 1 through 3 and 4: the relabelling follows the chain)."""
+    from tracker.fit.segmentation import join_pieces
+
+    R = slice(10, 30)
+    labels, sizes, d = _pieces((R, slice(0, 20), 0.9), (R, slice(66, 86), 0.9), (R, slice(44, 64), 0.9),
+                               (R, slice(22, 42), 0.9))
+    joined, counts = join_pieces(labels, sizes, d, 500.0, 0.0035, 0.10)
+    assert set(np.unique(joined)) == {0, 1} and counts[1] == 4 * 400 and counts[2:].sum() == 0
 
 
 def test_a_hand_pointing_at_the_camera_is_found_though_its_own_edges_cut_it():

@@ -321,13 +321,20 @@ JOIN_REACH = 3
 _RING = np.ones((3, 3), dtype=bool)
 
 
-@njit(cache=True)
+def surface_area(pixels, depth, fx: float):
+    """The area (m^2) that ``pixels`` pixels cover at ``depth`` metres from a camera of focal
+    length ``fx`` (pixels), facing it: what a component's size is judged by (``min_area``)."""
+    return pixels * (depth / fx) ** 2
+
+
+@njit(cache=True, nogil=True)
 def _label_stats(labels, d, n):
-    """Per label 0..n-1: the sum of the depths, and the bounding box (first row, last row + 1,
-    first column, last column + 1; rows H and columns W where a label has no pixel), in one pass
-    (``ndimage.find_objects`` allocates a slice per label: a fine pass's thousands of noise labels)."""
+    """Per label 0..n-1 (label 0 left out): its nearest depth (metres; inf where a label has no
+    pixel) and its bounding box (first row, last row + 1, first column, last column + 1), in one
+    pass (``ndimage.find_objects`` allocates a slice per label: a fine pass's thousands of noise
+    labels took it 2.5 ms on a scene's frame)."""
     H, W = labels.shape
-    z_sum = np.zeros(n)
+    z_near = np.full(n, np.inf)
     box = np.empty((n, 4), dtype=np.int64)
     box[:, 0] = H
     box[:, 1] = 0
@@ -338,7 +345,8 @@ def _label_stats(labels, d, n):
             b = labels[r, c]
             if b == 0:
                 continue
-            z_sum[b] += d[r, c]
+            if d[r, c] < z_near[b]:
+                z_near[b] = d[r, c]
             if r < box[b, 0]:
                 box[b, 0] = r
             if r + 1 > box[b, 1]:
@@ -347,7 +355,7 @@ def _label_stats(labels, d, n):
                 box[b, 2] = c
             if c + 1 > box[b, 3]:
                 box[b, 3] = c + 1
-    return z_sum, box
+    return z_near, box
 
 
 def join_pieces(labels: np.ndarray, sizes: np.ndarray, d: np.ndarray, fx: float, min_area: float,
@@ -356,22 +364,29 @@ def join_pieces(labels: np.ndarray, sizes: np.ndarray, d: np.ndarray, fx: float,
     neighbouring pieces smaller than a hand joined.
 
     A hand whose fingers point at the camera is cut at its own depth edges (a finger's side in
-    front of the palm) into pieces none of which has a hand's area (``min_area``, m^2, at the
-    piece's mean depth ``d`` in metres; ``fx`` in pixels). Two such pieces of at least
-    ``min_pixels`` are one component where they meet: within ``JOIN_REACH`` px of each other, the
-    depths of their facing sides (the medians of each one's pixels that near the other) less than
-    ``gap`` (metres) apart. A component of a hand's area or more is never joined (a hand in front
-    of the body stays apart from it). Returns the labels (joined pieces under their smallest label)
+    front of the palm) into pieces none of which has a hand's area (``min_area``, m^2: a piece's
+    ``surface_area`` at its median depth ``d``, metres, as the components are judged; ``fx`` in
+    pixels). Two such pieces of at least ``min_pixels`` (>= 1) are one component where they meet:
+    within ``JOIN_REACH`` px of each other, the depths of their facing sides (the median of each
+    one's pixels that near the other) less than ``gap`` (metres) apart. A component of a hand's
+    area or more is never joined (a hand in front of the body stays apart from it). A joined
+    component is not connected: the edge pixels between its pieces are in none (``_hand_near``
+    takes them back into the hand). Returns the labels (joined pieces under their smallest label)
     and their counts; the arrays given when nothing was joined."""
-    z_sum, boxes = _label_stats(labels, d, len(sizes))
-    z_mean = z_sum / np.maximum(sizes, 1)
-    area = sizes * (z_mean / fx) ** 2
-    small = np.nonzero((sizes >= min_pixels) & (area < min_area))[0]
-    small = small[small > 0]
-    if len(small) < 2:
+    z_near, boxes = _label_stats(labels, d, len(sizes))
+    # a piece whose nearest depth gives it a hand's area has one at its median depth too
+    maybe = np.nonzero(sizes >= max(min_pixels, 1))[0]
+    maybe = maybe[surface_area(sizes[maybe], z_near[maybe], fx) < min_area]
+    if len(maybe) < 2:
         return labels, sizes
     is_small = np.zeros(len(sizes), dtype=bool)
-    is_small[small] = True
+    for b in maybe:
+        r0, r1, c0, c1 = boxes[b]
+        z50 = float(np.median(d[r0:r1, c0:c1][labels[r0:r1, c0:c1] == b]))
+        is_small[b] = surface_area(sizes[b], z50, fx) < min_area
+    small = np.nonzero(is_small)[0]
+    if len(small) < 2:
+        return labels, sizes
     parent = np.arange(len(sizes))
 
     def root(a: int) -> int:
@@ -391,7 +406,7 @@ def join_pieces(labels: np.ndarray, sizes: np.ndarray, d: np.ndarray, fx: float,
         near_me = ndimage.binary_dilation(mine, _RING, iterations=JOIN_REACH)
         for o in np.unique(L[near_me & ~mine]):
             if o <= b or not is_small[o] or root(int(o)) == root(int(b)):
-                continue  # each pair once (from its smaller label)
+                continue  # each pair once (from its smaller label; the reach is symmetric)
             other = L == o
             theirs = D[near_me & other]
             ours = D[mine & ndimage.binary_dilation(other, _RING, iterations=JOIN_REACH)]
@@ -401,7 +416,7 @@ def join_pieces(labels: np.ndarray, sizes: np.ndarray, d: np.ndarray, fx: float,
                 joined = True
     if not joined:
         return labels, sizes
-    while True:  # every label to its root
+    while True:  # every label to its root (a group's smallest label)
         up = parent[parent]
         if np.array_equal(up, parent):
             break
@@ -550,7 +565,7 @@ class HandSegmenter:
         dv = d.ravel()
         for b in np.nonzero(sizes >= cfg.min_pixels)[0]:
             z10, z50 = np.percentile(dv[lab == b], (10, 50))
-            area = sizes[b] * (z50 / fx) ** 2
+            area = surface_area(sizes[b], z50, fx)
             if area >= cfg.min_area:
                 pool[int(b)] = float(z10)
                 is_large[int(b)] = bool(area > cfg.max_area)
