@@ -47,8 +47,9 @@ class SegmentationConfig:
     depth_band: float = 0.14  # keep pixels within this depth (metres) behind the hand's near side
     depth_edge: float = 0.025  # metres at 1 m (scaled by z): neighbours further apart are cut
     depth_edge_fine: float = 0.008  # the second try, for sensors that smooth depth edges
-    # Pieces smaller than a hand (``min_area``) that meet, the depths of their facing sides less
-    # than this far apart (metres), are one component (``join_pieces``): a hand whose fingers point
+    # Pieces smaller than a hand (``min_area``), each of at least 50 px, that meet (within 3 px),
+    # the median depths of their facing sides less than this far apart (metres), are one component
+    # (``join_pieces``; in chains): a hand whose fingers point
     # at the camera is cut at its own depth edges (a finger's side in front of the palm, 4-8 cm)
     # into pieces none of which has a hand's area, and a piece of the forearm or the body behind
     # was taken instead. Held-out dev split, 40 sequences a suite, every third frame: the hand found
@@ -538,7 +539,8 @@ class HandSegmenter:
         return self._rays[1], self._rays[2]
 
     def _components(self, d: np.ndarray, mask: np.ndarray, edge_thr: float, fx: float):
-        """Connected components of ``mask`` cut at depth jumps above ``edge_thr`` (metres at 1 m).
+        """Connected components of ``mask`` cut at depth jumps above ``edge_thr`` (metres at 1 m),
+        those below a hand's area that meet joined (``join_pieces``: a joined one is not connected).
 
         Returns the labels, {label: 10th-percentile depth} of the components with at least a
         hand's area (``min_area``), and {label: larger than ``max_area``}.
