@@ -55,8 +55,10 @@ class SegmentationConfig:
     # was taken instead. Held-out dev split, 40 sequences a suite, every third frame: the hand found
     # (the region covers half its pixels) scenes 89.1 -> 93.6% (the forearm taken 10.7 -> 6.2%),
     # gestures 95.2 -> 95.9%, motion 97.2 -> 98.8%; the scenes' frames without a hand given one
-    # 13 -> 16 of 264 (pieces of a table seen at a grazing angle; tracking: docs/architecture.md).
-    # 0: off.
+    # 13 -> 16 of 264 (pieces of a table seen at a grazing angle). The test split (24 sequences a
+    # suite, not tuned on): found scenes 89.3 -> 90.6%, gestures 92.7 -> 95.6%, motion 91.7 -> 98.9%,
+    # but motion's palm centres more than 80 mm off 8.8 -> 12.1%; frames without a hand given one
+    # 19 -> 21 of 267 (tracking: docs/architecture.md). 0: off.
     join_gap: float = 0.10
     min_pixels: int = 250
     min_area: float = 0.0035  # m^2: the least visible surface of a hand (a fist seen edge-on)
